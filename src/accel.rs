@@ -1,0 +1,269 @@
+//! The ray-tracing accelerator: the only obvhs-aware file. A compressed wide BVH (CWBVH,
+//! Ylitie et al. 2017) over all triangles, closest-hit and occlusion queries, and the robust
+//! ray-origin offset of Wächter & Binder, "A Fast and Robust Method for Avoiding
+//! Self-Intersection" (Ray Tracing Gems, ch. 6).
+
+use crate::scene::Mesh;
+use glam::{Vec2, Vec3, Vec3A};
+use obvhs::cwbvh::CwBvh;
+use obvhs::rt_triangle::RtTriangle;
+use std::time::{Duration, Instant};
+
+/// A ray with a parametric extent (0, `t_max`].
+#[derive(Clone, Copy, Debug)]
+pub struct Ray {
+    pub origin: Vec3,
+    pub direction: Vec3,
+    pub t_max: f32,
+}
+
+impl Ray {
+    #[inline]
+    pub fn new(origin: Vec3, direction: Vec3, t_max: f32) -> Self {
+        Self { origin, direction, t_max }
+    }
+
+    #[inline(always)]
+    fn to_obvhs(self) -> obvhs::ray::Ray {
+        obvhs::ray::Ray::new(Vec3A::from(self.origin), Vec3A::from(self.direction), 0.0, self.t_max)
+    }
+}
+
+/// A closest hit: distance, triangle (in BVH order, the order of `Mesh::triangles` after
+/// [`Accel::build`]) and barycentrics (b1, b2) of vertices 1 and 2.
+#[derive(Clone, Copy, Debug)]
+pub struct Hit {
+    pub t: f32,
+    pub triangle: u32,
+    pub barycentrics: Vec2,
+}
+
+/// The BVH and the triangles in BVH order.
+pub struct Accel {
+    bvh: CwBvh,
+    triangles: Vec<RtTriangle>,
+    pub build_time: Duration,
+}
+
+impl Accel {
+    /// Builds the BVH over `mesh` and permutes `mesh.triangles` into BVH order once, so a hit's
+    /// primitive index addresses the triangle directly (no indirection in the hot loop).
+    pub fn build(mesh: &mut Mesh) -> Self {
+        let start = Instant::now();
+        if mesh.triangles.is_empty() {
+            return Self { bvh: CwBvh::default(), triangles: Vec::new(), build_time: start.elapsed() };
+        }
+        let tris: Vec<obvhs::triangle::Triangle> = (0..mesh.triangles.len())
+            .map(|i| {
+                let [a, b, c] = mesh.vertices(i);
+                obvhs::triangle::Triangle { v0: a.into(), v1: b.into(), v2: c.into() }
+            })
+            .collect();
+        let mut core = Duration::default();
+        let bvh = obvhs::cwbvh::builder::build_cwbvh_from_tris(&tris, obvhs::BvhBuildParams::medium_build(), &mut core);
+        drop(tris);
+        let order = &bvh.primitive_indices;
+        let permuted: Vec<_> = order.iter().map(|&i| mesh.triangles[i as usize]).collect();
+        mesh.triangles = permuted;
+        let triangles = (0..mesh.triangles.len())
+            .map(|i| {
+                let [a, b, c] = mesh.vertices(i);
+                RtTriangle::new(a.into(), b.into(), c.into())
+            })
+            .collect();
+        Self { bvh, triangles, build_time: start.elapsed() }
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.triangles.is_empty()
+    }
+
+    /// Closest hit along `ray`. `accept(triangle, barycentrics)` is asked about every candidate
+    /// hit when `test_alpha` is set (alpha cut-outs); otherwise every hit counts.
+    #[inline]
+    pub fn intersect<F: Fn(usize, Vec2) -> bool>(&self, ray: &Ray, test_alpha: bool, accept: F) -> Option<Hit> {
+        if self.triangles.is_empty() {
+            return None;
+        }
+        let r = ray.to_obvhs();
+        let mut hit = obvhs::ray::RayHit::none();
+        let found = if test_alpha {
+            self.bvh.ray_traverse(r, &mut hit, |r, id| {
+                let tri = &self.triangles[id];
+                let t = tri.intersect(r);
+                if t < f32::INFINITY && !accept(id, tri.compute_barycentric(r)) {
+                    return f32::INFINITY;
+                }
+                t
+            })
+        } else {
+            self.bvh.ray_traverse(r, &mut hit, |r, id| self.triangles[id].intersect(r))
+        };
+        if !found {
+            return None;
+        }
+        let tri = &self.triangles[hit.primitive_id as usize];
+        let barycentrics = tri.compute_barycentric(&r);
+        Some(Hit { t: hit.t, triangle: hit.primitive_id, barycentrics })
+    }
+
+    /// Is anything hit along `ray` before `t_max`?
+    #[inline]
+    pub fn occluded<F: Fn(usize, Vec2) -> bool>(&self, ray: &Ray, test_alpha: bool, accept: F) -> bool {
+        if self.triangles.is_empty() {
+            return false;
+        }
+        let r = ray.to_obvhs();
+        let miss = if test_alpha {
+            self.bvh.ray_traverse_miss(r, |r, id| {
+                let tri = &self.triangles[id];
+                let t = tri.intersect(r);
+                if t < f32::INFINITY && !accept(id, tri.compute_barycentric(r)) {
+                    return f32::INFINITY;
+                }
+                t
+            })
+        } else {
+            self.bvh.ray_traverse_miss(r, |r, id| self.triangles[id].intersect(r))
+        };
+        !miss
+    }
+
+    /// Bytes held by the BVH nodes and the intersection triangles.
+    pub fn memory_bytes(&self) -> usize {
+        self.bvh.nodes.capacity() * std::mem::size_of::<obvhs::cwbvh::node::CwBvhNode>()
+            + self.bvh.primitive_indices.capacity() * 4
+            + self.triangles.capacity() * std::mem::size_of::<RtTriangle>()
+    }
+
+    /// Raw obvhs traversal with no wrapper logic, for the benchmark that checks the wrapper's
+    /// overhead.
+    #[doc(hidden)]
+    pub fn raw_closest(&self, origin: Vec3A, direction: Vec3A) -> f32 {
+        let mut hit = obvhs::ray::RayHit::none();
+        self.bvh.ray_traverse(obvhs::ray::Ray::new_inf(origin, direction), &mut hit, |r, id| {
+            self.triangles[id].intersect(r)
+        });
+        hit.t
+    }
+
+    /// Raw obvhs occlusion traversal (see [`Self::raw_closest`]).
+    #[doc(hidden)]
+    pub fn raw_occluded(&self, origin: Vec3A, direction: Vec3A, t_max: f32) -> bool {
+        !self.bvh.ray_traverse_miss(obvhs::ray::Ray::new(origin, direction, 0.0, t_max), |r, id| {
+            self.triangles[id].intersect(r)
+        })
+    }
+}
+
+/// Offsets a surface point along the geometric normal `n` (pointing to the side the new ray
+/// leaves from) far enough to escape the surface's floating-point error, by an amount that
+/// scales with the magnitude of the coordinates: integer ULP steps away from the origin, a
+/// small absolute step near it (Ray Tracing Gems ch. 6, Wächter & Binder).
+#[inline]
+pub fn offset_ray_origin(p: Vec3, n: Vec3) -> Vec3 {
+    const ORIGIN: f32 = 1.0 / 32.0;
+    const FLOAT_SCALE: f32 = 1.0 / 65536.0;
+    const INT_SCALE: f32 = 256.0;
+    let step = |p: f32, n: f32| -> f32 {
+        let of_i = (INT_SCALE * n) as i32;
+        let bits = p.to_bits() as i32;
+        let moved = f32::from_bits(bits.wrapping_add(if p < 0.0 { -of_i } else { of_i }) as u32);
+        if p.abs() < ORIGIN { p + FLOAT_SCALE * n } else { moved }
+    };
+    Vec3::new(step(p.x, n.x), step(p.y, n.y), step(p.z, n.z))
+}
+
+/// A ray from surface point `p` (geometric normal `ng`) in direction `d`, offset to the side of
+/// `ng` that `d` leaves into.
+#[inline]
+pub fn spawn_ray(p: Vec3, ng: Vec3, d: Vec3) -> Ray {
+    let n = if ng.dot(d) >= 0.0 { ng } else { -ng };
+    Ray::new(offset_ray_origin(p, n), d, f32::INFINITY)
+}
+
+/// A shadow ray from surface point `p` towards point `target` (not reaching it: the far end is
+/// shortened by a relative margin, so the light's own surface does not occlude).
+#[inline]
+pub fn spawn_ray_to(p: Vec3, ng: Vec3, target: Vec3) -> Ray {
+    let d0 = target - p;
+    let n = if ng.dot(d0) >= 0.0 { ng } else { -ng };
+    let o = offset_ray_origin(p, n);
+    let d = target - o;
+    let dist = d.length();
+    Ray::new(o, d / dist, dist * (1.0 - 1e-4))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scene::{Mesh, Triangle};
+
+    fn quad_mesh(scale: f32, offset: Vec3) -> Mesh {
+        let p = [Vec3::new(-1., 0., -1.), Vec3::new(1., 0., -1.), Vec3::new(1., 0., 1.), Vec3::new(-1., 0., 1.)];
+        Mesh {
+            positions: p.iter().map(|&v| v * scale + offset).collect(),
+            normals: vec![Vec3::Y; 4],
+            uvs: vec![Vec2::ZERO; 4],
+            tangents: vec![glam::Vec4::ZERO; 4],
+            triangles: vec![
+                Triangle { v: [0, 2, 1], material: 0, flags: 0 },
+                Triangle { v: [0, 3, 2], material: 0, flags: 0 },
+            ],
+        }
+    }
+
+    #[test]
+    fn barycentrics_reconstruct_the_hit_point() {
+        let mut mesh = quad_mesh(1.0, Vec3::ZERO);
+        let accel = Accel::build(&mut mesh);
+        let o = Vec3::new(0.3, 2.0, -0.45);
+        let hit = accel.intersect(&Ray::new(o, Vec3::NEG_Y, f32::INFINITY), false, |_, _| true).unwrap();
+        assert!((hit.t - 2.0).abs() < 1e-5);
+        let [a, b, c] = mesh.vertices(hit.triangle as usize);
+        let (b1, b2) = (hit.barycentrics.x, hit.barycentrics.y);
+        let p = a * (1.0 - b1 - b2) + b * b1 + c * b2;
+        assert!((p - Vec3::new(0.3, 0.0, -0.45)).length() < 1e-5, "{p}");
+    }
+
+    #[test]
+    fn offset_escapes_surface_at_all_scales() {
+        for &(scale, off) in &[(1e-3f32, 0.0f32), (1.0, 0.0), (1e4, 0.0), (1.0, 1e5)] {
+            let mut mesh = quad_mesh(scale, Vec3::splat(off));
+            let accel = Accel::build(&mut mesh);
+            let mut self_hits = 0;
+            for i in 0..2000 {
+                let mut s = crate::sampling::SampleStream::new(1, i, 0);
+                let u = s.next_2d();
+                let p = Vec3::new(u.x * 1.8 - 0.9, 0.0, u.y * 1.8 - 0.9) * scale + Vec3::splat(off);
+                // Cast a ray down onto the surface, then leave from the hit point grazing-ish.
+                let down = Ray::new(p + Vec3::Y * scale, Vec3::NEG_Y, f32::INFINITY);
+                let h = accel.intersect(&down, false, |_, _| true).unwrap();
+                let hp = down.origin + down.direction * h.t;
+                let d = crate::sampling::warp::square_to_cosine_hemisphere(s.next_2d());
+                let d = Vec3::new(d.x, d.z.max(1e-3), d.y).normalize();
+                if accel.intersect(&spawn_ray(hp, Vec3::Y, d), false, |_, _| true).is_some() {
+                    self_hits += 1;
+                }
+                // Leaving below must hit nothing either (the quad is the only geometry).
+                if accel.intersect(&spawn_ray(hp, Vec3::Y, -d), false, |_, _| true).is_some() {
+                    self_hits += 1;
+                }
+            }
+            assert_eq!(self_hits, 0, "scale {scale} offset {off}");
+        }
+    }
+
+    #[test]
+    fn occlusion() {
+        let mut mesh = quad_mesh(1.0, Vec3::ZERO);
+        let accel = Accel::build(&mut mesh);
+        let r = Ray::new(Vec3::new(0.0, 1.0, 0.0), Vec3::NEG_Y, 2.0);
+        assert!(accel.occluded(&r, false, |_, _| true));
+        let r = Ray::new(Vec3::new(0.0, 1.0, 0.0), Vec3::NEG_Y, 0.5);
+        assert!(!accel.occluded(&r, false, |_, _| true));
+        assert!(!accel.occluded(&r, true, |_, _| false));
+        let r2 = Ray::new(Vec3::new(0.0, 1.0, 0.0), Vec3::NEG_Y, 2.0);
+        assert!(!accel.occluded(&r2, true, |_, _| false), "rejected by the alpha test");
+    }
+}

@@ -1,0 +1,447 @@
+//! The glTF metallic-roughness BSDF (glTF 2.0 spec, Appendix B):
+//!
+//! ```text
+//! f = (1 − metallic) · [ (1 − t) · mix(diffuse, specular, F_dielectric) + t · glass ]
+//!     + metallic · specular · F_schlick(baseColor)
+//! ```
+//! with the GGX specular lobe `D · G2 / (4 |n·l| |n·v|)` (height-correlated Smith), Schlick
+//! Fresnel with KHR_materials_specular's F0/F90, and — for KHR_materials_transmission — a rough
+//! or smooth dielectric interface (Walter et al. 2007, "Microfacet Models for Refraction through
+//! Rough Surfaces") with exact Fresnel, refracting as a solid object does (as Blender Cycles
+//! renders transmission) rather than the extension's thin-walled default, tinted by the base
+//! colour.
+//!
+//! Sampling picks a lobe in proportion to its estimated albedo at the outgoing direction and
+//! evaluates the one-sample mixture pdf over all non-delta lobes, so weights stay low-variance.
+//! Reflection versus transmission is decided by the geometric normal, and a direction the
+//! shading frame and the geometry disagree about carries nothing (no light leaks).
+
+use super::microfacet::{Ggx, fresnel_dielectric, reflect, refract, schlick};
+use super::{BsdfSample, Lobe};
+use crate::sampling::warp::{Frame, square_to_cosine_hemisphere};
+use crate::scene::MaterialSample;
+use crate::scene::environment::luminance;
+use glam::{Vec2, Vec3};
+use std::f32::consts::FRAC_1_PI;
+
+/// The BSDF at one shading point.
+#[derive(Clone, Copy, Debug)]
+pub struct Bsdf {
+    pub frame: Frame,
+    /// Geometric normal, world space (orientation as the integrator set it).
+    pub ng: Vec3,
+    /// Diffuse albedo, already scaled by (1 − metallic)(1 − transmission).
+    diffuse: Vec3,
+    /// Weight of the dielectric specular layer: (1 − metallic)(1 − transmission).
+    dielectric: f32,
+    f0: Vec3,
+    f90: f32,
+    metallic: f32,
+    metal_f0: Vec3,
+    ggx: Ggx,
+    /// (1 − metallic) · transmission.
+    glass: f32,
+    eta: f32,
+    tint: Vec3,
+    /// Lobe selection probabilities: diffuse, specular, glass.
+    p: [f32; 3],
+}
+
+#[inline]
+fn mirror_z(v: Vec3) -> Vec3 {
+    Vec3::new(v.x, v.y, -v.z)
+}
+
+impl Bsdf {
+    /// Builds the BSDF for material parameters `m` in shading frame `frame`, with geometric
+    /// normal `ng`, for light leaving towards `wo` (world space).
+    pub fn new(m: &MaterialSample, frame: Frame, ng: Vec3, wo_world: Vec3) -> Self {
+        let metallic = m.metallic;
+        let t = m.transmission;
+        let dielectric = (1.0 - metallic) * (1.0 - t);
+        let ior_f0 = ((m.ior - 1.0) / (m.ior + 1.0)).powi(2);
+        let f0 = (Vec3::splat(ior_f0) * m.specular_color).min(Vec3::ONE) * m.specular_factor;
+        let f90 = m.specular_factor.min(1.0);
+        let mut b = Self {
+            frame,
+            ng,
+            diffuse: m.base_color * dielectric,
+            dielectric,
+            f0,
+            f90,
+            metallic,
+            metal_f0: m.base_color,
+            ggx: Ggx::from_roughness(m.roughness),
+            glass: (1.0 - metallic) * t,
+            eta: m.ior,
+            tint: m.base_color,
+            p: [0.0; 3],
+        };
+        let cos = frame.to_local(wo_world).z.abs();
+        let fd = schlick(b.f0, Vec3::splat(b.f90), cos);
+        let fm = schlick(b.metal_f0, Vec3::ONE, cos);
+        let w_diffuse = luminance(b.diffuse * (Vec3::ONE - fd)).max(0.0);
+        let w_spec = luminance(b.dielectric * fd + b.metallic * fm).max(0.0);
+        let w_glass = b.glass * luminance(b.tint).max(0.05);
+        let sum = w_diffuse + w_spec + w_glass;
+        if sum > 0.0 && sum.is_finite() {
+            b.p = [w_diffuse / sum, w_spec / sum, w_glass / sum];
+        }
+        b
+    }
+
+    /// Is every lobe a delta (no point in light sampling)?
+    pub fn is_delta_only(&self) -> bool {
+        self.p[0] == 0.0 && (self.p[1] == 0.0 || self.ggx.is_delta()) && (self.p[2] == 0.0 || self.ggx.is_delta())
+    }
+
+    /// Does this BSDF scatter at all?
+    pub fn is_black(&self) -> bool {
+        self.p == [0.0; 3]
+    }
+
+    /// An albedo estimate for the `albedo` AOV.
+    pub fn albedo(&self) -> Vec3 {
+        self.diffuse + self.dielectric * self.f0 + self.metallic * self.metal_f0 + self.glass * self.tint
+    }
+
+    /// Opaque part (diffuse + specular reflection) with both directions on the +Z side.
+    #[inline]
+    fn eval_opaque(&self, wo: Vec3, wi: Vec3) -> (Vec3, f32, f32) {
+        if wo.z <= 0.0 || wi.z <= 0.0 {
+            return (Vec3::ZERO, 0.0, 0.0);
+        }
+        let h = (wo + wi).normalize_or_zero();
+        if h == Vec3::ZERO {
+            return (Vec3::ZERO, 0.0, 0.0);
+        }
+        let voh = wo.dot(h).max(0.0);
+        let fd = schlick(self.f0, Vec3::splat(self.f90), voh);
+        let mut value = self.diffuse * (Vec3::ONE - fd) * (FRAC_1_PI * wi.z);
+        let pdf_d = wi.z * FRAC_1_PI;
+        let mut pdf_s = 0.0;
+        if !self.ggx.is_delta() && self.p[1] > 0.0 {
+            let fm = schlick(self.metal_f0, Vec3::ONE, voh);
+            let spec = self.ggx.d(h) * self.ggx.g2(wo, wi) / (4.0 * wo.z);
+            value += (self.dielectric * fd + self.metallic * fm) * spec;
+            pdf_s = self.ggx.pdf_visible_normal(wo, h) / (4.0 * voh.max(1e-8));
+        }
+        (value, pdf_d, pdf_s)
+    }
+
+    /// Rough glass: (f · |cos θi|, pdf). Directions in the local frame, any sides.
+    #[inline]
+    fn eval_glass(&self, wo: Vec3, wi: Vec3) -> (Vec3, f32) {
+        if self.ggx.is_delta() || self.glass <= 0.0 || (self.eta - 1.0).abs() < 1e-3 {
+            return (Vec3::ZERO, 0.0);
+        }
+        let (cos_o, cos_i) = (wo.z, wi.z);
+        if cos_o == 0.0 || cos_i == 0.0 {
+            return (Vec3::ZERO, 0.0);
+        }
+        let reflect = cos_o * cos_i > 0.0;
+        let etap = if reflect {
+            1.0
+        } else if cos_o > 0.0 {
+            self.eta
+        } else {
+            1.0 / self.eta
+        };
+        let mut wm = wi * etap + wo;
+        if wm.length_squared() < 1e-16 {
+            return (Vec3::ZERO, 0.0);
+        }
+        wm = wm.normalize();
+        if wm.z < 0.0 {
+            wm = -wm;
+        }
+        if wm.dot(wi) * cos_i < 0.0 || wm.dot(wo) * cos_o < 0.0 {
+            return (Vec3::ZERO, 0.0);
+        }
+        let f = fresnel_dielectric(wo.dot(wm), self.eta);
+        let d = self.ggx.d(wm);
+        let g = self.ggx.g2(wo, wi);
+        let vis = self.ggx.g1(wo) * wo.dot(wm).abs() * d / cos_o.abs();
+        if reflect {
+            let value = Vec3::splat(d * g * f / (4.0 * cos_o.abs()));
+            let pdf = vis / (4.0 * wo.dot(wm).abs()) * f;
+            (value, pdf)
+        } else {
+            let denom = (wi.dot(wm) + wo.dot(wm) / etap).powi(2);
+            if denom <= 0.0 {
+                return (Vec3::ZERO, 0.0);
+            }
+            let ft = (1.0 - f) * d * g * (wi.dot(wm) * wo.dot(wm)).abs() / (cos_o.abs() * denom) / (etap * etap);
+            let pdf = vis * wi.dot(wm).abs() / denom * (1.0 - f);
+            (self.tint * ft, pdf)
+        }
+    }
+
+    /// f(wo, wi) · |cos θi|, world-space directions.
+    #[inline]
+    pub fn eval(&self, wo_world: Vec3, wi_world: Vec3) -> Vec3 {
+        self.eval_pdf(wo_world, wi_world).0
+    }
+
+    /// Solid-angle density of [`Self::sample`] producing `wi`.
+    #[inline]
+    pub fn pdf(&self, wo_world: Vec3, wi_world: Vec3) -> f32 {
+        self.eval_pdf(wo_world, wi_world).1
+    }
+
+    /// Both at once (they share most of the work).
+    #[inline]
+    pub fn eval_pdf(&self, wo_world: Vec3, wi_world: Vec3) -> (Vec3, f32) {
+        let geo_reflect = wo_world.dot(self.ng) * wi_world.dot(self.ng) > 0.0;
+        let wo = self.frame.to_local(wo_world);
+        let wi = self.frame.to_local(wi_world);
+        let shading_reflect = wo.z * wi.z > 0.0;
+        if geo_reflect != shading_reflect {
+            return (Vec3::ZERO, 0.0);
+        }
+        let mut value = Vec3::ZERO;
+        let mut pdf = 0.0;
+        if geo_reflect && self.p[0] + self.p[1] > 0.0 {
+            let (o, i) = if wo.z < 0.0 { (mirror_z(wo), mirror_z(wi)) } else { (wo, wi) };
+            let (v, pd, ps) = self.eval_opaque(o, i);
+            value += v;
+            pdf += self.p[0] * pd + self.p[1] * ps;
+        }
+        if self.p[2] > 0.0 {
+            let (v, pg) = self.eval_glass(wo, wi);
+            value += v;
+            pdf += self.p[2] * pg;
+        }
+        (value, pdf)
+    }
+
+    /// Samples an incident direction from `u_lobe` (lobe choice) and `u` (direction).
+    pub fn sample(&self, wo_world: Vec3, u_lobe: f32, u: Vec2) -> Option<BsdfSample> {
+        let wo = self.frame.to_local(wo_world);
+        if wo.z == 0.0 || self.is_black() {
+            return None;
+        }
+        let flip = wo.z < 0.0;
+        let wo_up = if flip { mirror_z(wo) } else { wo };
+        let [pd, ps, _] = self.p;
+        let (wi, delta) = if u_lobe < pd {
+            let wi = square_to_cosine_hemisphere(u);
+            (if flip { mirror_z(wi) } else { wi }, None)
+        } else if u_lobe < pd + ps {
+            if self.ggx.is_delta() {
+                let wi = mirror_z(-wo); // (−x, −y, z)
+                let fd = schlick(self.f0, Vec3::splat(self.f90), wo_up.z);
+                let fm = schlick(self.metal_f0, Vec3::ONE, wo_up.z);
+                let w = (self.dielectric * fd + self.metallic * fm) / ps;
+                (wi, Some((w, ps, Lobe::SpecularReflection)))
+            } else {
+                let m = self.ggx.sample_visible_normal(wo_up, u);
+                let wi = reflect(wo_up, m);
+                if wi.z <= 0.0 {
+                    return None;
+                }
+                (if flip { mirror_z(wi) } else { wi }, None)
+            }
+        } else {
+            let pg = self.p[2];
+            let uc = ((u_lobe - pd - ps) / pg).clamp(0.0, 1.0);
+            if (self.eta - 1.0).abs() < 1e-3 {
+                (-wo, Some((self.tint, pg, Lobe::PassThrough)))
+            } else if self.ggx.is_delta() {
+                let f = fresnel_dielectric(wo.z, self.eta);
+                if uc < f {
+                    (mirror_z(-wo), Some((Vec3::ONE, pg * f, Lobe::SpecularReflection)))
+                } else {
+                    let (n, etap) = if wo.z > 0.0 { (Vec3::Z, self.eta) } else { (Vec3::NEG_Z, 1.0 / self.eta) };
+                    let wi = refract(wo, n, etap)?;
+                    (wi, Some((self.tint / (etap * etap), pg * (1.0 - f), Lobe::SpecularTransmission)))
+                }
+            } else {
+                // Visible normals as seen from wo, flipped to the outside hemisphere and back.
+                let wo_out = if flip { -wo } else { wo };
+                let m = self.ggx.sample_visible_normal(wo_out, u);
+                let wm = if flip { -m } else { m }; // on wo's side
+                let f = fresnel_dielectric(wo.dot(wm), if flip { 1.0 / self.eta } else { self.eta });
+                if uc < f {
+                    (reflect(wo, wm), None)
+                } else {
+                    let etap = if flip { 1.0 / self.eta } else { self.eta };
+                    (refract(wo, wm, etap)?, None)
+                }
+            }
+        };
+        let wi_world = self.frame.to_world(wi);
+        if let Some((weight, pdf, lobe)) = delta {
+            // Delta lobes must still respect the geometric side they belong to.
+            let geo_reflect = wo_world.dot(self.ng) * wi_world.dot(self.ng) > 0.0;
+            let wants_reflect = lobe == Lobe::SpecularReflection;
+            if lobe != Lobe::PassThrough && geo_reflect != wants_reflect {
+                return None;
+            }
+            return Some(BsdfSample { wi: wi_world, weight, pdf, lobe });
+        }
+        let (value, pdf) = self.eval_pdf(wo_world, wi_world);
+        if !(pdf > 0.0) || !value.is_finite() {
+            return None;
+        }
+        let lobe = if wo.z * wi.z < 0.0 {
+            Lobe::GlossyTransmission
+        } else if u_lobe < pd {
+            Lobe::Diffuse
+        } else {
+            Lobe::GlossyReflection
+        };
+        Some(BsdfSample { wi: wi_world, weight: value / pdf, pdf, lobe })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sampling::SampleStream;
+    use crate::sampling::chi2::chi2_test_sphere;
+
+    fn material(base: Vec3, metallic: f32, roughness: f32, spec: f32, transmission: f32, ior: f32) -> MaterialSample {
+        MaterialSample {
+            base_color: base,
+            metallic,
+            roughness,
+            specular_factor: spec,
+            specular_color: Vec3::ONE,
+            transmission,
+            ior,
+        }
+    }
+
+    fn cases() -> Vec<(&'static str, MaterialSample)> {
+        vec![
+            ("lambert", material(Vec3::splat(0.8), 0.0, 1.0, 0.0, 0.0, 1.5)),
+            ("plastic", material(Vec3::new(0.8, 0.2, 0.1), 0.0, 0.3, 1.0, 0.0, 1.5)),
+            ("metal rough", material(Vec3::new(0.9, 0.6, 0.3), 1.0, 0.5, 1.0, 0.0, 1.5)),
+            ("metal glossy", material(Vec3::new(0.9, 0.9, 0.9), 1.0, 0.15, 1.0, 0.0, 1.5)),
+            ("half metal", material(Vec3::new(0.5, 0.7, 0.9), 0.5, 0.4, 1.0, 0.0, 1.5)),
+            ("rough glass", material(Vec3::ONE, 0.0, 0.4, 1.0, 1.0, 1.5)),
+            ("rough glass half", material(Vec3::splat(0.9), 0.0, 0.6, 1.0, 0.5, 1.33)),
+        ]
+    }
+
+    const WOS: [Vec3; 3] = [Vec3::new(0.0, 0.0, 1.0), Vec3::new(0.7, 0.2, 0.4), Vec3::new(-0.3, 0.4, -0.6)];
+
+    #[test]
+    fn chi2_every_lobe_and_whole_bsdf() {
+        let frame = Frame::from_normal(Vec3::Z);
+        let cs = cases();
+        let n_tests = cs.len() * WOS.len();
+        let mut k = 0;
+        for (name, m) in &cs {
+            for wo in WOS {
+                let wo = wo.normalize();
+                let opaque = m.transmission == 0.0;
+                if opaque && wo.z < 0.0 {
+                    continue;
+                }
+                let ng = Vec3::Z;
+                let b = Bsdf::new(m, frame, ng, wo);
+                // The lobe choice takes its own independent stream.
+                let counter = std::cell::Cell::new(0u32);
+                let r = chi2_test_sphere(
+                    |u| {
+                        let c = counter.get();
+                        counter.set(c + 1);
+                        let ul = SampleStream::new(k as u64, c, 1).next_1d();
+                        b.sample(wo, ul, u).map(|s| s.wi)
+                    },
+                    |wi| b.pdf(wo, wi),
+                    400_000,
+                    64,
+                    128,
+                    k as u64 + 100,
+                    0.01,
+                    n_tests,
+                );
+                assert!(r.passed, "{name}, wo = {wo}: {}", r.message);
+                k += 1;
+            }
+        }
+    }
+
+    #[test]
+    fn sample_weight_matches_eval_over_pdf() {
+        let frame = Frame::from_normal(Vec3::Z);
+        for (name, m) in cases() {
+            let wo = Vec3::new(0.3, -0.2, 0.8).normalize();
+            let b = Bsdf::new(&m, frame, Vec3::Z, wo);
+            for i in 0..2000 {
+                let mut s = SampleStream::new(3, i, 0);
+                if let Some(smp) = b.sample(wo, s.next_1d(), s.next_2d()) {
+                    assert!(!smp.lobe.is_delta());
+                    let (v, p) = b.eval_pdf(wo, smp.wi);
+                    assert!((p - smp.pdf).abs() <= 1e-3 * p.max(1e-3), "{name}: pdf {p} vs {}", smp.pdf);
+                    let w = v / p;
+                    assert!((w - smp.weight).abs().max_element() <= 1e-3 * w.max_element().max(1.0), "{name}");
+                    assert!(smp.weight.is_finite() && smp.weight.min_element() >= 0.0);
+                }
+            }
+        }
+    }
+
+    /// Directional albedo by Monte Carlo over the sampling routine: never above 1 (+noise), and
+    /// Lambertian albedo exact.
+    #[test]
+    fn albedo_bounded_and_lambert_exact() {
+        let frame = Frame::from_normal(Vec3::Z);
+        for (name, m) in cases() {
+            for &cos in &[1.0f32, 0.5, 0.1, 1e-3] {
+                let wo = Vec3::new((1.0 - cos * cos).sqrt(), 0.0, cos);
+                let b = Bsdf::new(&m, frame, Vec3::Z, wo);
+                let n = 20_000;
+                let mut sum = Vec3::ZERO;
+                for i in 0..n {
+                    let mut s = SampleStream::new(8, i, 0);
+                    if let Some(smp) = b.sample(wo, s.next_1d(), s.next_2d()) {
+                        sum += smp.weight;
+                    }
+                }
+                let albedo = sum / n as f32;
+                assert!(albedo.max_element() <= 1.02, "{name} cos {cos}: albedo {albedo}");
+                if name == "lambert" {
+                    assert!((albedo - Vec3::splat(0.8)).abs().max_element() < 1e-3, "{albedo}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn delta_lobes_are_finite() {
+        let frame = Frame::from_normal(Vec3::Z);
+        for (r, t, ior) in [(0.0f32, 0.0f32, 1.5f32), (1e-4, 0.0, 1.5), (0.0, 1.0, 1.5), (0.0, 1.0, 1.0), (0.0, 1.0, 2.4)] {
+            let m = material(Vec3::splat(0.9), if t > 0.0 { 0.0 } else { 1.0 }, r, 1.0, t, ior);
+            for &cos in &[1.0f32, 0.3, 1e-6, -0.5, -1e-6] {
+                let wo = Vec3::new((1.0 - cos * cos).max(0.0).sqrt(), 0.0, cos);
+                let b = Bsdf::new(&m, frame, Vec3::Z, wo);
+                for i in 0..200 {
+                    let mut s = SampleStream::new(2, i, 0);
+                    if let Some(smp) = b.sample(wo, s.next_1d(), s.next_2d()) {
+                        assert!(smp.weight.is_finite() && smp.wi.is_finite() && smp.pdf > 0.0, "r {r} t {t} ior {ior} cos {cos}");
+                        assert!(smp.weight.max_element() <= 1.0 + 1e-4 || ior != 1.5, "weight {}", smp.weight);
+                    }
+                    let e = b.eval(wo, Vec3::new(0.1, 0.2, 0.97).normalize());
+                    assert!(e.is_finite());
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn glass_reciprocity_of_reflection() {
+        // The rough reflection part (and the opaque lobes) are reciprocal: f(wo,wi)=f(wi,wo).
+        let frame = Frame::from_normal(Vec3::Z);
+        let m = material(Vec3::new(0.7, 0.5, 0.3), 0.3, 0.4, 1.0, 0.0, 1.5);
+        let a = Vec3::new(0.3, 0.1, 0.9).normalize();
+        let c = Vec3::new(-0.5, 0.4, 0.6).normalize();
+        let ba = Bsdf::new(&m, frame, Vec3::Z, a);
+        let f_ac = ba.eval(a, c) / c.z;
+        let f_ca = ba.eval(c, a) / a.z;
+        assert!((f_ac - f_ca).abs().max_element() < 1e-5, "{f_ac} {f_ca}");
+    }
+}

@@ -1,0 +1,3 @@
+//! Comparing images: error metrics against a reference render.
+
+pub mod metrics;

@@ -1,0 +1,340 @@
+//! Configuration: the only code that knows TOML. The serde structs below are the single source
+//! of truth for every setting and its default; `config/default.toml` documents the same values
+//! (a test keeps the two equal).
+//!
+//! A render's settings are layered, later layers winning: built-in defaults, the scene TOML,
+//! `--config FILE`, the command-line flags, then `--set section.key=value` overrides. Each file
+//! is checked on its own first, so an unknown key or a wrong type is reported with the file it
+//! is in. Paths inside a TOML (`scene.file`, `environment.map`) are relative to that TOML.
+
+use crate::film::output::{Aov, Tonemap};
+use crate::integrator::{IntegratorKind, RouletteKind};
+use crate::light::LightSamplerKind;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    pub scene: SceneConfig,
+    pub render: RenderConfig,
+    pub integrator: IntegratorConfig,
+    pub environment: EnvironmentConfig,
+    pub output: OutputConfig,
+}
+
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SceneConfig {
+    /// glTF 2.0 file (`.gltf` or `.glb`), relative to the TOML that names it.
+    pub file: String,
+    /// Camera name or index; empty = the first camera (or a framing camera if none).
+    pub camera: String,
+    /// KHR_lights_punctual photometric → radiometric conversion (lm/W).
+    pub lumens_per_watt: f32,
+}
+
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RenderConfig {
+    pub width: u32,
+    pub height: u32,
+    /// Samples per pixel; 0 = no sample limit (then `time` must be set).
+    pub spp: u32,
+    /// Wall-clock budget for rendering in seconds (scene loading excluded); 0 = none.
+    pub time: f64,
+    pub seed: u64,
+    /// Worker threads; 0 = one per core.
+    pub threads: usize,
+}
+
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IntegratorConfig {
+    pub kind: IntegratorKind,
+    /// Mitsuba 3 convention: 1 = emitters seen directly, 2 = direct light, …; −1 = unlimited.
+    pub max_depth: i32,
+    pub rr: RouletteKind,
+    /// Bounces before Russian roulette may terminate a path.
+    pub rr_depth: u32,
+    pub light_sampler: LightSamplerKind,
+}
+
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EnvironmentConfig {
+    /// Constant radiance, used when `map` is empty.
+    pub color: [f32; 3],
+    /// Equirectangular EXR, relative to the TOML that names it.
+    pub map: String,
+    pub intensity: f32,
+    /// Rotation about +Y in degrees.
+    pub rotation: f32,
+}
+
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OutputConfig {
+    /// EXR path, relative to the working directory; empty = `<scene name>.exr`.
+    pub file: String,
+    /// Also write a tone-mapped PNG preview beside the EXR.
+    pub png: bool,
+    pub aovs: Vec<Aov>,
+    /// Exposure of the preview in stops.
+    pub exposure: f32,
+    pub tonemap: Tonemap,
+    /// Write the render summary as JSON to this path; empty = don't.
+    pub stats: String,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Self {
+            scene: SceneConfig::default(),
+            render: RenderConfig::default(),
+            integrator: IntegratorConfig::default(),
+            environment: EnvironmentConfig::default(),
+            output: OutputConfig::default(),
+        }
+    }
+}
+
+impl Default for SceneConfig {
+    fn default() -> Self {
+        Self { file: String::new(), camera: String::new(), lumens_per_watt: 683.0 }
+    }
+}
+
+impl Default for RenderConfig {
+    fn default() -> Self {
+        Self { width: 512, height: 512, spp: 64, time: 0.0, seed: 0, threads: 0 }
+    }
+}
+
+impl Default for IntegratorConfig {
+    fn default() -> Self {
+        Self {
+            kind: IntegratorKind::Mis,
+            max_depth: -1,
+            rr: RouletteKind::Throughput,
+            rr_depth: 5,
+            light_sampler: LightSamplerKind::Power,
+        }
+    }
+}
+
+impl Default for EnvironmentConfig {
+    fn default() -> Self {
+        Self { color: [0.0; 3], map: String::new(), intensity: 1.0, rotation: 0.0 }
+    }
+}
+
+impl Default for OutputConfig {
+    fn default() -> Self {
+        Self {
+            file: String::new(),
+            png: true,
+            aovs: Vec::new(),
+            exposure: 0.0,
+            tonemap: Tonemap::Aces,
+            stats: String::new(),
+        }
+    }
+}
+
+/// Builds a [`Config`] from layers.
+#[derive(Default)]
+pub struct ConfigBuilder {
+    table: toml::Table,
+}
+
+fn merge(into: &mut toml::Table, from: toml::Table) {
+    for (k, v) in from {
+        match (into.get_mut(&k), v) {
+            (Some(toml::Value::Table(a)), toml::Value::Table(b)) => merge(a, b),
+            (_, v) => {
+                into.insert(k, v);
+            }
+        }
+    }
+}
+
+/// Rewrites a relative path key inside `table[section][key]` to be relative to `dir`.
+fn rebase(table: &mut toml::Table, section: &str, key: &str, dir: &Path) {
+    if let Some(toml::Value::Table(s)) = table.get_mut(section) {
+        if let Some(toml::Value::String(p)) = s.get_mut(key) {
+            if !p.is_empty() && Path::new(p.as_str()).is_relative() {
+                *p = dir.join(p.as_str()).to_string_lossy().to_string();
+            }
+        }
+    }
+}
+
+impl ConfigBuilder {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Adds a TOML file as a layer (checked on its own for unknown keys and types).
+    pub fn add_file(&mut self, path: &Path) -> Result<(), String> {
+        let text = std::fs::read_to_string(path).map_err(|e| format!("cannot read the config {}: {e}", path.display()))?;
+        self.add_str(&text, path)
+    }
+
+    /// Adds TOML text that came from `origin` (a file, for messages and relative paths).
+    pub fn add_str(&mut self, text: &str, origin: &Path) -> Result<(), String> {
+        let shown = origin.display();
+        let mut table: toml::Table = text.parse().map_err(|e| format!("{shown}: invalid TOML: {e}"))?;
+        toml::Value::Table(table.clone())
+            .try_into::<Config>()
+            .map_err(|e| format!("{shown}: {}", tidy(&e.to_string())))?;
+        let dir = origin.parent().map(Path::to_path_buf).unwrap_or_default();
+        rebase(&mut table, "scene", "file", &dir);
+        rebase(&mut table, "environment", "map", &dir);
+        merge(&mut self.table, table);
+        Ok(())
+    }
+
+    /// Sets one key, `section.key`, to a TOML value (`128`, `"mis"`, `[1, 2, 3]`); text that
+    /// does not parse as a TOML value is taken as a string.
+    pub fn set(&mut self, assignment: &str) -> Result<(), String> {
+        let (key, value) = assignment
+            .split_once('=')
+            .ok_or_else(|| format!("--set {assignment}: expected section.key=value"))?;
+        let key = key.trim();
+        let value = value.trim();
+        let parsed: toml::Value = match format!("v = {value}").parse::<toml::Table>() {
+            Ok(mut t) => t.remove("v").unwrap_or(toml::Value::String(value.to_string())),
+            Err(_) => toml::Value::String(value.to_string()),
+        };
+        let parts: Vec<&str> = key.split('.').collect();
+        if parts.len() != 2 || parts.iter().any(|p| p.is_empty()) {
+            return Err(format!("--set {assignment}: expected section.key=value (e.g. render.spp=128)"));
+        }
+        let mut layer = toml::Table::new();
+        let mut inner = toml::Table::new();
+        inner.insert(parts[1].to_string(), parsed);
+        layer.insert(parts[0].to_string(), toml::Value::Table(inner));
+        toml::Value::Table(layer.clone())
+            .try_into::<Config>()
+            .map_err(|e| format!("--set {assignment}: {}", tidy(&e.to_string())))?;
+        merge(&mut self.table, layer);
+        Ok(())
+    }
+
+    pub fn build(self) -> Result<Config, String> {
+        let c: Config = toml::Value::Table(self.table).try_into().map_err(|e| tidy(&e.to_string()))?;
+        c.validate()?;
+        Ok(c)
+    }
+}
+
+/// Makes toml's multi-line error text fit one paragraph.
+fn tidy(s: &str) -> String {
+    s.split('\n').map(str::trim).filter(|l| !l.is_empty() && *l != "|").collect::<Vec<_>>().join(" ")
+}
+
+impl Config {
+    /// Checks the values that types alone cannot.
+    pub fn validate(&self) -> Result<(), String> {
+        let r = &self.render;
+        if r.width == 0 || r.height == 0 || r.width > 32768 || r.height > 32768 {
+            return Err(format!("render.width and render.height must be in 1..=32768 (got {}×{})", r.width, r.height));
+        }
+        if !(r.time >= 0.0) || !r.time.is_finite() {
+            return Err(format!("render.time must be a non-negative number of seconds (got {})", r.time));
+        }
+        if r.spp == 0 && r.time == 0.0 {
+            return Err("render.spp = 0 (no sample limit) needs a time budget: set render.time or --time".into());
+        }
+        if self.integrator.max_depth < -1 {
+            return Err(format!("integrator.max_depth must be -1 (unlimited) or ≥ 0 (got {})", self.integrator.max_depth));
+        }
+        let e = &self.environment;
+        if !e.color.iter().all(|c| c.is_finite() && *c >= 0.0) {
+            return Err("environment.color must be three non-negative numbers".into());
+        }
+        if !(e.intensity.is_finite() && e.intensity >= 0.0) || !e.rotation.is_finite() {
+            return Err("environment.intensity must be ≥ 0 and environment.rotation finite".into());
+        }
+        if !(self.scene.lumens_per_watt > 0.0 && self.scene.lumens_per_watt.is_finite()) {
+            return Err("scene.lumens_per_watt must be positive".into());
+        }
+        if !self.output.exposure.is_finite() {
+            return Err("output.exposure must be finite".into());
+        }
+        Ok(())
+    }
+
+    /// The EXR path: `output.file`, or `<scene stem>.exr` in the working directory.
+    pub fn output_path(&self) -> PathBuf {
+        if !self.output.file.is_empty() {
+            return PathBuf::from(&self.output.file);
+        }
+        let stem = Path::new(&self.scene.file).file_stem().map(|s| s.to_string_lossy().to_string());
+        PathBuf::from(format!("{}.exr", stem.unwrap_or_else(|| "render".into())))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_toml_equals_builtin_defaults() {
+        let text = include_str!("../config/default.toml");
+        let parsed: Config = toml::from_str(text).expect("config/default.toml parses");
+        assert_eq!(parsed, Config::default());
+        // And it documents every key: re-serialising the defaults gives no key it lacks.
+        let table: toml::Table = text.parse().unwrap();
+        let full = toml::Value::try_from(Config::default()).unwrap();
+        for (section, keys) in full.as_table().unwrap() {
+            let have = table.get(section).and_then(|v| v.as_table()).unwrap_or_else(|| panic!("section [{section}] missing"));
+            for key in keys.as_table().unwrap().keys() {
+                assert!(have.contains_key(key), "config/default.toml lacks {section}.{key}");
+            }
+        }
+    }
+
+    #[test]
+    fn unknown_key_names_key_and_file() {
+        let mut b = ConfigBuilder::new();
+        let e = b.add_str("[render]\nsppp = 4\n", Path::new("scenes/x.toml")).unwrap_err();
+        assert!(e.contains("scenes/x.toml") && e.contains("sppp"), "{e}");
+        let e = b.add_str("[rendr]\nspp = 4\n", Path::new("y.toml")).unwrap_err();
+        assert!(e.contains("y.toml") && e.contains("rendr"), "{e}");
+    }
+
+    #[test]
+    fn layers_and_set() {
+        let mut b = ConfigBuilder::new();
+        b.add_str("[scene]\nfile = \"a.gltf\"\n[render]\nspp = 4\nwidth = 10\n", Path::new("dir/s.toml")).unwrap();
+        b.add_str("[render]\nspp = 8\n", Path::new("other.toml")).unwrap();
+        b.set("integrator.kind=nee").unwrap();
+        b.set("render.height = 20").unwrap();
+        b.set("environment.color=[1, 2, 3]").unwrap();
+        let c = b.build().unwrap();
+        assert_eq!(c.render.spp, 8);
+        assert_eq!(c.render.width, 10);
+        assert_eq!(c.render.height, 20);
+        assert_eq!(c.integrator.kind, IntegratorKind::Nee);
+        assert_eq!(c.environment.color, [1.0, 2.0, 3.0]);
+        assert_eq!(Path::new(&c.scene.file), Path::new("dir/a.gltf"));
+        let mut b = ConfigBuilder::new();
+        assert!(b.set("render.spp=lots").unwrap_err().contains("render.spp"));
+        assert!(b.set("nokey").is_err());
+        assert!(b.set("integrator.kind=fast").is_err());
+    }
+
+    #[test]
+    fn validation() {
+        let mut c = Config::default();
+        c.render.width = 0;
+        assert!(c.validate().is_err());
+        let mut c = Config::default();
+        c.render.spp = 0;
+        assert!(c.validate().is_err());
+        c.render.time = 2.0;
+        assert!(c.validate().is_ok());
+    }
+}

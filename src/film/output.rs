@@ -1,0 +1,154 @@
+//! Writing the film: an OpenEXR file (linear Rec.709 RGB in f32, plus requested AOV channels)
+//! and a tone-mapped sRGB PNG preview. Both are written to a temporary file in the target's
+//! folder and renamed into place, so a failure never leaves a truncated file over a good one.
+
+use super::Film;
+use crate::scene::texture::linear_to_srgb;
+use glam::Vec3;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// Extra channels for the EXR.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Aov {
+    /// Samples taken in each pixel (`spp`).
+    Spp,
+    /// Per-channel variance of the pixel estimate (`variance.R/G/B`).
+    Variance,
+    /// First-hit albedo estimate (`albedo.R/G/B`).
+    Albedo,
+    /// First-hit shading normal, world space (`normal.X/Y/Z`).
+    Normal,
+    /// Distance from the camera to the first hit, 0 for misses (`depth.Z`).
+    Depth,
+}
+
+/// Tone-mapping operators for the PNG preview.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Tonemap {
+    /// Clamp to [0, 1].
+    None,
+    /// x / (1 + x) on each channel.
+    Reinhard,
+    /// Narkowicz's fit of the ACES filmic curve.
+    Aces,
+}
+
+impl Tonemap {
+    #[inline]
+    pub fn apply(self, x: f32) -> f32 {
+        let x = x.max(0.0);
+        match self {
+            Tonemap::None => x.min(1.0),
+            Tonemap::Reinhard => x / (1.0 + x),
+            Tonemap::Aces => ((x * (2.51 * x + 0.03)) / (x * (2.43 * x + 0.59) + 0.14)).clamp(0.0, 1.0),
+        }
+    }
+}
+
+/// A temporary path beside `path` for write-then-rename.
+fn temp_beside(path: &Path) -> PathBuf {
+    let name = path.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_else(|| "out".into());
+    path.with_file_name(format!(".{name}.tmp{}", std::process::id()))
+}
+
+fn finish(tmp: &Path, path: &Path) -> Result<(), String> {
+    std::fs::rename(tmp, path).map_err(|e| {
+        let _ = std::fs::remove_file(tmp);
+        format!("cannot write {}: {e}", path.display())
+    })
+}
+
+/// Checks that `path` can be written, before hours of rendering are spent on it.
+pub fn check_writable(path: &Path) -> Result<(), String> {
+    let tmp = temp_beside(path);
+    std::fs::write(&tmp, b"").map_err(|e| format!("cannot write the output {}: {e}", path.display()))?;
+    let _ = std::fs::remove_file(&tmp);
+    Ok(())
+}
+
+/// Writes the film's mean radiance plus `aovs` to an EXR file.
+pub fn write_exr(film: &Film, aovs: &[Aov], path: &Path) -> Result<(), String> {
+    use exr::prelude::*;
+    let (w, h) = (film.width as usize, film.height as usize);
+    let mut channels: Vec<AnyChannel<FlatSamples>> = Vec::new();
+    let mut push = |name: &str, f: &dyn Fn(&super::Pixel) -> f32| {
+        let data: Vec<f32> = film.pixels.iter().map(f).collect();
+        channels.push(AnyChannel::new(name, FlatSamples::F32(data)));
+    };
+    push("R", &|p| p.mean().x);
+    push("G", &|p| p.mean().y);
+    push("B", &|p| p.mean().z);
+    let avg = |v: f32, p: &super::Pixel| if p.count == 0 { 0.0 } else { v / p.count as f32 };
+    for aov in aovs {
+        match aov {
+            Aov::Spp => push("spp", &|p| p.count as f32),
+            Aov::Variance => {
+                push("variance.R", &|p| p.variance_of_mean().x);
+                push("variance.G", &|p| p.variance_of_mean().y);
+                push("variance.B", &|p| p.variance_of_mean().z);
+            }
+            Aov::Albedo => {
+                push("albedo.R", &|p| avg(p.albedo.x, p));
+                push("albedo.G", &|p| avg(p.albedo.y, p));
+                push("albedo.B", &|p| avg(p.albedo.z, p));
+            }
+            Aov::Normal => {
+                push("normal.X", &|p| avg(p.normal.x, p));
+                push("normal.Y", &|p| avg(p.normal.y, p));
+                push("normal.Z", &|p| avg(p.normal.z, p));
+            }
+            Aov::Depth => push("depth.Z", &|p| avg(p.depth, p)),
+        }
+    }
+    let layer = Layer::new((w, h), LayerAttributes::named("lodestar"), Encoding::FAST_LOSSLESS, AnyChannels::sort(SmallVec::from_vec(channels)));
+    let tmp = temp_beside(path);
+    Image::from_layer(layer)
+        .write()
+        .to_file(&tmp)
+        .map_err(|e| {
+            let _ = std::fs::remove_file(&tmp);
+            format!("cannot write {}: {e}", path.display())
+        })?;
+    finish(&tmp, path)
+}
+
+/// Writes a tone-mapped 8-bit sRGB PNG preview.
+pub fn write_png(film: &Film, exposure: f32, tonemap: Tonemap, path: &Path) -> Result<(), String> {
+    let scale = 2f32.powf(exposure);
+    let mut bytes = Vec::with_capacity(film.pixels.len() * 3);
+    for p in &film.pixels {
+        let c: Vec3 = p.mean() * scale;
+        for v in [c.x, c.y, c.z] {
+            let v = if v.is_finite() { v } else { 0.0 };
+            bytes.push((linear_to_srgb(tonemap.apply(v)) * 255.0 + 0.5).clamp(0.0, 255.0) as u8);
+        }
+    }
+    let img = image::RgbImage::from_raw(film.width, film.height, bytes).ok_or("internal error: PNG buffer size")?;
+    let tmp = temp_beside(path);
+    img.save_with_format(&tmp, image::ImageFormat::Png).map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        format!("cannot write {}: {e}", path.display())
+    })?;
+    finish(&tmp, path)
+}
+
+/// Reads the RGB channels of an EXR (for references and environment maps):
+/// (width, height, row-major RGB).
+pub fn read_exr_rgb(path: &Path) -> Result<(usize, usize, Vec<Vec3>), String> {
+    use exr::prelude::*;
+    let image = read_first_flat_layer_from_file(path).map_err(|e| format!("cannot read EXR {}: {e}", path.display()))?;
+    let layer = &image.layer_data;
+    let (w, h) = (layer.size.width(), layer.size.height());
+    let find = |name: &str| layer.channel_data.list.iter().find(|c| c.name.to_string() == name);
+    let (Some(r), Some(g), Some(b)) = (find("R"), find("G"), find("B")) else {
+        return Err(format!("{}: the EXR has no R, G and B channels", path.display()));
+    };
+    let rv: Vec<f32> = r.sample_data.values_as_f32().collect();
+    let gv: Vec<f32> = g.sample_data.values_as_f32().collect();
+    let bv: Vec<f32> = b.sample_data.values_as_f32().collect();
+    let px = (0..w * h).map(|i| Vec3::new(rv[i], gv[i], bv[i])).collect();
+    Ok((w, h, px))
+}

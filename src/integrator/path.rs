@@ -1,0 +1,366 @@
+//! The unidirectional path tracer (Kajiya 1986) with three estimators of direct light:
+//!
+//! - `bsdf`: BSDF sampling only; emission counts when a path hits an emitter. Punctual lights,
+//!   which no ray can hit, contribute nothing: this is the plain baseline.
+//! - `nee`: next-event estimation only: every non-delta vertex samples one light; emission
+//!   found by BSDF rays counts only for camera rays and after delta bounces.
+//! - `mis`: both, weighted by the power heuristic with β = 2 (Veach 1997, §9.2.4).
+//!
+//! Depth follows Mitsuba 3: `max_depth` 1 shows emitters seen directly, 2 adds direct
+//! illumination, and so on; −1 is unlimited (bounded by Russian roulette).
+
+use super::termination::{Decision, Termination, TerminationContext};
+use super::{PathRecorder, PathVertex, RayCounts};
+use crate::accel::{Accel, Ray, spawn_ray, spawn_ray_to};
+use crate::bsdf::Bsdf;
+use crate::light::{LightSampler, LightSet, interpolate_uv};
+use crate::sampling::SampleStream;
+use crate::sampling::warp::Frame;
+use crate::scene::mesh::flags;
+use crate::scene::{AlphaMode, Scene};
+use glam::{Vec2, Vec3};
+use serde::{Deserialize, Serialize};
+
+/// The `integrator.kind` setting.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum IntegratorKind {
+    Bsdf,
+    Nee,
+    Mis,
+}
+
+/// The radiance estimate of one camera sample plus the first-hit AOVs.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct SampleResult {
+    pub radiance: Vec3,
+    pub albedo: Vec3,
+    pub normal: Vec3,
+    /// Distance to the first hit (0 if the camera ray escaped).
+    pub depth: f32,
+}
+
+/// Power heuristic with β = 2.
+#[inline]
+fn power_heuristic(a: f32, b: f32) -> f32 {
+    let (a2, b2) = (a * a, b * b);
+    if a2.is_infinite() {
+        return 1.0;
+    }
+    if a2 + b2 > 0.0 { a2 / (a2 + b2) } else { 0.0 }
+}
+
+/// Everything the integrator reads; shared by all threads, read-only during a pass.
+pub struct PathTracer<'a> {
+    pub scene: &'a Scene,
+    pub accel: &'a Accel,
+    pub lights: &'a LightSet,
+    pub light_sampler: &'a LightSampler,
+    pub kind: IntegratorKind,
+    /// Mitsuba convention; `u32::MAX` for unlimited.
+    pub max_depth: u32,
+    pub termination: Termination,
+    test_alpha: bool,
+}
+
+/// Surface data at a hit.
+struct Shading {
+    p: Vec3,
+    /// Geometric normal, front face (winding) orientation.
+    ng: Vec3,
+    ns: Vec3,
+    uv: Vec2,
+    material: u32,
+    front: bool,
+}
+
+/// State of the previous scattering vertex, for MIS of emission found by BSDF sampling.
+#[derive(Clone, Copy)]
+struct Previous {
+    p: Vec3,
+    n: Vec3,
+    pdf: f32,
+    delta: bool,
+}
+
+impl<'a> PathTracer<'a> {
+    pub fn new(
+        scene: &'a Scene,
+        accel: &'a Accel,
+        lights: &'a LightSet,
+        light_sampler: &'a LightSampler,
+        kind: IntegratorKind,
+        max_depth: i32,
+        termination: Termination,
+    ) -> Self {
+        let max_depth = if max_depth < 0 { u32::MAX } else { max_depth as u32 };
+        let test_alpha = scene.has_masked_materials();
+        Self { scene, accel, lights, light_sampler, kind, max_depth, termination, test_alpha }
+    }
+
+    /// Alpha test for cut-out materials (only called when the scene has any).
+    #[inline]
+    fn alpha_accepts(&self, tri: usize, b: Vec2) -> bool {
+        let t = &self.scene.mesh.triangles[tri];
+        if t.flags & flags::MASKED == 0 {
+            return true;
+        }
+        let m = &self.scene.materials[t.material as usize];
+        let AlphaMode::Mask(cutoff) = m.alpha_mode else { return true };
+        let uv = interpolate_uv(self.scene, t.v, b);
+        m.alpha(uv, &self.scene.textures) >= cutoff
+    }
+
+    #[inline]
+    pub fn intersect(&self, ray: &Ray) -> Option<crate::accel::Hit> {
+        self.accel.intersect(ray, self.test_alpha, |t, b| self.alpha_accepts(t, b))
+    }
+
+    #[inline]
+    pub fn occluded(&self, ray: &Ray) -> bool {
+        self.accel.occluded(ray, self.test_alpha, |t, b| self.alpha_accepts(t, b))
+    }
+
+    /// Reconstructs the surface at a hit: position from barycentrics (more accurate than
+    /// o + t·d), geometric and shading normals, texture coordinates, normal mapping.
+    fn shade(&self, hit: &crate::accel::Hit) -> Shading {
+        let mesh = &self.scene.mesh;
+        let t = &mesh.triangles[hit.triangle as usize];
+        let [a, b, c] = mesh.vertices(hit.triangle as usize);
+        let (b1, b2) = (hit.barycentrics.x, hit.barycentrics.y);
+        let b0 = 1.0 - b1 - b2;
+        let p = a * b0 + b * b1 + c * b2;
+        let ng = (b - a).cross(c - a).normalize();
+        let [i0, i1, i2] = t.v.map(|i| i as usize);
+        let mut ns = ng;
+        if t.flags & flags::NORMALS != 0 {
+            let n = mesh.normals[i0] * b0 + mesh.normals[i1] * b1 + mesh.normals[i2] * b2;
+            let n = n.normalize_or_zero();
+            if n != Vec3::ZERO {
+                // Vertex normals that disagree with the winding are taken as flipped data.
+                ns = if n.dot(ng) < 0.0 { -n } else { n };
+            }
+        }
+        let mut uv = Vec2::ZERO;
+        let m = &self.scene.materials[t.material as usize];
+        if t.flags & flags::UVS != 0 && m.uses_textures() {
+            uv = mesh.uvs[i0] * b0 + mesh.uvs[i1] * b1 + mesh.uvs[i2] * b2;
+            if let Some(nt) = m.normal_texture {
+                let (tangent, sign) = if t.flags & flags::TANGENTS != 0 {
+                    let tv = mesh.tangents[i0] * b0 + mesh.tangents[i1] * b1 + mesh.tangents[i2] * b2;
+                    (tv.truncate(), if mesh.tangents[i0].w < 0.0 { -1.0 } else { 1.0 })
+                } else {
+                    // No TANGENT attribute: derive the frame from the UV parameterisation
+                    // (dp/du and the handedness of dp/dv), per triangle.
+                    let (uv0, uv1, uv2) = (mesh.uvs[i0], mesh.uvs[i1], mesh.uvs[i2]);
+                    let (d1, d2) = (uv1 - uv0, uv2 - uv0);
+                    let det = d1.x * d2.y - d1.y * d2.x;
+                    if det.abs() > 1e-12 {
+                        let inv = 1.0 / det;
+                        let dpdu = ((b - a) * d2.y - (c - a) * d1.y) * inv;
+                        let dpdv = ((c - a) * d1.x - (b - a) * d2.x) * inv;
+                        // glTF normal maps have +Y towards −V (image up).
+                        let sign = if ns.cross(dpdu).dot(-dpdv) >= 0.0 { 1.0 } else { -1.0 };
+                        (dpdu, sign)
+                    } else {
+                        (Vec3::ZERO, 1.0)
+                    }
+                };
+                let frame = Frame::from_normal_tangent(ns, tangent);
+                if frame.s.dot(tangent) > 0.0 {
+                    let tex = self.scene.textures[nt.0 as usize].sample(uv);
+                    let mut tn = Vec3::new(tex.x * 2.0 - 1.0, tex.y * 2.0 - 1.0, tex.z * 2.0 - 1.0);
+                    tn.x *= m.normal_scale;
+                    tn.y *= m.normal_scale;
+                    let bit = ns.cross(frame.s) * sign;
+                    let mapped = (frame.s * tn.x + bit * tn.y + ns * tn.z).normalize_or_zero();
+                    if mapped != Vec3::ZERO && mapped.is_finite() {
+                        ns = mapped;
+                    }
+                }
+            }
+        }
+        Shading { p, ng, ns, uv, material: t.material, front: true }
+    }
+
+    /// Estimates the radiance arriving at the camera along `ray`.
+    pub fn li<R: PathRecorder>(
+        &self,
+        mut ray: Ray,
+        stream: &mut SampleStream,
+        counts: &mut RayCounts,
+        recorder: &mut R,
+    ) -> SampleResult {
+        let scene = self.scene;
+        let mut out = SampleResult::default();
+        let mut radiance = Vec3::ZERO;
+        let mut beta = Vec3::ONE;
+        let mut eta_scale = 1.0f32;
+        let mut depth: u32 = 0;
+        let mut prev = Previous { p: ray.origin, n: Vec3::ZERO, pdf: 0.0, delta: true };
+        counts.camera += 1;
+        loop {
+            let Some(hit) = self.intersect(&ray) else {
+                // Escaped: the environment.
+                if let (Some(env), Some(env_light)) = (scene.environment.as_ref(), self.lights.environment) {
+                    let le = env.eval(ray.direction);
+                    let w = self.emission_weight(prev, || {
+                        self.light_sampler.pmf(env_light, prev.p, prev.n) * self.lights.pdf_li_environment(scene, ray.direction)
+                    }, depth);
+                    radiance += beta * le * w;
+                }
+                break;
+            };
+            let mut sh = self.shade(&hit);
+            let wo = -ray.direction;
+            sh.front = wo.dot(sh.ng) > 0.0;
+            let material = &scene.materials[sh.material as usize];
+
+            // Emission found by this ray.
+            if material.is_emissive() && (sh.front || material.double_sided) {
+                let le = material.emission(sh.uv, &scene.textures);
+                let w = self.emission_weight(prev, || match self.lights.light_of_triangle(hit.triangle) {
+                    Some(l) => {
+                        self.light_sampler.pmf(l, prev.p, prev.n)
+                            * self.lights.pdf_li_triangle(&self.lights.lights[l as usize], prev.p, sh.p, sh.ng)
+                    }
+                    None => 0.0,
+                }, depth);
+                radiance += beta * le * w;
+            }
+            if depth == 0 {
+                out.depth = hit.t;
+                out.normal = sh.ns;
+            }
+            if depth + 1 >= self.max_depth {
+                break;
+            }
+
+            // Orient the frame. Opaque surfaces shade on the side the ray came from; glass
+            // keeps the outward normal so the BSDF knows inside from outside.
+            let m = material.evaluate(sh.uv, &scene.textures);
+            let (mut ng, mut ns) = (sh.ng, sh.ns);
+            if m.transmission <= 0.0 && !sh.front {
+                ng = -ng;
+                ns = -ns;
+            }
+            if m.transmission <= 0.0 && wo.dot(ns) <= 1e-4 {
+                // The shading normal hides wo: fall back to the geometric normal rather than
+                // shade a black fringe.
+                ns = ng;
+            }
+            let frame = Frame::from_normal(ns);
+            let bsdf = Bsdf::new(&m, frame, ng, wo);
+            if depth == 0 {
+                out.albedo = bsdf.albedo();
+            }
+            if bsdf.is_black() {
+                break;
+            }
+
+            // Next-event estimation.
+            if self.kind != IntegratorKind::Bsdf && !bsdf.is_delta_only() {
+                radiance += beta * self.sample_direct(&bsdf, sh.p, ng, wo, stream, counts);
+            } else {
+                // Keep the dimension layout identical whatever the integrator.
+                stream.next_1d();
+                stream.next_2d();
+            }
+
+            // BSDF sampling for the next direction.
+            let u_lobe = stream.next_1d();
+            let u_dir = stream.next_2d();
+            let Some(s) = bsdf.sample(wo, u_lobe, u_dir) else { break };
+            if R::ENABLED {
+                recorder.record_vertex(&PathVertex {
+                    position: sh.p,
+                    normal: ns,
+                    wo,
+                    wi: s.wi,
+                    pdf: s.pdf,
+                    delta: s.lobe.is_delta(),
+                    throughput: beta,
+                    radiance_before: radiance,
+                });
+            }
+            beta *= s.weight;
+            if s.lobe == crate::bsdf::Lobe::SpecularTransmission || s.lobe == crate::bsdf::Lobe::GlossyTransmission {
+                // Radiance scales by 1/η² through a refraction; undo that for roulette.
+                let entering = wo.dot(sh.ng) > 0.0;
+                eta_scale *= if entering { m.ior * m.ior } else { 1.0 / (m.ior * m.ior) };
+            }
+            if !(beta.max_element() > 0.0) || !beta.is_finite() {
+                break;
+            }
+            prev = Previous { p: sh.p, n: ng, pdf: s.pdf, delta: s.lobe.is_delta() };
+            depth += 1;
+            ray = spawn_ray(sh.p, ng, s.wi);
+            counts.extension += 1;
+
+            let u_rr = stream.next_1d();
+            let ctx = TerminationContext { depth, throughput: beta, eta_scale };
+            match self.termination.decide(&ctx, u_rr) {
+                Decision::Stop => break,
+                Decision::Continue { survival } => beta /= survival,
+            }
+        }
+        if R::ENABLED {
+            recorder.end_path(radiance);
+        }
+        out.radiance = radiance;
+        out
+    }
+
+    /// MIS weight of emission found by a BSDF-sampled ray (or the camera ray).
+    #[inline]
+    fn emission_weight(&self, prev: Previous, light_pdf: impl FnOnce() -> f32, depth: u32) -> f32 {
+        if depth == 0 || prev.delta {
+            return 1.0;
+        }
+        match self.kind {
+            IntegratorKind::Bsdf => 1.0,
+            IntegratorKind::Nee => 0.0,
+            IntegratorKind::Mis => power_heuristic(prev.pdf, light_pdf()),
+        }
+    }
+
+    /// One light sample at a non-delta vertex, MIS-weighted for `mis`.
+    fn sample_direct(
+        &self,
+        bsdf: &Bsdf,
+        p: Vec3,
+        ng: Vec3,
+        wo: Vec3,
+        stream: &mut SampleStream,
+        counts: &mut RayCounts,
+    ) -> Vec3 {
+        let u_sel = stream.next_1d();
+        let u = stream.next_2d();
+        let Some((li_index, sel_pdf)) = self.light_sampler.sample(u_sel, p, ng) else { return Vec3::ZERO };
+        let light = &self.lights.lights[li_index as usize];
+        let Some(ls) = self.lights.sample_li(light, self.scene, p, u) else { return Vec3::ZERO };
+        if !(ls.pdf > 0.0) || ls.li.max_element() <= 0.0 {
+            return Vec3::ZERO;
+        }
+        let (f, bsdf_pdf) = bsdf.eval_pdf(wo, ls.wi);
+        if f.max_element() <= 0.0 {
+            return Vec3::ZERO;
+        }
+        let shadow = match ls.point {
+            Some(q) => spawn_ray_to(p, ng, q),
+            None => {
+                let mut r = spawn_ray(p, ng, ls.wi);
+                r.t_max = f32::INFINITY;
+                r
+            }
+        };
+        counts.shadow += 1;
+        if self.occluded(&shadow) {
+            return Vec3::ZERO;
+        }
+        let light_pdf = sel_pdf * ls.pdf;
+        let w = if ls.delta || self.kind == IntegratorKind::Nee { 1.0 } else { power_heuristic(light_pdf, bsdf_pdf) };
+        let contrib = f * ls.li * (w / light_pdf);
+        if contrib.is_finite() { contrib } else { Vec3::ZERO }
+    }
+}

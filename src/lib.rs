@@ -1,0 +1,33 @@
+//! # lodestar
+//!
+//! A CPU offline renderer for glTF 2.0 scenes: a physically based unidirectional path tracer
+//! with next-event estimation, multiple importance sampling and Russian roulette.
+//!
+//! Data flows one way (see `ARCHITECTURE.md` in the shared docs):
+//!
+//! ```text
+//! config ─► scene (glTF → Scene) ─► accel (BVH) ─► render driver ─► integrator ─► film ─► output
+//! ```
+//!
+//! | module | what it is |
+//! |---|---|
+//! | [`config`] | TOML settings, defaults, layering, `--set` overrides (the only TOML-aware code) |
+//! | [`scene`] | meshes, materials, textures, cameras, lights, environment; [`scene::gltf`] is the only glTF-aware code |
+//! | [`accel`] | the CWBVH (the only obvhs-aware code), robust ray offsets |
+//! | [`sampling`] | per-sample random streams, warps, tabulated distributions, chi-square tests |
+//! | [`bsdf`] | the glTF metallic-roughness BSDF with transmission |
+//! | [`light`] | area, punctual and environment lights; light selection |
+//! | [`integrator`] | the path tracer (`bsdf`, `nee`, `mis`), termination policies, path recording |
+//! | [`film`] | per-pixel statistics and AOVs; EXR/PNG output |
+//! | [`render`] | the driver: passes, budgets, threads, progress, interruption, stats |
+
+pub mod accel;
+pub mod bsdf;
+pub mod compare;
+pub mod config;
+pub mod film;
+pub mod integrator;
+pub mod light;
+pub mod render;
+pub mod sampling;
+pub mod scene;

@@ -1,0 +1,10 @@
+//! Sampling building blocks: the per-sample random stream, warps from the unit square to
+//! geometric domains with their densities, and tabulated distributions.
+
+pub mod chi2;
+pub mod distribution;
+pub mod rng;
+pub mod warp;
+
+pub use distribution::{Distribution1D, Distribution2D};
+pub use rng::SampleStream;

@@ -1,0 +1,486 @@
+//! The glTF 2.0 loader: the only code in lodestar that knows glTF. It turns a `.gltf`/`.glb`
+//! file into a [`Scene`] in world space, and turns every problem in the file into an error that
+//! names the file and the offending object.
+
+use super::material::{AlphaMode, Material, TextureRef};
+use super::mesh::{Mesh, Triangle, flags};
+use super::texture::{Texture, Wrap, srgb_to_linear};
+use super::{Camera, LoadReport, PunctualLight, Scene};
+use glam::{Mat3, Mat4, Vec2, Vec3, Vec4};
+use std::collections::HashMap;
+use std::path::Path;
+
+/// Extensions whose absence would change the image; a file may require these.
+const SUPPORTED_EXTENSIONS: &[&str] = &[
+    "KHR_lights_punctual",
+    "KHR_materials_emissive_strength",
+    "KHR_materials_specular",
+    "KHR_materials_transmission",
+    "KHR_materials_ior",
+];
+
+/// Options of the loader that come from the config.
+#[derive(Clone, Debug)]
+pub struct LoadOptions {
+    /// Photometric-to-radiometric conversion for KHR_lights_punctual: lumens per watt.
+    /// 683 lm/W is the luminous efficacy at 555 nm that defines the candela.
+    pub lumens_per_watt: f32,
+}
+
+impl Default for LoadOptions {
+    fn default() -> Self {
+        Self { lumens_per_watt: 683.0 }
+    }
+}
+
+/// Loads a glTF scene. Errors are one-line messages naming `path` and the object at fault.
+pub fn load(path: &Path, options: &LoadOptions) -> Result<Scene, String> {
+    let shown = path.display().to_string();
+    // The gltf crate indexes buffers it has validated, but a crafted file can still reach a
+    // panic inside it; turn any such panic into an error instead of losing the process.
+    let result = std::panic::catch_unwind(|| load_inner(path, options));
+    match result {
+        Ok(r) => r.map_err(|e| format!("{shown}: {e}")),
+        Err(_) => Err(format!("{shown}: malformed glTF (the parser failed on inconsistent data)")),
+    }
+}
+
+fn load_inner(path: &Path, options: &LoadOptions) -> Result<Scene, String> {
+    let bytes = std::fs::read(path).map_err(|e| format!("cannot read the file: {e}"))?;
+    let gltf = gltf::Gltf::from_slice(&bytes).map_err(|e| format!("not a valid glTF 2.0 file: {e}"))?;
+    let unsupported: Vec<&str> = gltf
+        .extensions_required()
+        .filter(|e| !SUPPORTED_EXTENSIONS.contains(e))
+        .collect();
+    if !unsupported.is_empty() {
+        return Err(format!(
+            "the file requires extensions lodestar does not support: {} (supported: {})",
+            unsupported.join(", "),
+            SUPPORTED_EXTENSIONS.join(", ")
+        ));
+    }
+    let base = path.parent().unwrap_or(Path::new("."));
+    let buffers = gltf::import_buffers(&gltf.document, Some(base), gltf.blob.clone())
+        .map_err(|e| format!("cannot load buffers: {e}"))?;
+    let doc = &gltf.document;
+    let mut report = LoadReport::default();
+
+    // Materials first; textures are decoded lazily, once per (image, colour space).
+    let mut textures: Vec<Texture> = Vec::new();
+    let mut texture_cache: HashMap<(usize, bool), u32> = HashMap::new();
+    let mut materials = Vec::new();
+    for m in doc.materials() {
+        let mat = load_material(&m, base, &buffers, &mut textures, &mut texture_cache, &mut report)?;
+        materials.push(mat);
+    }
+    let default_material = materials.len() as u32;
+    materials.push(Material::default());
+
+    let scene = doc.default_scene().or_else(|| doc.scenes().next());
+    let mut mesh = Mesh::default();
+    let mut cameras = Vec::new();
+    let mut punctual_lights = Vec::new();
+    if let Some(scene) = scene {
+        let mut stack: Vec<(gltf::Node, Mat4, usize)> =
+            scene.nodes().map(|n| (n, Mat4::IDENTITY, 0)).collect();
+        while let Some((node, parent, depth)) = stack.pop() {
+            if depth > 256 {
+                return Err("the node hierarchy is deeper than 256 levels (a cycle?)".into());
+            }
+            let local = Mat4::from_cols_array_2d(&node.transform().matrix());
+            let world = parent * local;
+            if !world.is_finite() {
+                return Err(format!("node {} has a non-finite transform", describe(node.index(), node.name())));
+            }
+            if let Some(m) = node.mesh() {
+                for p in m.primitives() {
+                    load_primitive(&p, &m, world, &buffers, &materials, default_material, &mut mesh, &mut report)?;
+                }
+            }
+            if let Some(c) = node.camera() {
+                let name = c.name().map(str::to_string).unwrap_or_else(|| format!("camera{}", c.index()));
+                match c.projection() {
+                    gltf::camera::Projection::Perspective(p) => {
+                        let yfov = p.yfov();
+                        if !(yfov > 0.0 && yfov < std::f32::consts::PI) {
+                            return Err(format!("camera '{name}' has yfov {yfov}: expected radians in (0, π)"));
+                        }
+                        cameras.push(Camera::from_transform(name, world, yfov));
+                    }
+                    gltf::camera::Projection::Orthographic(_) => report
+                        .warnings
+                        .push(format!("camera '{name}' is orthographic, which lodestar does not support; skipped")),
+                }
+            }
+            if let Some(l) = node.light() {
+                punctual_lights.push(load_light(&l, world, options)?);
+            }
+            for child in node.children() {
+                stack.push((child, world, depth + 1));
+            }
+        }
+    }
+    if mesh.triangles.is_empty() && punctual_lights.is_empty() {
+        report.warnings.push("the scene has no triangles".into());
+    }
+    Ok(Scene { mesh, materials, textures, cameras, punctual_lights, environment: None, report })
+}
+
+fn describe(index: usize, name: Option<&str>) -> String {
+    match name {
+        Some(n) => format!("{index} ('{n}')"),
+        None => index.to_string(),
+    }
+}
+
+fn load_light(l: &gltf::khr_lights_punctual::Light, world: Mat4, options: &LoadOptions) -> Result<PunctualLight, String> {
+    let colour = Vec3::from(l.color());
+    let intensity = l.intensity();
+    if !colour.is_finite() || !intensity.is_finite() || intensity < 0.0 || colour.min_element() < 0.0 {
+        return Err(format!("light {} has an invalid colour or intensity", describe(l.index(), l.name())));
+    }
+    let radiometric = colour * intensity / options.lumens_per_watt;
+    let position = world.w_axis.truncate();
+    let direction = (-world.z_axis.truncate()).normalize_or(Vec3::NEG_Z);
+    Ok(match l.kind() {
+        gltf::khr_lights_punctual::Kind::Point => PunctualLight::Point { position, intensity: radiometric },
+        gltf::khr_lights_punctual::Kind::Directional => {
+            PunctualLight::Directional { direction, irradiance: radiometric }
+        }
+        gltf::khr_lights_punctual::Kind::Spot { inner_cone_angle, outer_cone_angle } => {
+            let outer = outer_cone_angle.clamp(1e-4, std::f32::consts::FRAC_PI_2);
+            let inner = inner_cone_angle.clamp(0.0, outer);
+            PunctualLight::Spot {
+                position,
+                direction,
+                intensity: radiometric,
+                cos_inner: inner.cos(),
+                cos_outer: outer.cos(),
+            }
+        }
+    })
+}
+
+fn wrap_mode(m: gltf::texture::WrappingMode) -> Wrap {
+    match m {
+        gltf::texture::WrappingMode::ClampToEdge => Wrap::ClampToEdge,
+        gltf::texture::WrappingMode::MirroredRepeat => Wrap::MirroredRepeat,
+        gltf::texture::WrappingMode::Repeat => Wrap::Repeat,
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn load_texture(
+    info_texture: gltf::texture::Texture,
+    tex_coord: u32,
+    srgb: bool,
+    what: &str,
+    material: &str,
+    base: &Path,
+    buffers: &[gltf::buffer::Data],
+    textures: &mut Vec<Texture>,
+    cache: &mut HashMap<(usize, bool), u32>,
+    report: &mut LoadReport,
+) -> Result<TextureRef, String> {
+    if tex_coord != 0 {
+        report.warnings.push(format!(
+            "material {material}: {what} uses TEXCOORD_{tex_coord}; lodestar reads TEXCOORD_0 only"
+        ));
+    }
+    let image = info_texture.source();
+    let key = (info_texture.index(), srgb);
+    if let Some(&i) = cache.get(&key) {
+        return Ok(TextureRef(i));
+    }
+    let label = match image.source() {
+        gltf::image::Source::Uri { uri, .. } if !uri.starts_with("data:") => format!("image {} ('{uri}')", image.index()),
+        _ => format!("image {}", describe(image.index(), image.name())),
+    };
+    if let gltf::image::Source::View { view, .. } = image.source() {
+        let len = buffers.get(view.buffer().index()).map(|b| b.0.len()).unwrap_or(0);
+        if view.offset() + view.length() > len {
+            return Err(format!("{label} of material {material}: its buffer view runs past the end of the buffer"));
+        }
+    }
+    let data = gltf::image::Data::from_source(image.source(), Some(base), buffers)
+        .map_err(|e| format!("cannot load {label} ({what} of material {material}): {e}"))?;
+    let (w, h) = (data.width, data.height);
+    if w == 0 || h == 0 {
+        return Err(format!("{label} ({what} of material {material}) is empty ({w}×{h})"));
+    }
+    let texels = decode_texels(&data, srgb).ok_or_else(|| format!("{label}: unsupported pixel format {:?}", data.format))?;
+    let sampler = info_texture.sampler();
+    let tex = Texture::new(label, w, h, texels, wrap_mode(sampler.wrap_s()), wrap_mode(sampler.wrap_t()));
+    textures.push(tex);
+    let index = (textures.len() - 1) as u32;
+    cache.insert(key, index);
+    Ok(TextureRef(index))
+}
+
+/// Converts decoded pixels to linear RGBA floats; 8- and 16-bit colour data is sRGB-decoded
+/// when `srgb`, float data is taken as linear.
+fn decode_texels(data: &gltf::image::Data, srgb: bool) -> Option<Vec<Vec4>> {
+    use gltf::image::Format as F;
+    let px = &data.pixels;
+    let n = (data.width as usize) * (data.height as usize);
+    let conv = |v: f32| if srgb { srgb_to_linear(v) } else { v };
+    let u16_at = |i: usize| u16::from_ne_bytes([px[2 * i], px[2 * i + 1]]) as f32 / 65535.0;
+    let f32_at = |i: usize| f32::from_ne_bytes([px[4 * i], px[4 * i + 1], px[4 * i + 2], px[4 * i + 3]]);
+    let (channels, kind) = match data.format {
+        F::R8 => (1, 0),
+        F::R8G8 => (2, 0),
+        F::R8G8B8 => (3, 0),
+        F::R8G8B8A8 => (4, 0),
+        F::R16 => (1, 1),
+        F::R16G16 => (2, 1),
+        F::R16G16B16 => (3, 1),
+        F::R16G16B16A16 => (4, 1),
+        F::R32G32B32FLOAT => (3, 2),
+        F::R32G32B32A32FLOAT => (4, 2),
+    };
+    let bytes_per = [1usize, 2, 4][kind];
+    if px.len() < n * channels * bytes_per {
+        return None;
+    }
+    let mut out = Vec::with_capacity(n);
+    for i in 0..n {
+        let mut c = [0.0f32, 0.0, 0.0, 1.0];
+        for (k, slot) in c.iter_mut().enumerate().take(channels) {
+            let idx = i * channels + k;
+            *slot = match kind {
+                0 => px[idx] as f32 / 255.0,
+                1 => u16_at(idx),
+                _ => f32_at(idx),
+            };
+        }
+        if channels == 1 {
+            c[1] = c[0];
+            c[2] = c[0];
+        }
+        if channels == 2 {
+            // Luminance + alpha.
+            c[3] = c[1];
+            c[1] = c[0];
+            c[2] = c[0];
+        }
+        if kind < 2 {
+            for v in c.iter_mut().take(3) {
+                *v = conv(*v);
+            }
+        }
+        out.push(Vec4::from(c));
+    }
+    Some(out)
+}
+
+fn load_material(
+    m: &gltf::Material,
+    base: &Path,
+    buffers: &[gltf::buffer::Data],
+    textures: &mut Vec<Texture>,
+    cache: &mut HashMap<(usize, bool), u32>,
+    report: &mut LoadReport,
+) -> Result<Material, String> {
+    let index = m.index().unwrap_or(0);
+    let label = describe(index, m.name());
+    let name = m.name().map(str::to_string).unwrap_or_else(|| format!("material{index}"));
+    let pbr = m.pbr_metallic_roughness();
+    let mut mat = Material { name, ..Material::default() };
+    mat.base_color = Vec4::from(pbr.base_color_factor());
+    mat.metallic = pbr.metallic_factor();
+    mat.roughness = pbr.roughness_factor();
+    let strength = m.emissive_strength().unwrap_or(1.0);
+    mat.emissive = Vec3::from(m.emissive_factor()) * strength;
+    mat.double_sided = m.double_sided();
+    if let Some(t) = pbr.base_color_texture() {
+        mat.base_color_texture =
+            Some(load_texture(t.texture(), t.tex_coord(), true, "base colour", &label, base, buffers, textures, cache, report)?);
+    }
+    if let Some(t) = pbr.metallic_roughness_texture() {
+        mat.metallic_roughness_texture = Some(load_texture(
+            t.texture(),
+            t.tex_coord(),
+            false,
+            "metallic-roughness",
+            &label,
+            base,
+            buffers,
+            textures,
+            cache,
+            report,
+        )?);
+    }
+    if let Some(t) = m.normal_texture() {
+        mat.normal_texture =
+            Some(load_texture(t.texture(), t.tex_coord(), false, "normal map", &label, base, buffers, textures, cache, report)?);
+        mat.normal_scale = t.scale();
+    }
+    if let Some(t) = m.emissive_texture() {
+        mat.emissive_texture =
+            Some(load_texture(t.texture(), t.tex_coord(), true, "emission", &label, base, buffers, textures, cache, report)?);
+    }
+    if let Some(s) = m.specular() {
+        mat.specular_factor = s.specular_factor();
+        mat.specular_color = Vec3::from(s.specular_color_factor());
+        if s.specular_texture().is_some() || s.specular_color_texture().is_some() {
+            report.warnings.push(format!("material {label}: specular textures are ignored (factors used)"));
+        }
+    }
+    if let Some(t) = m.transmission() {
+        mat.transmission = t.transmission_factor();
+        if t.transmission_texture().is_some() {
+            report.warnings.push(format!("material {label}: the transmission texture is ignored (factor used)"));
+        }
+    }
+    if let Some(ior) = m.ior() {
+        mat.ior = ior;
+    }
+    mat.alpha_mode = match m.alpha_mode() {
+        gltf::material::AlphaMode::Opaque => AlphaMode::Opaque,
+        gltf::material::AlphaMode::Mask => AlphaMode::Mask(m.alpha_cutoff().unwrap_or(0.5)),
+        gltf::material::AlphaMode::Blend => {
+            report.warnings.push(format!("material {label}: alphaMode BLEND is rendered as OPAQUE"));
+            AlphaMode::Opaque
+        }
+    };
+    let checks = [
+        ("baseColorFactor", mat.base_color.is_finite() && mat.base_color.min_element() >= 0.0),
+        ("metallicFactor", mat.metallic.is_finite()),
+        ("roughnessFactor", mat.roughness.is_finite()),
+        ("emissiveFactor × emissiveStrength", mat.emissive.is_finite() && mat.emissive.min_element() >= 0.0),
+        ("specularFactor", mat.specular_factor.is_finite() && mat.specular_factor >= 0.0),
+        ("transmissionFactor", mat.transmission.is_finite()),
+        ("ior", mat.ior.is_finite() && (mat.ior >= 1.0 || mat.ior == 0.0)),
+    ];
+    for (field, ok) in checks {
+        if !ok {
+            return Err(format!("material {label}: invalid {field}"));
+        }
+    }
+    // KHR_materials_ior: ior 0 means an infinitely dense medium; treat as a very high IOR.
+    if mat.ior == 0.0 {
+        mat.ior = 1e4;
+    }
+    mat.metallic = mat.metallic.clamp(0.0, 1.0);
+    mat.roughness = mat.roughness.clamp(0.0, 1.0);
+    mat.transmission = mat.transmission.clamp(0.0, 1.0);
+    Ok(mat)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn load_primitive(
+    p: &gltf::Primitive,
+    m: &gltf::Mesh,
+    world: Mat4,
+    buffers: &[gltf::buffer::Data],
+    materials: &[Material],
+    default_material: u32,
+    mesh: &mut Mesh,
+    report: &mut LoadReport,
+) -> Result<(), String> {
+    let label = format!("mesh {} primitive {}", describe(m.index(), m.name()), p.index());
+    if p.mode() != gltf::mesh::Mode::Triangles {
+        report.skipped_primitives += 1;
+        report.warnings.push(format!("{label}: mode {:?} is not triangles; skipped", p.mode()));
+        return Ok(());
+    }
+    let reader = p.reader(|b| buffers.get(b.index()).map(|d| d.0.as_slice()));
+    let positions: Vec<Vec3> = reader
+        .read_positions()
+        .ok_or_else(|| format!("{label}: no POSITION attribute"))?
+        .map(Vec3::from)
+        .collect();
+    if let Some(i) = positions.iter().position(|p| !p.is_finite()) {
+        return Err(format!("{label}: POSITION accessor has a non-finite value at vertex {i}"));
+    }
+    let n = positions.len();
+    let normals: Option<Vec<Vec3>> = reader.read_normals().map(|r| r.map(Vec3::from).collect());
+    let uvs: Option<Vec<Vec2>> = reader.read_tex_coords(0).map(|r| r.into_f32().map(Vec2::from).collect());
+    let tangents: Option<Vec<Vec4>> = reader.read_tangents().map(|r| r.map(Vec4::from).collect());
+    for (what, len) in [
+        ("NORMAL", normals.as_ref().map(Vec::len)),
+        ("TEXCOORD_0", uvs.as_ref().map(Vec::len)),
+        ("TANGENT", tangents.as_ref().map(Vec::len)),
+    ] {
+        if let Some(l) = len {
+            if l != n {
+                return Err(format!("{label}: {what} has {l} elements but POSITION has {n}"));
+            }
+        }
+    }
+    let indices: Vec<u32> = match reader.read_indices() {
+        Some(r) => r.into_u32().collect(),
+        None => (0..n as u32).collect(),
+    };
+    if let Some(&bad) = indices.iter().find(|&&i| i as usize >= n) {
+        return Err(format!("{label}: index {bad} is out of range for {n} vertices"));
+    }
+    if indices.len() % 3 != 0 {
+        report.warnings.push(format!("{label}: {} indices is not a multiple of 3; the remainder is ignored", indices.len()));
+    }
+    let material = match p.material().index() {
+        Some(i) if i < materials.len() => i as u32,
+        Some(i) => return Err(format!("{label}: material {i} does not exist")),
+        None => default_material,
+    };
+    let mat = &materials[material as usize];
+
+    // Transform into world space. Normals by the inverse transpose; a mirroring transform
+    // flips the winding, which is undone so front faces stay front faces.
+    let m3 = Mat3::from_mat4(world);
+    let normal_matrix = m3.inverse().transpose();
+    let mirrored = m3.determinant() < 0.0;
+    let base = mesh.positions.len() as u32;
+    let mut tri_flags = 0;
+    mesh.positions.extend(positions.iter().map(|&p| world.transform_point3(p)));
+    match &normals {
+        Some(ns) => {
+            tri_flags |= flags::NORMALS;
+            mesh.normals.extend(ns.iter().map(|&nn| {
+                let w = normal_matrix * nn;
+                if w.is_finite() { w.normalize_or_zero() } else { Vec3::ZERO }
+            }));
+        }
+        None => mesh.normals.extend(std::iter::repeat_n(Vec3::ZERO, n)),
+    }
+    match &uvs {
+        Some(uv) => {
+            tri_flags |= flags::UVS;
+            mesh.uvs.extend(uv.iter().map(|&u| if u.is_finite() { u } else { Vec2::ZERO }));
+        }
+        None => mesh.uvs.extend(std::iter::repeat_n(Vec2::ZERO, n)),
+    }
+    match &tangents {
+        Some(ts) if mat.normal_texture.is_some() => {
+            tri_flags |= flags::TANGENTS;
+            let sign = if mirrored { -1.0 } else { 1.0 };
+            mesh.tangents.extend(ts.iter().map(|t| {
+                let xyz = m3 * t.truncate();
+                if xyz.is_finite() { xyz.normalize_or_zero().extend(t.w.signum() * sign) } else { Vec4::ZERO }
+            }));
+        }
+        _ => mesh.tangents.extend(std::iter::repeat_n(Vec4::ZERO, n)),
+    }
+    if mat.normal_texture.is_some() && uvs.is_none() {
+        report.warnings.push(format!("{label}: a normal map without TEXCOORD_0 is ignored"));
+    }
+    if matches!(mat.alpha_mode, AlphaMode::Mask(_)) && (mat.base_color_texture.is_some() || mat.base_color.w < 1.0) {
+        tri_flags |= flags::MASKED;
+    }
+    for t in indices.chunks_exact(3) {
+        let mut v = [t[0] + base, t[1] + base, t[2] + base];
+        if mirrored {
+            v.swap(1, 2);
+        }
+        let a = mesh.positions[v[0] as usize];
+        let b = mesh.positions[v[1] as usize];
+        let c = mesh.positions[v[2] as usize];
+        let cross = (b - a).cross(c - a);
+        if !(cross.length_squared() > 0.0) || !cross.is_finite() {
+            report.degenerate_triangles += 1;
+            continue;
+        }
+        mesh.triangles.push(Triangle { v, material, flags: tri_flags });
+    }
+    Ok(())
+}

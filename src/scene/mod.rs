@@ -1,0 +1,88 @@
+//! The scene: geometry, materials, textures, cameras, punctual lights and the environment, in
+//! world space and free of any file format. Only `gltf.rs` knows glTF.
+
+pub mod camera;
+pub mod environment;
+pub mod gltf;
+pub mod material;
+pub mod mesh;
+pub mod texture;
+
+pub use camera::Camera;
+pub use environment::{Environment, EnvironmentMap};
+pub use material::{AlphaMode, Material, MaterialSample, TextureRef};
+pub use mesh::{Mesh, Triangle};
+pub use texture::{Texture, Wrap};
+
+use glam::Vec3;
+
+/// A punctual light in radiometric units (KHR_lights_punctual, converted at load).
+#[derive(Clone, Debug)]
+pub enum PunctualLight {
+    /// Radiant intensity `intensity` (W/sr per channel) from `position`.
+    Point { position: Vec3, intensity: Vec3 },
+    /// A spot light pointing along `direction` with a smooth falloff between the cosines of
+    /// the inner and outer cone angles (the spec's smooth angular attenuation).
+    Spot { position: Vec3, direction: Vec3, intensity: Vec3, cos_inner: f32, cos_outer: f32 },
+    /// Irradiance `irradiance` (W/m²) on a surface facing the light, travelling along `direction`.
+    Directional { direction: Vec3, irradiance: Vec3 },
+}
+
+/// What the loader noticed: counts for `lodestar info` and warnings for the user.
+#[derive(Clone, Debug, Default)]
+pub struct LoadReport {
+    pub degenerate_triangles: usize,
+    pub skipped_primitives: usize,
+    pub warnings: Vec<String>,
+}
+
+/// A renderable scene.
+#[derive(Clone, Debug)]
+pub struct Scene {
+    pub mesh: Mesh,
+    pub materials: Vec<Material>,
+    pub textures: Vec<Texture>,
+    pub cameras: Vec<Camera>,
+    pub punctual_lights: Vec<PunctualLight>,
+    /// `None`: the world is black outside the scene's emitters.
+    pub environment: Option<Environment>,
+    pub report: LoadReport,
+}
+
+impl Scene {
+    /// Picks a camera by name or index (`""` = the first one), or frames the scene bounds when
+    /// the file has no camera.
+    pub fn select_camera(&self, selector: &str) -> Result<Camera, String> {
+        if selector.is_empty() {
+            return Ok(self.cameras.first().cloned().unwrap_or_else(|| self.default_camera()));
+        }
+        if let Some(c) = self.cameras.iter().find(|c| c.name == selector) {
+            return Ok(c.clone());
+        }
+        if let Ok(i) = selector.parse::<usize>() {
+            if let Some(c) = self.cameras.get(i) {
+                return Ok(c.clone());
+            }
+        }
+        let names: Vec<String> = self.cameras.iter().enumerate().map(|(i, c)| format!("{i}: '{}'", c.name)).collect();
+        Err(format!(
+            "no camera named or numbered '{selector}'; the scene has {}",
+            if names.is_empty() { "no cameras".to_string() } else { names.join(", ") }
+        ))
+    }
+
+    /// A camera on +Z looking at the centre of the bounds, framing the bounding sphere.
+    pub fn default_camera(&self) -> Camera {
+        let (lo, hi) = self.mesh.bounds();
+        let centre = 0.5 * (lo + hi);
+        let radius = (0.5 * (hi - lo).length()).max(1e-3);
+        let yfov = 45f32.to_radians();
+        let dist = radius / (0.5 * yfov).sin();
+        Camera::look_at("default".into(), centre + Vec3::new(0.0, 0.0, dist), centre, Vec3::Y, yfov)
+    }
+
+    /// Does any material cut out geometry by alpha?
+    pub fn has_masked_materials(&self) -> bool {
+        self.materials.iter().any(|m| matches!(m.alpha_mode, AlphaMode::Mask(_)))
+    }
+}
