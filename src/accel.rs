@@ -20,12 +20,21 @@ pub struct Ray {
 impl Ray {
     #[inline]
     pub fn new(origin: Vec3, direction: Vec3, t_max: f32) -> Self {
-        Self { origin, direction, t_max }
+        Self {
+            origin,
+            direction,
+            t_max,
+        }
     }
 
     #[inline(always)]
     fn to_obvhs(self) -> obvhs::ray::Ray {
-        obvhs::ray::Ray::new(Vec3A::from(self.origin), Vec3A::from(self.direction), 0.0, self.t_max)
+        obvhs::ray::Ray::new(
+            Vec3A::from(self.origin),
+            Vec3A::from(self.direction),
+            0.0,
+            self.t_max,
+        )
     }
 }
 
@@ -51,17 +60,32 @@ impl Accel {
     pub fn build(mesh: &mut Mesh) -> Self {
         let start = Instant::now();
         if mesh.triangles.is_empty() {
-            return Self { bvh: CwBvh::default(), triangles: Vec::new(), build_time: start.elapsed() };
+            return Self {
+                bvh: CwBvh::default(),
+                triangles: Vec::new(),
+                build_time: start.elapsed(),
+            };
         }
         let tris: Vec<obvhs::triangle::Triangle> = (0..mesh.triangles.len())
             .map(|i| {
                 let [a, b, c] = mesh.vertices(i);
-                obvhs::triangle::Triangle { v0: a.into(), v1: b.into(), v2: c.into() }
+                obvhs::triangle::Triangle {
+                    v0: a.into(),
+                    v1: b.into(),
+                    v2: c.into(),
+                }
             })
             .collect();
         let mut core = Duration::default();
-        let bvh = obvhs::cwbvh::builder::build_cwbvh_from_tris(&tris, obvhs::BvhBuildParams::medium_build(), &mut core);
+        let bvh = obvhs::cwbvh::builder::build_cwbvh_from_tris(
+            &tris,
+            obvhs::BvhBuildParams::medium_build(),
+            &mut core,
+        );
         drop(tris);
+        // obvhs reserves one node per primitive; give back what the tree did not use.
+        let mut bvh = bvh;
+        bvh.nodes.shrink_to_fit();
         let order = &bvh.primitive_indices;
         let permuted: Vec<_> = order.iter().map(|&i| mesh.triangles[i as usize]).collect();
         mesh.triangles = permuted;
@@ -71,7 +95,11 @@ impl Accel {
                 RtTriangle::new(a.into(), b.into(), c.into())
             })
             .collect();
-        Self { bvh, triangles, build_time: start.elapsed() }
+        Self {
+            bvh,
+            triangles,
+            build_time: start.elapsed(),
+        }
     }
 
     pub fn is_empty(&self) -> bool {
@@ -81,7 +109,12 @@ impl Accel {
     /// Closest hit along `ray`. `accept(triangle, barycentrics)` is asked about every candidate
     /// hit when `test_alpha` is set (alpha cut-outs); otherwise every hit counts.
     #[inline]
-    pub fn intersect<F: Fn(usize, Vec2) -> bool>(&self, ray: &Ray, test_alpha: bool, accept: F) -> Option<Hit> {
+    pub fn intersect<F: Fn(usize, Vec2) -> bool>(
+        &self,
+        ray: &Ray,
+        test_alpha: bool,
+        accept: F,
+    ) -> Option<Hit> {
         if self.triangles.is_empty() {
             return None;
         }
@@ -97,19 +130,29 @@ impl Accel {
                 t
             })
         } else {
-            self.bvh.ray_traverse(r, &mut hit, |r, id| self.triangles[id].intersect(r))
+            self.bvh
+                .ray_traverse(r, &mut hit, |r, id| self.triangles[id].intersect(r))
         };
         if !found {
             return None;
         }
         let tri = &self.triangles[hit.primitive_id as usize];
         let barycentrics = tri.compute_barycentric(&r);
-        Some(Hit { t: hit.t, triangle: hit.primitive_id, barycentrics })
+        Some(Hit {
+            t: hit.t,
+            triangle: hit.primitive_id,
+            barycentrics,
+        })
     }
 
     /// Is anything hit along `ray` before `t_max`?
     #[inline]
-    pub fn occluded<F: Fn(usize, Vec2) -> bool>(&self, ray: &Ray, test_alpha: bool, accept: F) -> bool {
+    pub fn occluded<F: Fn(usize, Vec2) -> bool>(
+        &self,
+        ray: &Ray,
+        test_alpha: bool,
+        accept: F,
+    ) -> bool {
         if self.triangles.is_empty() {
             return false;
         }
@@ -124,7 +167,8 @@ impl Accel {
                 t
             })
         } else {
-            self.bvh.ray_traverse_miss(r, |r, id| self.triangles[id].intersect(r))
+            self.bvh
+                .ray_traverse_miss(r, |r, id| self.triangles[id].intersect(r))
         };
         !miss
     }
@@ -141,18 +185,21 @@ impl Accel {
     #[doc(hidden)]
     pub fn raw_closest(&self, origin: Vec3A, direction: Vec3A) -> f32 {
         let mut hit = obvhs::ray::RayHit::none();
-        self.bvh.ray_traverse(obvhs::ray::Ray::new_inf(origin, direction), &mut hit, |r, id| {
-            self.triangles[id].intersect(r)
-        });
+        self.bvh.ray_traverse(
+            obvhs::ray::Ray::new_inf(origin, direction),
+            &mut hit,
+            |r, id| self.triangles[id].intersect(r),
+        );
         hit.t
     }
 
     /// Raw obvhs occlusion traversal (see [`Self::raw_closest`]).
     #[doc(hidden)]
     pub fn raw_occluded(&self, origin: Vec3A, direction: Vec3A, t_max: f32) -> bool {
-        !self.bvh.ray_traverse_miss(obvhs::ray::Ray::new(origin, direction, 0.0, t_max), |r, id| {
-            self.triangles[id].intersect(r)
-        })
+        !self.bvh.ray_traverse_miss(
+            obvhs::ray::Ray::new(origin, direction, 0.0, t_max),
+            |r, id| self.triangles[id].intersect(r),
+        )
     }
 }
 
@@ -169,7 +216,11 @@ pub fn offset_ray_origin(p: Vec3, n: Vec3) -> Vec3 {
         let of_i = (INT_SCALE * n) as i32;
         let bits = p.to_bits() as i32;
         let moved = f32::from_bits(bits.wrapping_add(if p < 0.0 { -of_i } else { of_i }) as u32);
-        if p.abs() < ORIGIN { p + FLOAT_SCALE * n } else { moved }
+        if p.abs() < ORIGIN {
+            p + FLOAT_SCALE * n
+        } else {
+            moved
+        }
     };
     Vec3::new(step(p.x, n.x), step(p.y, n.y), step(p.z, n.z))
 }
@@ -200,15 +251,28 @@ mod tests {
     use crate::scene::{Mesh, Triangle};
 
     fn quad_mesh(scale: f32, offset: Vec3) -> Mesh {
-        let p = [Vec3::new(-1., 0., -1.), Vec3::new(1., 0., -1.), Vec3::new(1., 0., 1.), Vec3::new(-1., 0., 1.)];
+        let p = [
+            Vec3::new(-1., 0., -1.),
+            Vec3::new(1., 0., -1.),
+            Vec3::new(1., 0., 1.),
+            Vec3::new(-1., 0., 1.),
+        ];
         Mesh {
             positions: p.iter().map(|&v| v * scale + offset).collect(),
             normals: vec![Vec3::Y; 4],
             uvs: vec![Vec2::ZERO; 4],
             tangents: vec![glam::Vec4::ZERO; 4],
             triangles: vec![
-                Triangle { v: [0, 2, 1], material: 0, flags: 0 },
-                Triangle { v: [0, 3, 2], material: 0, flags: 0 },
+                Triangle {
+                    v: [0, 2, 1],
+                    material: 0,
+                    flags: 0,
+                },
+                Triangle {
+                    v: [0, 3, 2],
+                    material: 0,
+                    flags: 0,
+                },
             ],
         }
     }
@@ -218,7 +282,9 @@ mod tests {
         let mut mesh = quad_mesh(1.0, Vec3::ZERO);
         let accel = Accel::build(&mut mesh);
         let o = Vec3::new(0.3, 2.0, -0.45);
-        let hit = accel.intersect(&Ray::new(o, Vec3::NEG_Y, f32::INFINITY), false, |_, _| true).unwrap();
+        let hit = accel
+            .intersect(&Ray::new(o, Vec3::NEG_Y, f32::INFINITY), false, |_, _| true)
+            .unwrap();
         assert!((hit.t - 2.0).abs() < 1e-5);
         let [a, b, c] = mesh.vertices(hit.triangle as usize);
         let (b1, b2) = (hit.barycentrics.x, hit.barycentrics.y);
@@ -242,11 +308,17 @@ mod tests {
                 let hp = down.origin + down.direction * h.t;
                 let d = crate::sampling::warp::square_to_cosine_hemisphere(s.next_2d());
                 let d = Vec3::new(d.x, d.z.max(1e-3), d.y).normalize();
-                if accel.intersect(&spawn_ray(hp, Vec3::Y, d), false, |_, _| true).is_some() {
+                if accel
+                    .intersect(&spawn_ray(hp, Vec3::Y, d), false, |_, _| true)
+                    .is_some()
+                {
                     self_hits += 1;
                 }
                 // Leaving below must hit nothing either (the quad is the only geometry).
-                if accel.intersect(&spawn_ray(hp, Vec3::Y, -d), false, |_, _| true).is_some() {
+                if accel
+                    .intersect(&spawn_ray(hp, Vec3::Y, -d), false, |_, _| true)
+                    .is_some()
+                {
                     self_hits += 1;
                 }
             }
@@ -264,6 +336,9 @@ mod tests {
         assert!(!accel.occluded(&r, false, |_, _| true));
         assert!(!accel.occluded(&r, true, |_, _| false));
         let r2 = Ray::new(Vec3::new(0.0, 1.0, 0.0), Vec3::NEG_Y, 2.0);
-        assert!(!accel.occluded(&r2, true, |_, _| false), "rejected by the alpha test");
+        assert!(
+            !accel.occluded(&r2, true, |_, _| false),
+            "rejected by the alpha test"
+        );
     }
 }

@@ -13,7 +13,7 @@ use crate::light::LightSamplerKind;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
-#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[derive(Clone, Debug, Default, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Config {
     pub scene: SceneConfig,
@@ -87,27 +87,26 @@ pub struct OutputConfig {
     pub stats: String,
 }
 
-impl Default for Config {
-    fn default() -> Self {
-        Self {
-            scene: SceneConfig::default(),
-            render: RenderConfig::default(),
-            integrator: IntegratorConfig::default(),
-            environment: EnvironmentConfig::default(),
-            output: OutputConfig::default(),
-        }
-    }
-}
-
 impl Default for SceneConfig {
     fn default() -> Self {
-        Self { file: String::new(), camera: String::new(), lumens_per_watt: 683.0 }
+        Self {
+            file: String::new(),
+            camera: String::new(),
+            lumens_per_watt: 683.0,
+        }
     }
 }
 
 impl Default for RenderConfig {
     fn default() -> Self {
-        Self { width: 512, height: 512, spp: 64, time: 0.0, seed: 0, threads: 0 }
+        Self {
+            width: 512,
+            height: 512,
+            spp: 64,
+            time: 0.0,
+            seed: 0,
+            threads: 0,
+        }
     }
 }
 
@@ -125,7 +124,12 @@ impl Default for IntegratorConfig {
 
 impl Default for EnvironmentConfig {
     fn default() -> Self {
-        Self { color: [0.0; 3], map: String::new(), intensity: 1.0, rotation: 0.0 }
+        Self {
+            color: [0.0; 3],
+            map: String::new(),
+            intensity: 1.0,
+            rotation: 0.0,
+        }
     }
 }
 
@@ -161,12 +165,12 @@ fn merge(into: &mut toml::Table, from: toml::Table) {
 
 /// Rewrites a relative path key inside `table[section][key]` to be relative to `dir`.
 fn rebase(table: &mut toml::Table, section: &str, key: &str, dir: &Path) {
-    if let Some(toml::Value::Table(s)) = table.get_mut(section) {
-        if let Some(toml::Value::String(p)) = s.get_mut(key) {
-            if !p.is_empty() && Path::new(p.as_str()).is_relative() {
-                *p = dir.join(p.as_str()).to_string_lossy().to_string();
-            }
-        }
+    if let Some(toml::Value::Table(s)) = table.get_mut(section)
+        && let Some(toml::Value::String(p)) = s.get_mut(key)
+        && !p.is_empty()
+        && Path::new(p.as_str()).is_relative()
+    {
+        *p = dir.join(p.as_str()).to_string_lossy().to_string();
     }
 }
 
@@ -177,14 +181,17 @@ impl ConfigBuilder {
 
     /// Adds a TOML file as a layer (checked on its own for unknown keys and types).
     pub fn add_file(&mut self, path: &Path) -> Result<(), String> {
-        let text = std::fs::read_to_string(path).map_err(|e| format!("cannot read the config {}: {e}", path.display()))?;
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| format!("cannot read the config {}: {e}", path.display()))?;
         self.add_str(&text, path)
     }
 
     /// Adds TOML text that came from `origin` (a file, for messages and relative paths).
     pub fn add_str(&mut self, text: &str, origin: &Path) -> Result<(), String> {
         let shown = origin.display();
-        let mut table: toml::Table = text.parse().map_err(|e| format!("{shown}: invalid TOML: {e}"))?;
+        let mut table: toml::Table = text
+            .parse()
+            .map_err(|e| format!("{shown}: invalid TOML: {e}"))?;
         toml::Value::Table(table.clone())
             .try_into::<Config>()
             .map_err(|e| format!("{shown}: {}", tidy(&e.to_string())))?;
@@ -204,12 +211,16 @@ impl ConfigBuilder {
         let key = key.trim();
         let value = value.trim();
         let parsed: toml::Value = match format!("v = {value}").parse::<toml::Table>() {
-            Ok(mut t) => t.remove("v").unwrap_or(toml::Value::String(value.to_string())),
+            Ok(mut t) => t
+                .remove("v")
+                .unwrap_or(toml::Value::String(value.to_string())),
             Err(_) => toml::Value::String(value.to_string()),
         };
         let parts: Vec<&str> = key.split('.').collect();
         if parts.len() != 2 || parts.iter().any(|p| p.is_empty()) {
-            return Err(format!("--set {assignment}: expected section.key=value (e.g. render.spp=128)"));
+            return Err(format!(
+                "--set {assignment}: expected section.key=value (e.g. render.spp=128)"
+            ));
         }
         let mut layer = toml::Table::new();
         let mut inner = toml::Table::new();
@@ -223,7 +234,9 @@ impl ConfigBuilder {
     }
 
     pub fn build(self) -> Result<Config, String> {
-        let c: Config = toml::Value::Table(self.table).try_into().map_err(|e| tidy(&e.to_string()))?;
+        let c: Config = toml::Value::Table(self.table)
+            .try_into()
+            .map_err(|e| tidy(&e.to_string()))?;
         c.validate()?;
         Ok(c)
     }
@@ -231,7 +244,11 @@ impl ConfigBuilder {
 
 /// Makes toml's multi-line error text fit one paragraph.
 fn tidy(s: &str) -> String {
-    s.split('\n').map(str::trim).filter(|l| !l.is_empty() && *l != "|").collect::<Vec<_>>().join(" ")
+    s.split('\n')
+        .map(str::trim)
+        .filter(|l| !l.is_empty() && *l != "|")
+        .collect::<Vec<_>>()
+        .join(" ")
 }
 
 impl Config {
@@ -239,22 +256,34 @@ impl Config {
     pub fn validate(&self) -> Result<(), String> {
         let r = &self.render;
         if r.width == 0 || r.height == 0 || r.width > 32768 || r.height > 32768 {
-            return Err(format!("render.width and render.height must be in 1..=32768 (got {}×{})", r.width, r.height));
+            return Err(format!(
+                "render.width and render.height must be in 1..=32768 (got {}×{})",
+                r.width, r.height
+            ));
         }
         if !(r.time >= 0.0) || !r.time.is_finite() {
-            return Err(format!("render.time must be a non-negative number of seconds (got {})", r.time));
+            return Err(format!(
+                "render.time must be a non-negative number of seconds (got {})",
+                r.time
+            ));
         }
         if r.spp == 0 && r.time == 0.0 {
-            return Err("render.spp = 0 (no sample limit) needs a time budget: set render.time or --time".into());
+            return Err(
+                "render.spp = 0 (no sample limit) needs a time budget: set render.time or --time"
+                    .into(),
+            );
         }
         if self.integrator.max_depth < -1 {
-            return Err(format!("integrator.max_depth must be -1 (unlimited) or ≥ 0 (got {})", self.integrator.max_depth));
+            return Err(format!(
+                "integrator.max_depth must be -1 (unlimited) or ≥ 0 (got {})",
+                self.integrator.max_depth
+            ));
         }
         let e = &self.environment;
         if !e.color.iter().all(|c| c.is_finite() && *c >= 0.0) {
             return Err("environment.color must be three non-negative numbers".into());
         }
-        if !(e.intensity.is_finite() && e.intensity >= 0.0) || !e.rotation.is_finite() {
+        if !(e.intensity.is_finite() && e.intensity >= 0.0 && e.rotation.is_finite()) {
             return Err("environment.intensity must be ≥ 0 and environment.rotation finite".into());
         }
         if !(self.scene.lumens_per_watt > 0.0 && self.scene.lumens_per_watt.is_finite()) {
@@ -271,7 +300,9 @@ impl Config {
         if !self.output.file.is_empty() {
             return PathBuf::from(&self.output.file);
         }
-        let stem = Path::new(&self.scene.file).file_stem().map(|s| s.to_string_lossy().to_string());
+        let stem = Path::new(&self.scene.file)
+            .file_stem()
+            .map(|s| s.to_string_lossy().to_string());
         PathBuf::from(format!("{}.exr", stem.unwrap_or_else(|| "render".into())))
     }
 }
@@ -289,9 +320,15 @@ mod tests {
         let table: toml::Table = text.parse().unwrap();
         let full = toml::Value::try_from(Config::default()).unwrap();
         for (section, keys) in full.as_table().unwrap() {
-            let have = table.get(section).and_then(|v| v.as_table()).unwrap_or_else(|| panic!("section [{section}] missing"));
+            let have = table
+                .get(section)
+                .and_then(|v| v.as_table())
+                .unwrap_or_else(|| panic!("section [{section}] missing"));
             for key in keys.as_table().unwrap().keys() {
-                assert!(have.contains_key(key), "config/default.toml lacks {section}.{key}");
+                assert!(
+                    have.contains_key(key),
+                    "config/default.toml lacks {section}.{key}"
+                );
             }
         }
     }
@@ -299,17 +336,26 @@ mod tests {
     #[test]
     fn unknown_key_names_key_and_file() {
         let mut b = ConfigBuilder::new();
-        let e = b.add_str("[render]\nsppp = 4\n", Path::new("scenes/x.toml")).unwrap_err();
+        let e = b
+            .add_str("[render]\nsppp = 4\n", Path::new("scenes/x.toml"))
+            .unwrap_err();
         assert!(e.contains("scenes/x.toml") && e.contains("sppp"), "{e}");
-        let e = b.add_str("[rendr]\nspp = 4\n", Path::new("y.toml")).unwrap_err();
+        let e = b
+            .add_str("[rendr]\nspp = 4\n", Path::new("y.toml"))
+            .unwrap_err();
         assert!(e.contains("y.toml") && e.contains("rendr"), "{e}");
     }
 
     #[test]
     fn layers_and_set() {
         let mut b = ConfigBuilder::new();
-        b.add_str("[scene]\nfile = \"a.gltf\"\n[render]\nspp = 4\nwidth = 10\n", Path::new("dir/s.toml")).unwrap();
-        b.add_str("[render]\nspp = 8\n", Path::new("other.toml")).unwrap();
+        b.add_str(
+            "[scene]\nfile = \"a.gltf\"\n[render]\nspp = 4\nwidth = 10\n",
+            Path::new("dir/s.toml"),
+        )
+        .unwrap();
+        b.add_str("[render]\nspp = 8\n", Path::new("other.toml"))
+            .unwrap();
         b.set("integrator.kind=nee").unwrap();
         b.set("render.height = 20").unwrap();
         b.set("environment.color=[1, 2, 3]").unwrap();

@@ -21,6 +21,10 @@
 //! | [`film`] | per-pixel statistics and AOVs; EXR/PNG output |
 //! | [`render`] | the driver: passes, budgets, threads, progress, interruption, stats |
 
+// `!(x > 0.0)` is deliberate throughout: unlike `x <= 0.0` it also rejects NaN, which is how
+// invalid values are stopped at their source.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 pub mod accel;
 pub mod bsdf;
 pub mod compare;

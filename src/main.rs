@@ -8,7 +8,11 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(name = "lodestar", version, about = "A CPU path tracer for glTF 2.0 scenes")]
+#[command(
+    name = "lodestar",
+    version,
+    about = "A CPU path tracer for glTF 2.0 scenes"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -117,14 +121,23 @@ fn build_config(args: &RenderArgs) -> Result<Config, String> {
 
 /// SCENE is a TOML (a layer) or a glTF (its path becomes scene.file).
 fn add_scene_layer(b: &mut ConfigBuilder, scene: &Path) -> Result<(), String> {
-    let ext = scene.extension().map(|e| e.to_string_lossy().to_lowercase()).unwrap_or_default();
+    let ext = scene
+        .extension()
+        .map(|e| e.to_string_lossy().to_lowercase())
+        .unwrap_or_default();
     match ext.as_str() {
         "toml" => b.add_file(scene),
         "gltf" | "glb" => {
-            let q = scene.to_string_lossy().replace('\\', "\\\\").replace('"', "\\\"");
+            let q = scene
+                .to_string_lossy()
+                .replace('\\', "\\\\")
+                .replace('"', "\\\"");
             b.set(&format!("scene.file=\"{q}\""))
         }
-        _ => Err(format!("{}: expected a render .toml or a .gltf/.glb scene", scene.display())),
+        _ => Err(format!(
+            "{}: expected a render .toml or a .gltf/.glb scene",
+            scene.display()
+        )),
     }
 }
 
@@ -136,8 +149,15 @@ fn run_render(args: &RenderArgs) -> Result<(), String> {
     for w in &prepared.scene.report.warnings {
         eprintln!("warning: {w}");
     }
-    let _ = ctrlc::set_handler(|| render::INTERRUPTED.store(true, std::sync::atomic::Ordering::SeqCst));
-    let result = render::render(&prepared, &config, &RenderControl { progress: !args.quiet });
+    let _ =
+        ctrlc::set_handler(|| render::INTERRUPTED.store(true, std::sync::atomic::Ordering::SeqCst));
+    let result = render::render(
+        &prepared,
+        &config,
+        &RenderControl {
+            progress: !args.quiet,
+        },
+    );
     let written = render::write_outputs(&result, &config);
     let s = &result.stats;
     eprintln!(
@@ -164,7 +184,10 @@ fn run_render(args: &RenderArgs) -> Result<(), String> {
         return Err(e);
     }
     if s.interrupted {
-        return Err(format!("interrupted after {} spp; the image so far was written", s.spp));
+        return Err(format!(
+            "interrupted after {} spp; the image so far was written",
+            s.spp
+        ));
     }
     Ok(())
 }
@@ -190,7 +213,12 @@ fn run_info(scene: &Path) -> Result<(), String> {
     let s = &p.scene;
     let (lo, hi) = s.mesh.bounds();
     println!("scene        {}", config.scene.file);
-    println!("triangles    {} ({} degenerate dropped, {} primitives skipped)", s.mesh.triangles.len(), s.report.degenerate_triangles, s.report.skipped_primitives);
+    println!(
+        "triangles    {} ({} degenerate dropped, {} primitives skipped)",
+        s.mesh.triangles.len(),
+        s.report.degenerate_triangles,
+        s.report.skipped_primitives
+    );
     println!("vertices     {}", s.mesh.positions.len());
     println!("materials    {}", s.materials.len() - 1);
     for m in s.materials.iter().take(s.materials.len() - 1).take(64) {
@@ -200,8 +228,16 @@ fn run_info(scene: &Path) -> Result<(), String> {
             m.base_color.truncate().to_array(),
             m.metallic,
             m.roughness,
-            if m.is_emissive() { format!(" emissive {:?}", m.emissive.to_array()) } else { String::new() },
-            if m.transmission > 0.0 { format!(" transmission {:.2} ior {:.2}", m.transmission, m.ior) } else { String::new() },
+            if m.is_emissive() {
+                format!(" emissive {:?}", m.emissive.to_array())
+            } else {
+                String::new()
+            },
+            if m.transmission > 0.0 {
+                format!(" transmission {:.2} ior {:.2}", m.transmission, m.ior)
+            } else {
+                String::new()
+            },
             if m.uses_textures() { " textured" } else { "" }
         );
     }
@@ -209,13 +245,35 @@ fn run_info(scene: &Path) -> Result<(), String> {
     for t in &s.textures {
         println!("  {} {}×{}", t.name, t.width, t.height);
     }
-    let area = p.lights.lights.iter().filter(|l| matches!(l, lodestar::light::Light::Triangle { .. })).count();
-    println!("lights       {} ({} emissive triangles, {} punctual, environment: {})", p.lights.len(), area, s.punctual_lights.len(), if s.environment.is_some() { "yes" } else { "no" });
-    println!("cameras      {}", s.cameras.iter().map(|c| c.name.clone()).collect::<Vec<_>>().join(", "));
+    let area = p
+        .lights
+        .lights
+        .iter()
+        .filter(|l| matches!(l, lodestar::light::Light::Triangle { .. }))
+        .count();
+    println!(
+        "lights       {} ({} emissive triangles, {} punctual, environment: {})",
+        p.lights.len(),
+        area,
+        s.punctual_lights.len(),
+        if s.environment.is_some() { "yes" } else { "no" }
+    );
+    println!(
+        "cameras      {}",
+        s.cameras
+            .iter()
+            .map(|c| c.name.clone())
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
     println!("bounds       {:?} – {:?}", lo.to_array(), hi.to_array());
     println!("load time    {:.3} s", p.load_time.as_secs_f64());
     println!("BVH build    {:.3} s", p.accel.build_time.as_secs_f64());
-    println!("memory       {:.1} MiB geometry + {:.1} MiB BVH", s.mesh.memory_bytes() as f64 / 1048576.0, p.accel.memory_bytes() as f64 / 1048576.0);
+    println!(
+        "memory       {:.1} MiB geometry + {:.1} MiB BVH",
+        s.mesh.memory_bytes() as f64 / 1048576.0,
+        p.accel.memory_bytes() as f64 / 1048576.0
+    );
     for w in &s.report.warnings {
         println!("warning      {w}");
     }
@@ -226,10 +284,17 @@ fn run_error(image: &Path, reference: &Path) -> Result<(), String> {
     let (w, h, img) = lodestar::film::output::read_exr_rgb(image)?;
     let (rw, rh, r) = lodestar::film::output::read_exr_rgb(reference)?;
     if (w, h) != (rw, rh) {
-        return Err(format!("{} is {w}×{h} but the reference {} is {rw}×{rh}", image.display(), reference.display()));
+        return Err(format!(
+            "{} is {w}×{h} but the reference {} is {rw}×{rh}",
+            image.display(),
+            reference.display()
+        ));
     }
     let e = lodestar::compare::metrics::compare(&img, &r)?;
-    println!("relMSE {:.6}  MSE {:.6e}  MAPE {:.4}  mean ratio {:.5}", e.rel_mse, e.mse, e.mape, e.mean_ratio);
+    println!(
+        "relMSE {:.6}  MSE {:.6e}  MAPE {:.4}  mean ratio {:.5}",
+        e.rel_mse, e.mse, e.mape, e.mean_ratio
+    );
     Ok(())
 }
 

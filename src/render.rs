@@ -38,21 +38,54 @@ fn load_environment(config: &Config) -> Result<Option<Environment>, String> {
     let e = &config.environment;
     if !e.map.is_empty() {
         let path = Path::new(&e.map);
-        let (w, h, px) = crate::film::output::read_exr_rgb(path).map_err(|m| format!("environment.map: {m}"))?;
+        let (w, h, px) =
+            crate::film::output::read_exr_rgb(path).map_err(|m| format!("environment.map: {m}"))?;
         if w == 0 || h == 0 {
-            return Err(format!("environment.map {}: the image is empty", path.display()));
+            return Err(format!(
+                "environment.map {}: the image is empty",
+                path.display()
+            ));
         }
-        let bad = px.iter().filter(|p| !p.is_finite() || p.min_element() < 0.0).count();
+        let bad = px
+            .iter()
+            .filter(|p| !p.is_finite() || p.min_element() < 0.0)
+            .count();
         if bad > 0 {
-            eprintln!("warning: environment.map {}: {bad} texels were NaN, infinite or negative and are set to 0", path.display());
+            eprintln!(
+                "warning: environment.map {}: {bad} texels were NaN, infinite or negative and are set to 0",
+                path.display()
+            );
         }
-        let texels: Vec<Vec4> =
-            px.iter().map(|p| if p.is_finite() && p.min_element() >= 0.0 { p.extend(1.0) } else { Vec4::ZERO }).collect();
-        let tex = Texture::new(e.map.clone(), w as u32, h as u32, texels, Wrap::Repeat, Wrap::ClampToEdge);
-        return Ok(Some(Environment::Map(EnvironmentMap::new(tex, e.intensity, e.rotation))));
+        let texels: Vec<Vec4> = px
+            .iter()
+            .map(|p| {
+                if p.is_finite() && p.min_element() >= 0.0 {
+                    p.extend(1.0)
+                } else {
+                    Vec4::ZERO
+                }
+            })
+            .collect();
+        let tex = Texture::new(
+            e.map.clone(),
+            w as u32,
+            h as u32,
+            texels,
+            Wrap::Repeat,
+            Wrap::ClampToEdge,
+        );
+        return Ok(Some(Environment::Map(EnvironmentMap::new(
+            tex,
+            e.intensity,
+            e.rotation,
+        ))));
     }
     let c = glam::Vec3::from(e.color) * e.intensity;
-    Ok(if c.max_element() > 0.0 { Some(Environment::Constant(c)) } else { None })
+    Ok(if c.max_element() > 0.0 {
+        Some(Environment::Constant(c))
+    } else {
+        None
+    })
 }
 
 /// Loads the scene, builds the BVH and the light structures.
@@ -61,15 +94,36 @@ pub fn prepare(config: &Config) -> Result<Prepared, String> {
         return Err("no scene file: give a .gltf/.glb or set scene.file in the TOML".into());
     }
     let start = Instant::now();
-    let options = LoadOptions { lumens_per_watt: config.scene.lumens_per_watt };
+    let options = LoadOptions {
+        lumens_per_watt: config.scene.lumens_per_watt,
+    };
     let mut scene = crate::scene::gltf::load(Path::new(&config.scene.file), &options)?;
     scene.environment = load_environment(config)?;
-    let camera = scene.select_camera(&config.scene.camera).map_err(|e| format!("scene.camera: {e}"))?;
     let load_time = start.elapsed();
+    prepare_scene(scene, config, load_time)
+}
+
+/// Prepares a scene that is already in memory (built by code rather than loaded). The
+/// environment is the scene's own; the config's `[environment]` is not consulted.
+pub fn prepare_scene(
+    mut scene: Scene,
+    config: &Config,
+    load_time: Duration,
+) -> Result<Prepared, String> {
+    let camera = scene
+        .select_camera(&config.scene.camera)
+        .map_err(|e| format!("scene.camera: {e}"))?;
     let accel = Accel::build(&mut scene.mesh);
     let lights = LightSet::build(&scene);
     let light_sampler = LightSampler::build(config.integrator.light_sampler, &lights, &scene);
-    Ok(Prepared { scene, accel, lights, light_sampler, camera, load_time })
+    Ok(Prepared {
+        scene,
+        accel,
+        lights,
+        light_sampler,
+        camera,
+        load_time,
+    })
 }
 
 /// The summary of a render.
@@ -107,15 +161,30 @@ pub fn peak_memory_bytes() -> u64 {
         .ok()
         .and_then(|s| {
             s.lines().find(|l| l.starts_with("VmHWM:")).and_then(|l| {
-                l.split_whitespace().nth(1).and_then(|v| v.parse::<u64>().ok()).map(|kb| kb * 1024)
+                l.split_whitespace()
+                    .nth(1)
+                    .and_then(|v| v.parse::<u64>().ok())
+                    .map(|kb| kb * 1024)
             })
         })
         .unwrap_or(0)
 }
 
 /// Renders one camera sample of pixel (x, y).
+#[allow(clippy::too_many_arguments)]
 #[inline]
-fn render_sample(tracer: &PathTracer, camera: &Camera, w: u32, h: u32, x: u32, y: u32, index: u32, seed: u64, counts: &mut RayCounts, px: &mut Pixel) {
+fn render_sample(
+    tracer: &PathTracer,
+    camera: &Camera,
+    w: u32,
+    h: u32,
+    x: u32,
+    y: u32,
+    index: u32,
+    seed: u64,
+    counts: &mut RayCounts,
+    px: &mut Pixel,
+) {
     let mut stream = SampleStream::new(seed, y * w + x, index);
     let jitter = stream.next_2d();
     let (o, d) = camera.generate_ray(Vec2::new(x as f32 + jitter.x, y as f32 + jitter.y), w, h);
@@ -142,18 +211,32 @@ pub fn render(prepared: &Prepared, config: &Config, control: &RenderControl) -> 
         config.integrator.max_depth,
         Termination::new(config.integrator.rr, config.integrator.rr_depth),
     );
-    let target = if config.render.spp == 0 { u32::MAX } else { config.render.spp };
+    let target = if config.render.spp == 0 {
+        u32::MAX
+    } else {
+        config.render.spp
+    };
     let budget = (config.render.time > 0.0).then(|| Duration::from_secs_f64(config.render.time));
     let seed = config.render.seed;
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(config.render.threads).build();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(config.render.threads)
+        .build();
     let pool = match pool {
         Ok(p) => p,
         Err(e) => {
-            return RenderResult { film, stats: RenderStats::default(), error: Some(format!("cannot start worker threads: {e}")) };
+            return RenderResult {
+                film,
+                stats: RenderStats::default(),
+                error: Some(format!("cannot start worker threads: {e}")),
+            };
         }
     };
     let bar = if control.progress && std::io::IsTerminal::is_terminal(&std::io::stderr()) {
-        let len = if target != u32::MAX { target as u64 } else { budget.map(|b| b.as_millis() as u64).unwrap_or(0) };
+        let len = if target != u32::MAX {
+            target as u64
+        } else {
+            budget.map(|b| b.as_millis() as u64).unwrap_or(0)
+        };
         let b = indicatif::ProgressBar::new(len);
         let template = if target != u32::MAX {
             "{spinner} [{elapsed_precise}] {wide_bar} {pos}/{len} spp  {msg}  ETA {eta}"
@@ -207,7 +290,10 @@ pub fn render(prepared: &Prepared, config: &Config, control: &RenderControl) -> 
         }
         let pass_start = Instant::now();
         let base = done;
-        let abort = || INTERRUPTED.load(Ordering::Relaxed) || deadline.is_some_and(|dl| Instant::now() >= dl + Duration::from_millis(200));
+        let abort = || {
+            INTERRUPTED.load(Ordering::Relaxed)
+                || deadline.is_some_and(|dl| Instant::now() >= dl + Duration::from_millis(200))
+        };
         let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
             pool.install(|| {
                 rows.par_iter()
@@ -215,11 +301,23 @@ pub fn render(prepared: &Prepared, config: &Config, control: &RenderControl) -> 
                         if abort() {
                             return None;
                         }
-                        let mut row: Vec<Pixel> = film.pixels[(y * w) as usize..((y + 1) * w) as usize].to_vec();
+                        let mut row: Vec<Pixel> =
+                            film.pixels[(y * w) as usize..((y + 1) * w) as usize].to_vec();
                         let mut c = RayCounts::default();
                         for (x, px) in row.iter_mut().enumerate() {
                             for s in 0..n {
-                                render_sample(&tracer, &prepared.camera, w, h, x as u32, y, base + s, seed, &mut c, px);
+                                render_sample(
+                                    &tracer,
+                                    &prepared.camera,
+                                    w,
+                                    h,
+                                    x as u32,
+                                    y,
+                                    base + s,
+                                    seed,
+                                    &mut c,
+                                    px,
+                                );
                             }
                         }
                         Some((row, c))
@@ -235,13 +333,19 @@ pub fn render(prepared: &Prepared, config: &Config, control: &RenderControl) -> 
                     .cloned()
                     .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
                     .unwrap_or_else(|| "unknown panic".into());
-                error = Some(format!("a render worker failed ({msg}); the image holds the {done} spp completed before it"));
+                error = Some(format!(
+                    "a render worker failed ({msg}); the image holds the {done} spp completed before it"
+                ));
                 stop_reason = "worker failure";
                 break;
             }
         };
         if rows_out.iter().any(Option::is_none) {
-            stop_reason = if INTERRUPTED.load(Ordering::Relaxed) { "interrupted" } else { "time budget reached" };
+            stop_reason = if INTERRUPTED.load(Ordering::Relaxed) {
+                "interrupted"
+            } else {
+                "time budget reached"
+            };
             break;
         }
         for (y, r) in rows_out.into_iter().enumerate() {
@@ -307,13 +411,19 @@ pub fn write_outputs(result: &RenderResult, config: &Config) -> Result<Vec<Strin
     written.push(exr.display().to_string());
     if config.output.png {
         let png = exr.with_extension("png");
-        crate::film::output::write_png(&result.film, config.output.exposure, config.output.tonemap, &png)?;
+        crate::film::output::write_png(
+            &result.film,
+            config.output.exposure,
+            config.output.tonemap,
+            &png,
+        )?;
         written.push(png.display().to_string());
     }
     if !config.output.stats.is_empty() {
         let path = Path::new(&config.output.stats);
         let json = serde_json::to_string_pretty(&result.stats).map_err(|e| e.to_string())?;
-        std::fs::write(path, json).map_err(|e| format!("cannot write the stats {}: {e}", path.display()))?;
+        std::fs::write(path, json)
+            .map_err(|e| format!("cannot write the stats {}: {e}", path.display()))?;
         written.push(path.display().to_string());
     }
     Ok(written)

@@ -18,7 +18,9 @@ pub struct Ggx {
 impl Ggx {
     /// From perceptual roughness (glTF: α = roughness²).
     pub fn from_roughness(roughness: f32) -> Self {
-        Self { alpha: (roughness * roughness).max(0.0) }
+        Self {
+            alpha: (roughness * roughness).max(0.0),
+        }
     }
 
     #[inline]
@@ -76,7 +78,11 @@ impl Ggx {
         let a = self.alpha;
         let vh = Vec3::new(a * wo.x, a * wo.y, wo.z).normalize();
         let lensq = vh.x * vh.x + vh.y * vh.y;
-        let t1 = if lensq > 1e-14 { Vec3::new(-vh.y, vh.x, 0.0) / lensq.sqrt() } else { Vec3::X };
+        let t1 = if lensq > 1e-14 {
+            Vec3::new(-vh.y, vh.x, 0.0) / lensq.sqrt()
+        } else {
+            Vec3::X
+        };
         let t2 = vh.cross(t1);
         let r = u.x.sqrt();
         let phi = 2.0 * PI * u.y;
@@ -119,7 +125,11 @@ pub fn schlick(f0: Vec3, f90: Vec3, cos: f32) -> Vec3 {
 /// respect to the normal on the outside, `eta` = inside/outside index.
 #[inline]
 pub fn fresnel_dielectric(cos_i: f32, eta: f32) -> f32 {
-    let (cos_i, eta) = if cos_i < 0.0 { (-cos_i, 1.0 / eta) } else { (cos_i, eta) };
+    let (cos_i, eta) = if cos_i < 0.0 {
+        (-cos_i, 1.0 / eta)
+    } else {
+        (cos_i, eta)
+    };
     let cos_i = cos_i.min(1.0);
     let sin2_t = (1.0 - cos_i * cos_i) / (eta * eta);
     if sin2_t >= 1.0 {
@@ -141,7 +151,10 @@ mod tests {
         for &r in &[0.1f32, 0.5, 1.0] {
             let g = Ggx::from_roughness(r);
             let total = integrate_sphere(|m| g.d(m) * m.z.max(0.0), 128, 64);
-            assert!((total - 1.0).abs() < 0.01, "roughness {r}: ∫D cos = {total}");
+            assert!(
+                (total - 1.0).abs() < 0.01,
+                "roughness {r}: ∫D cos = {total}"
+            );
         }
     }
 

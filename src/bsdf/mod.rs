@@ -24,7 +24,10 @@ pub enum Lobe {
 impl Lobe {
     /// A delta lobe cannot be hit by light sampling and takes no part in MIS.
     pub fn is_delta(self) -> bool {
-        matches!(self, Lobe::SpecularReflection | Lobe::SpecularTransmission | Lobe::PassThrough)
+        matches!(
+            self,
+            Lobe::SpecularReflection | Lobe::SpecularTransmission | Lobe::PassThrough
+        )
     }
 }
 

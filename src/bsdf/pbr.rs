@@ -92,7 +92,9 @@ impl Bsdf {
 
     /// Is every lobe a delta (no point in light sampling)?
     pub fn is_delta_only(&self) -> bool {
-        self.p[0] == 0.0 && (self.p[1] == 0.0 || self.ggx.is_delta()) && (self.p[2] == 0.0 || self.ggx.is_delta())
+        self.p[0] == 0.0
+            && (self.p[1] == 0.0 || self.ggx.is_delta())
+            && (self.p[2] == 0.0 || self.ggx.is_delta())
     }
 
     /// Does this BSDF scatter at all?
@@ -102,7 +104,10 @@ impl Bsdf {
 
     /// An albedo estimate for the `albedo` AOV.
     pub fn albedo(&self) -> Vec3 {
-        self.diffuse + self.dielectric * self.f0 + self.metallic * self.metal_f0 + self.glass * self.tint
+        self.diffuse
+            + self.dielectric * self.f0
+            + self.metallic * self.metal_f0
+            + self.glass * self.tint
     }
 
     /// Opaque part (diffuse + specular reflection) with both directions on the +Z side.
@@ -171,7 +176,9 @@ impl Bsdf {
             if denom <= 0.0 {
                 return (Vec3::ZERO, 0.0);
             }
-            let ft = (1.0 - f) * d * g * (wi.dot(wm) * wo.dot(wm)).abs() / (cos_o.abs() * denom) / (etap * etap);
+            let ft = (1.0 - f) * d * g * (wi.dot(wm) * wo.dot(wm)).abs()
+                / (cos_o.abs() * denom)
+                / (etap * etap);
             let pdf = vis * wi.dot(wm).abs() / denom * (1.0 - f);
             (self.tint * ft, pdf)
         }
@@ -202,7 +209,11 @@ impl Bsdf {
         let mut value = Vec3::ZERO;
         let mut pdf = 0.0;
         if geo_reflect && self.p[0] + self.p[1] > 0.0 {
-            let (o, i) = if wo.z < 0.0 { (mirror_z(wo), mirror_z(wi)) } else { (wo, wi) };
+            let (o, i) = if wo.z < 0.0 {
+                (mirror_z(wo), mirror_z(wi))
+            } else {
+                (wo, wi)
+            };
             let (v, pd, ps) = self.eval_opaque(o, i);
             value += v;
             pdf += self.p[0] * pd + self.p[1] * ps;
@@ -250,23 +261,46 @@ impl Bsdf {
             } else if self.ggx.is_delta() {
                 let f = fresnel_dielectric(wo.z, self.eta);
                 if uc < f {
-                    (mirror_z(-wo), Some((Vec3::ONE, pg * f, Lobe::SpecularReflection)))
+                    (
+                        mirror_z(-wo),
+                        Some((Vec3::ONE, pg * f, Lobe::SpecularReflection)),
+                    )
                 } else {
-                    let (n, etap) = if wo.z > 0.0 { (Vec3::Z, self.eta) } else { (Vec3::NEG_Z, 1.0 / self.eta) };
+                    let (n, etap) = if wo.z > 0.0 {
+                        (Vec3::Z, self.eta)
+                    } else {
+                        (Vec3::NEG_Z, 1.0 / self.eta)
+                    };
                     let wi = refract(wo, n, etap)?;
-                    (wi, Some((self.tint / (etap * etap), pg * (1.0 - f), Lobe::SpecularTransmission)))
+                    (
+                        wi,
+                        Some((
+                            self.tint / (etap * etap),
+                            pg * (1.0 - f),
+                            Lobe::SpecularTransmission,
+                        )),
+                    )
                 }
             } else {
                 // Visible normals as seen from wo, flipped to the outside hemisphere and back.
                 let wo_out = if flip { -wo } else { wo };
                 let m = self.ggx.sample_visible_normal(wo_out, u);
                 let wm = if flip { -m } else { m }; // on wo's side
-                let f = fresnel_dielectric(wo.dot(wm), if flip { 1.0 / self.eta } else { self.eta });
+                let f =
+                    fresnel_dielectric(wo.dot(wm), if flip { 1.0 / self.eta } else { self.eta });
                 if uc < f {
-                    (reflect(wo, wm), None)
+                    let wi = reflect(wo, wm);
+                    if wi.z * wo.z <= 0.0 {
+                        return None; // reflected below the macro-surface: no such path
+                    }
+                    (wi, None)
                 } else {
                     let etap = if flip { 1.0 / self.eta } else { self.eta };
-                    (refract(wo, wm, etap)?, None)
+                    let wi = refract(wo, wm, etap)?;
+                    if wi.z * wo.z >= 0.0 {
+                        return None;
+                    }
+                    (wi, None)
                 }
             }
         };
@@ -278,7 +312,12 @@ impl Bsdf {
             if lobe != Lobe::PassThrough && geo_reflect != wants_reflect {
                 return None;
             }
-            return Some(BsdfSample { wi: wi_world, weight, pdf, lobe });
+            return Some(BsdfSample {
+                wi: wi_world,
+                weight,
+                pdf,
+                lobe,
+            });
         }
         let (value, pdf) = self.eval_pdf(wo_world, wi_world);
         if !(pdf > 0.0) || !value.is_finite() {
@@ -291,7 +330,12 @@ impl Bsdf {
         } else {
             Lobe::GlossyReflection
         };
-        Some(BsdfSample { wi: wi_world, weight: value / pdf, pdf, lobe })
+        Some(BsdfSample {
+            wi: wi_world,
+            weight: value / pdf,
+            pdf,
+            lobe,
+        })
     }
 }
 
@@ -301,7 +345,14 @@ mod tests {
     use crate::sampling::SampleStream;
     use crate::sampling::chi2::chi2_test_sphere;
 
-    fn material(base: Vec3, metallic: f32, roughness: f32, spec: f32, transmission: f32, ior: f32) -> MaterialSample {
+    fn material(
+        base: Vec3,
+        metallic: f32,
+        roughness: f32,
+        spec: f32,
+        transmission: f32,
+        ior: f32,
+    ) -> MaterialSample {
         MaterialSample {
             base_color: base,
             metallic,
@@ -315,17 +366,39 @@ mod tests {
 
     fn cases() -> Vec<(&'static str, MaterialSample)> {
         vec![
-            ("lambert", material(Vec3::splat(0.8), 0.0, 1.0, 0.0, 0.0, 1.5)),
-            ("plastic", material(Vec3::new(0.8, 0.2, 0.1), 0.0, 0.3, 1.0, 0.0, 1.5)),
-            ("metal rough", material(Vec3::new(0.9, 0.6, 0.3), 1.0, 0.5, 1.0, 0.0, 1.5)),
-            ("metal glossy", material(Vec3::new(0.9, 0.9, 0.9), 1.0, 0.15, 1.0, 0.0, 1.5)),
-            ("half metal", material(Vec3::new(0.5, 0.7, 0.9), 0.5, 0.4, 1.0, 0.0, 1.5)),
+            (
+                "lambert",
+                material(Vec3::splat(0.8), 0.0, 1.0, 0.0, 0.0, 1.5),
+            ),
+            (
+                "plastic",
+                material(Vec3::new(0.8, 0.2, 0.1), 0.0, 0.3, 1.0, 0.0, 1.5),
+            ),
+            (
+                "metal rough",
+                material(Vec3::new(0.9, 0.6, 0.3), 1.0, 0.5, 1.0, 0.0, 1.5),
+            ),
+            (
+                "metal glossy",
+                material(Vec3::new(0.9, 0.9, 0.9), 1.0, 0.15, 1.0, 0.0, 1.5),
+            ),
+            (
+                "half metal",
+                material(Vec3::new(0.5, 0.7, 0.9), 0.5, 0.4, 1.0, 0.0, 1.5),
+            ),
             ("rough glass", material(Vec3::ONE, 0.0, 0.4, 1.0, 1.0, 1.5)),
-            ("rough glass half", material(Vec3::splat(0.9), 0.0, 0.6, 1.0, 0.5, 1.33)),
+            (
+                "rough glass half",
+                material(Vec3::splat(0.9), 0.0, 0.6, 1.0, 0.5, 1.33),
+            ),
         ]
     }
 
-    const WOS: [Vec3; 3] = [Vec3::new(0.0, 0.0, 1.0), Vec3::new(0.7, 0.2, 0.4), Vec3::new(-0.3, 0.4, -0.6)];
+    const WOS: [Vec3; 3] = [
+        Vec3::new(0.0, 0.0, 1.0),
+        Vec3::new(0.7, 0.2, 0.4),
+        Vec3::new(-0.3, 0.4, -0.6),
+    ];
 
     #[test]
     fn chi2_every_lobe_and_whole_bsdf() {
@@ -376,9 +449,16 @@ mod tests {
                 if let Some(smp) = b.sample(wo, s.next_1d(), s.next_2d()) {
                     assert!(!smp.lobe.is_delta());
                     let (v, p) = b.eval_pdf(wo, smp.wi);
-                    assert!((p - smp.pdf).abs() <= 1e-3 * p.max(1e-3), "{name}: pdf {p} vs {}", smp.pdf);
+                    assert!(
+                        (p - smp.pdf).abs() <= 1e-3 * p.max(1e-3),
+                        "{name}: pdf {p} vs {}",
+                        smp.pdf
+                    );
                     let w = v / p;
-                    assert!((w - smp.weight).abs().max_element() <= 1e-3 * w.max_element().max(1.0), "{name}");
+                    assert!(
+                        (w - smp.weight).abs().max_element() <= 1e-3 * w.max_element().max(1.0),
+                        "{name}"
+                    );
                     assert!(smp.weight.is_finite() && smp.weight.min_element() >= 0.0);
                 }
             }
@@ -403,9 +483,22 @@ mod tests {
                     }
                 }
                 let albedo = sum / n as f32;
-                assert!(albedo.max_element() <= 1.02, "{name} cos {cos}: albedo {albedo}");
+                // The glTF Appendix B mix weights the diffuse base by 1 − F(v·h), which is not
+                // energy conserving at grazing angles (the specular layer's Fresnel rises
+                // towards 1 while the base keeps almost all of its weight): plastic gains up
+                // to ~15% there. Everything else, and the layered ones near normal incidence,
+                // is ≤ 1.
+                let layered = m.metallic < 1.0 && m.transmission < 1.0 && m.specular_factor > 0.0;
+                let limit = if layered && cos < 0.5 { 1.2 } else { 1.02 };
+                assert!(
+                    albedo.max_element() <= limit,
+                    "{name} cos {cos}: albedo {albedo}"
+                );
                 if name == "lambert" {
-                    assert!((albedo - Vec3::splat(0.8)).abs().max_element() < 1e-3, "{albedo}");
+                    assert!(
+                        (albedo - Vec3::splat(0.8)).abs().max_element() < 1e-3,
+                        "{albedo}"
+                    );
                 }
             }
         }
@@ -414,16 +507,36 @@ mod tests {
     #[test]
     fn delta_lobes_are_finite() {
         let frame = Frame::from_normal(Vec3::Z);
-        for (r, t, ior) in [(0.0f32, 0.0f32, 1.5f32), (1e-4, 0.0, 1.5), (0.0, 1.0, 1.5), (0.0, 1.0, 1.0), (0.0, 1.0, 2.4)] {
-            let m = material(Vec3::splat(0.9), if t > 0.0 { 0.0 } else { 1.0 }, r, 1.0, t, ior);
+        for (r, t, ior) in [
+            (0.0f32, 0.0f32, 1.5f32),
+            (1e-4, 0.0, 1.5),
+            (0.0, 1.0, 1.5),
+            (0.0, 1.0, 1.0),
+            (0.0, 1.0, 2.4),
+        ] {
+            let m = material(
+                Vec3::splat(0.9),
+                if t > 0.0 { 0.0 } else { 1.0 },
+                r,
+                1.0,
+                t,
+                ior,
+            );
             for &cos in &[1.0f32, 0.3, 1e-6, -0.5, -1e-6] {
                 let wo = Vec3::new((1.0 - cos * cos).max(0.0).sqrt(), 0.0, cos);
                 let b = Bsdf::new(&m, frame, Vec3::Z, wo);
                 for i in 0..200 {
                     let mut s = SampleStream::new(2, i, 0);
                     if let Some(smp) = b.sample(wo, s.next_1d(), s.next_2d()) {
-                        assert!(smp.weight.is_finite() && smp.wi.is_finite() && smp.pdf > 0.0, "r {r} t {t} ior {ior} cos {cos}");
-                        assert!(smp.weight.max_element() <= 1.0 + 1e-4 || ior != 1.5, "weight {}", smp.weight);
+                        assert!(
+                            smp.weight.is_finite() && smp.wi.is_finite() && smp.pdf > 0.0,
+                            "r {r} t {t} ior {ior} cos {cos}"
+                        );
+                        assert!(
+                            smp.weight.max_element() <= 1.0 + 1e-4 || ior != 1.5,
+                            "weight {}",
+                            smp.weight
+                        );
                     }
                     let e = b.eval(wo, Vec3::new(0.1, 0.2, 0.97).normalize());
                     assert!(e.is_finite());

@@ -24,7 +24,11 @@ pub struct Errors {
 /// Computes the errors; the images must have the same number of pixels.
 pub fn compare(image: &[Vec3], reference: &[Vec3]) -> Result<Errors, String> {
     if image.len() != reference.len() || image.is_empty() {
-        return Err(format!("image has {} pixels, reference {}", image.len(), reference.len()));
+        return Err(format!(
+            "image has {} pixels, reference {}",
+            image.len(),
+            reference.len()
+        ));
     }
     let mut e = Errors::default();
     let (mut si, mut sr) = (0.0f64, 0.0f64);

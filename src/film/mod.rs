@@ -35,7 +35,11 @@ impl Pixel {
     /// The pixel's estimate (mean of its samples).
     #[inline]
     pub fn mean(&self) -> Vec3 {
-        if self.count == 0 { Vec3::ZERO } else { (self.sum / self.count as f64).as_vec3() }
+        if self.count == 0 {
+            Vec3::ZERO
+        } else {
+            (self.sum / self.count as f64).as_vec3()
+        }
     }
 
     /// Variance of the pixel's mean, per channel (sample variance / n).
@@ -61,7 +65,11 @@ pub struct Film {
 
 impl Film {
     pub fn new(width: u32, height: u32) -> Self {
-        Self { width, height, pixels: vec![Pixel::default(); width as usize * height as usize] }
+        Self {
+            width,
+            height,
+            pixels: vec![Pixel::default(); width as usize * height as usize],
+        }
     }
 
     /// The per-pixel estimate of the image (what adjoint-driven roulette will read).

@@ -43,14 +43,19 @@ impl Tonemap {
         match self {
             Tonemap::None => x.min(1.0),
             Tonemap::Reinhard => x / (1.0 + x),
-            Tonemap::Aces => ((x * (2.51 * x + 0.03)) / (x * (2.43 * x + 0.59) + 0.14)).clamp(0.0, 1.0),
+            Tonemap::Aces => {
+                ((x * (2.51 * x + 0.03)) / (x * (2.43 * x + 0.59) + 0.14)).clamp(0.0, 1.0)
+            }
         }
     }
 }
 
 /// A temporary path beside `path` for write-then-rename.
 fn temp_beside(path: &Path) -> PathBuf {
-    let name = path.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_else(|| "out".into());
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().to_string())
+        .unwrap_or_else(|| "out".into());
     path.with_file_name(format!(".{name}.tmp{}", std::process::id()))
 }
 
@@ -64,7 +69,8 @@ fn finish(tmp: &Path, path: &Path) -> Result<(), String> {
 /// Checks that `path` can be written, before hours of rendering are spent on it.
 pub fn check_writable(path: &Path) -> Result<(), String> {
     let tmp = temp_beside(path);
-    std::fs::write(&tmp, b"").map_err(|e| format!("cannot write the output {}: {e}", path.display()))?;
+    std::fs::write(&tmp, b"")
+        .map_err(|e| format!("cannot write the output {}: {e}", path.display()))?;
     let _ = std::fs::remove_file(&tmp);
     Ok(())
 }
@@ -81,7 +87,13 @@ pub fn write_exr(film: &Film, aovs: &[Aov], path: &Path) -> Result<(), String> {
     push("R", &|p| p.mean().x);
     push("G", &|p| p.mean().y);
     push("B", &|p| p.mean().z);
-    let avg = |v: f32, p: &super::Pixel| if p.count == 0 { 0.0 } else { v / p.count as f32 };
+    let avg = |v: f32, p: &super::Pixel| {
+        if p.count == 0 {
+            0.0
+        } else {
+            v / p.count as f32
+        }
+    };
     for aov in aovs {
         match aov {
             Aov::Spp => push("spp", &|p| p.count as f32),
@@ -103,7 +115,12 @@ pub fn write_exr(film: &Film, aovs: &[Aov], path: &Path) -> Result<(), String> {
             Aov::Depth => push("depth.Z", &|p| avg(p.depth, p)),
         }
     }
-    let layer = Layer::new((w, h), LayerAttributes::named("lodestar"), Encoding::FAST_LOSSLESS, AnyChannels::sort(SmallVec::from_vec(channels)));
+    let layer = Layer::new(
+        (w, h),
+        LayerAttributes::named("lodestar"),
+        Encoding::FAST_LOSSLESS,
+        AnyChannels::sort(SmallVec::from_vec(channels)),
+    );
     let tmp = temp_beside(path);
     Image::from_layer(layer)
         .write()
@@ -126,12 +143,14 @@ pub fn write_png(film: &Film, exposure: f32, tonemap: Tonemap, path: &Path) -> R
             bytes.push((linear_to_srgb(tonemap.apply(v)) * 255.0 + 0.5).clamp(0.0, 255.0) as u8);
         }
     }
-    let img = image::RgbImage::from_raw(film.width, film.height, bytes).ok_or("internal error: PNG buffer size")?;
+    let img = image::RgbImage::from_raw(film.width, film.height, bytes)
+        .ok_or("internal error: PNG buffer size")?;
     let tmp = temp_beside(path);
-    img.save_with_format(&tmp, image::ImageFormat::Png).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        format!("cannot write {}: {e}", path.display())
-    })?;
+    img.save_with_format(&tmp, image::ImageFormat::Png)
+        .map_err(|e| {
+            let _ = std::fs::remove_file(&tmp);
+            format!("cannot write {}: {e}", path.display())
+        })?;
     finish(&tmp, path)
 }
 
@@ -139,12 +158,22 @@ pub fn write_png(film: &Film, exposure: f32, tonemap: Tonemap, path: &Path) -> R
 /// (width, height, row-major RGB).
 pub fn read_exr_rgb(path: &Path) -> Result<(usize, usize, Vec<Vec3>), String> {
     use exr::prelude::*;
-    let image = read_first_flat_layer_from_file(path).map_err(|e| format!("cannot read EXR {}: {e}", path.display()))?;
+    let image = read_first_flat_layer_from_file(path)
+        .map_err(|e| format!("cannot read EXR {}: {e}", path.display()))?;
     let layer = &image.layer_data;
     let (w, h) = (layer.size.width(), layer.size.height());
-    let find = |name: &str| layer.channel_data.list.iter().find(|c| c.name.to_string() == name);
+    let find = |name: &str| {
+        layer
+            .channel_data
+            .list
+            .iter()
+            .find(|c| c.name.to_string() == name)
+    };
     let (Some(r), Some(g), Some(b)) = (find("R"), find("G"), find("B")) else {
-        return Err(format!("{}: the EXR has no R, G and B channels", path.display()));
+        return Err(format!(
+            "{}: the EXR has no R, G and B channels",
+            path.display()
+        ));
     };
     let rv: Vec<f32> = r.sample_data.values_as_f32().collect();
     let gv: Vec<f32> = g.sample_data.values_as_f32().collect();

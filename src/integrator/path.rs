@@ -93,9 +93,22 @@ impl<'a> PathTracer<'a> {
         max_depth: i32,
         termination: Termination,
     ) -> Self {
-        let max_depth = if max_depth < 0 { u32::MAX } else { max_depth as u32 };
+        let max_depth = if max_depth < 0 {
+            u32::MAX
+        } else {
+            max_depth as u32
+        };
         let test_alpha = scene.has_masked_materials();
-        Self { scene, accel, lights, light_sampler, kind, max_depth, termination, test_alpha }
+        Self {
+            scene,
+            accel,
+            lights,
+            light_sampler,
+            kind,
+            max_depth,
+            termination,
+            test_alpha,
+        }
     }
 
     /// Alpha test for cut-out materials (only called when the scene has any).
@@ -106,19 +119,23 @@ impl<'a> PathTracer<'a> {
             return true;
         }
         let m = &self.scene.materials[t.material as usize];
-        let AlphaMode::Mask(cutoff) = m.alpha_mode else { return true };
+        let AlphaMode::Mask(cutoff) = m.alpha_mode else {
+            return true;
+        };
         let uv = interpolate_uv(self.scene, t.v, b);
         m.alpha(uv, &self.scene.textures) >= cutoff
     }
 
     #[inline]
     pub fn intersect(&self, ray: &Ray) -> Option<crate::accel::Hit> {
-        self.accel.intersect(ray, self.test_alpha, |t, b| self.alpha_accepts(t, b))
+        self.accel
+            .intersect(ray, self.test_alpha, |t, b| self.alpha_accepts(t, b))
     }
 
     #[inline]
     pub fn occluded(&self, ray: &Ray) -> bool {
-        self.accel.occluded(ray, self.test_alpha, |t, b| self.alpha_accepts(t, b))
+        self.accel
+            .occluded(ray, self.test_alpha, |t, b| self.alpha_accepts(t, b))
     }
 
     /// Reconstructs the surface at a hit: position from barycentrics (more accurate than
@@ -147,8 +164,12 @@ impl<'a> PathTracer<'a> {
             uv = mesh.uvs[i0] * b0 + mesh.uvs[i1] * b1 + mesh.uvs[i2] * b2;
             if let Some(nt) = m.normal_texture {
                 let (tangent, sign) = if t.flags & flags::TANGENTS != 0 {
-                    let tv = mesh.tangents[i0] * b0 + mesh.tangents[i1] * b1 + mesh.tangents[i2] * b2;
-                    (tv.truncate(), if mesh.tangents[i0].w < 0.0 { -1.0 } else { 1.0 })
+                    let tv =
+                        mesh.tangents[i0] * b0 + mesh.tangents[i1] * b1 + mesh.tangents[i2] * b2;
+                    (
+                        tv.truncate(),
+                        if mesh.tangents[i0].w < 0.0 { -1.0 } else { 1.0 },
+                    )
                 } else {
                     // No TANGENT attribute: derive the frame from the UV parameterisation
                     // (dp/du and the handedness of dp/dv), per triangle.
@@ -160,7 +181,11 @@ impl<'a> PathTracer<'a> {
                         let dpdu = ((b - a) * d2.y - (c - a) * d1.y) * inv;
                         let dpdv = ((c - a) * d1.x - (b - a) * d2.x) * inv;
                         // glTF normal maps have +Y towards −V (image up).
-                        let sign = if ns.cross(dpdu).dot(-dpdv) >= 0.0 { 1.0 } else { -1.0 };
+                        let sign = if ns.cross(dpdu).dot(-dpdv) >= 0.0 {
+                            1.0
+                        } else {
+                            -1.0
+                        };
                         (dpdu, sign)
                     } else {
                         (Vec3::ZERO, 1.0)
@@ -180,7 +205,14 @@ impl<'a> PathTracer<'a> {
                 }
             }
         }
-        Shading { p, ng, ns, uv, material: t.material, front: true }
+        Shading {
+            p,
+            ng,
+            ns,
+            uv,
+            material: t.material,
+            front: true,
+        }
     }
 
     /// Estimates the radiance arriving at the camera along `ray`.
@@ -197,16 +229,28 @@ impl<'a> PathTracer<'a> {
         let mut beta = Vec3::ONE;
         let mut eta_scale = 1.0f32;
         let mut depth: u32 = 0;
-        let mut prev = Previous { p: ray.origin, n: Vec3::ZERO, pdf: 0.0, delta: true };
+        let mut prev = Previous {
+            p: ray.origin,
+            n: Vec3::ZERO,
+            pdf: 0.0,
+            delta: true,
+        };
         counts.camera += 1;
         loop {
             let Some(hit) = self.intersect(&ray) else {
                 // Escaped: the environment.
-                if let (Some(env), Some(env_light)) = (scene.environment.as_ref(), self.lights.environment) {
+                if let (Some(env), Some(env_light)) =
+                    (scene.environment.as_ref(), self.lights.environment)
+                {
                     let le = env.eval(ray.direction);
-                    let w = self.emission_weight(prev, || {
-                        self.light_sampler.pmf(env_light, prev.p, prev.n) * self.lights.pdf_li_environment(scene, ray.direction)
-                    }, depth);
+                    let w = self.emission_weight(
+                        prev,
+                        || {
+                            self.light_sampler.pmf(env_light, prev.p, prev.n)
+                                * self.lights.pdf_li_environment(scene, ray.direction)
+                        },
+                        depth,
+                    );
                     radiance += beta * le * w;
                 }
                 break;
@@ -219,13 +263,22 @@ impl<'a> PathTracer<'a> {
             // Emission found by this ray.
             if material.is_emissive() && (sh.front || material.double_sided) {
                 let le = material.emission(sh.uv, &scene.textures);
-                let w = self.emission_weight(prev, || match self.lights.light_of_triangle(hit.triangle) {
-                    Some(l) => {
-                        self.light_sampler.pmf(l, prev.p, prev.n)
-                            * self.lights.pdf_li_triangle(&self.lights.lights[l as usize], prev.p, sh.p, sh.ng)
-                    }
-                    None => 0.0,
-                }, depth);
+                let w = self.emission_weight(
+                    prev,
+                    || match self.lights.light_of_triangle(hit.triangle) {
+                        Some(l) => {
+                            self.light_sampler.pmf(l, prev.p, prev.n)
+                                * self.lights.pdf_li_triangle(
+                                    &self.lights.lights[l as usize],
+                                    prev.p,
+                                    sh.p,
+                                    sh.ng,
+                                )
+                        }
+                        None => 0.0,
+                    },
+                    depth,
+                );
                 radiance += beta * le * w;
             }
             if depth == 0 {
@@ -270,7 +323,9 @@ impl<'a> PathTracer<'a> {
             // BSDF sampling for the next direction.
             let u_lobe = stream.next_1d();
             let u_dir = stream.next_2d();
-            let Some(s) = bsdf.sample(wo, u_lobe, u_dir) else { break };
+            let Some(s) = bsdf.sample(wo, u_lobe, u_dir) else {
+                break;
+            };
             if R::ENABLED {
                 recorder.record_vertex(&PathVertex {
                     position: sh.p,
@@ -284,21 +339,36 @@ impl<'a> PathTracer<'a> {
                 });
             }
             beta *= s.weight;
-            if s.lobe == crate::bsdf::Lobe::SpecularTransmission || s.lobe == crate::bsdf::Lobe::GlossyTransmission {
+            if s.lobe == crate::bsdf::Lobe::SpecularTransmission
+                || s.lobe == crate::bsdf::Lobe::GlossyTransmission
+            {
                 // Radiance scales by 1/η² through a refraction; undo that for roulette.
                 let entering = wo.dot(sh.ng) > 0.0;
-                eta_scale *= if entering { m.ior * m.ior } else { 1.0 / (m.ior * m.ior) };
+                eta_scale *= if entering {
+                    m.ior * m.ior
+                } else {
+                    1.0 / (m.ior * m.ior)
+                };
             }
             if !(beta.max_element() > 0.0) || !beta.is_finite() {
                 break;
             }
-            prev = Previous { p: sh.p, n: ng, pdf: s.pdf, delta: s.lobe.is_delta() };
+            prev = Previous {
+                p: sh.p,
+                n: ng,
+                pdf: s.pdf,
+                delta: s.lobe.is_delta(),
+            };
             depth += 1;
             ray = spawn_ray(sh.p, ng, s.wi);
             counts.extension += 1;
 
             let u_rr = stream.next_1d();
-            let ctx = TerminationContext { depth, throughput: beta, eta_scale };
+            let ctx = TerminationContext {
+                depth,
+                throughput: beta,
+                eta_scale,
+            };
             match self.termination.decide(&ctx, u_rr) {
                 Decision::Stop => break,
                 Decision::Continue { survival } => beta /= survival,
@@ -336,9 +406,13 @@ impl<'a> PathTracer<'a> {
     ) -> Vec3 {
         let u_sel = stream.next_1d();
         let u = stream.next_2d();
-        let Some((li_index, sel_pdf)) = self.light_sampler.sample(u_sel, p, ng) else { return Vec3::ZERO };
+        let Some((li_index, sel_pdf)) = self.light_sampler.sample(u_sel, p, ng) else {
+            return Vec3::ZERO;
+        };
         let light = &self.lights.lights[li_index as usize];
-        let Some(ls) = self.lights.sample_li(light, self.scene, p, u) else { return Vec3::ZERO };
+        let Some(ls) = self.lights.sample_li(light, self.scene, p, u) else {
+            return Vec3::ZERO;
+        };
         if !(ls.pdf > 0.0) || ls.li.max_element() <= 0.0 {
             return Vec3::ZERO;
         }
@@ -359,8 +433,16 @@ impl<'a> PathTracer<'a> {
             return Vec3::ZERO;
         }
         let light_pdf = sel_pdf * ls.pdf;
-        let w = if ls.delta || self.kind == IntegratorKind::Nee { 1.0 } else { power_heuristic(light_pdf, bsdf_pdf) };
+        let w = if ls.delta || self.kind == IntegratorKind::Nee {
+            1.0
+        } else {
+            power_heuristic(light_pdf, bsdf_pdf)
+        };
         let contrib = f * ls.li * (w / light_pdf);
-        if contrib.is_finite() { contrib } else { Vec3::ZERO }
+        if contrib.is_finite() {
+            contrib
+        } else {
+            Vec3::ZERO
+        }
     }
 }

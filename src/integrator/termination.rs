@@ -21,7 +21,9 @@ pub enum RouletteKind {
 pub enum Decision {
     Stop,
     /// Continue, dividing the throughput by `survival` (≤ 1) to stay unbiased.
-    Continue { survival: f32 },
+    Continue {
+        survival: f32,
+    },
 }
 
 /// What the policy may look at.
@@ -41,7 +43,9 @@ pub struct TerminationContext {
 pub enum Termination {
     Never,
     /// Russian roulette on the throughput from bounce `start_depth` on.
-    Throughput { start_depth: u32 },
+    Throughput {
+        start_depth: u32,
+    },
 }
 
 impl Termination {
@@ -79,7 +83,11 @@ mod tests {
     #[test]
     fn roulette_is_unbiased() {
         let t = Termination::new(RouletteKind::Throughput, 0);
-        let ctx = TerminationContext { depth: 3, throughput: Vec3::new(0.3, 0.1, 0.2), eta_scale: 1.0 };
+        let ctx = TerminationContext {
+            depth: 3,
+            throughput: Vec3::new(0.3, 0.1, 0.2),
+            eta_scale: 1.0,
+        };
         let n = 100_000;
         let mut sum = 0.0f64;
         for i in 0..n {
@@ -90,8 +98,14 @@ mod tests {
         }
         let mean = sum / n as f64;
         assert!((mean - 1.0).abs() < 0.02, "E[weight] = {mean}");
-        assert_eq!(Termination::Never.decide(&ctx, 0.99), Decision::Continue { survival: 1.0 });
-        let zero = TerminationContext { throughput: Vec3::ZERO, ..ctx };
+        assert_eq!(
+            Termination::Never.decide(&ctx, 0.99),
+            Decision::Continue { survival: 1.0 }
+        );
+        let zero = TerminationContext {
+            throughput: Vec3::ZERO,
+            ..ctx
+        };
         assert_eq!(t.decide(&zero, 0.0), Decision::Stop);
     }
 }

@@ -17,10 +17,26 @@ pub use sampler::{LightSampler, LightSamplerKind};
 #[derive(Clone, Debug)]
 pub enum Light {
     /// An emissive triangle (index in BVH order).
-    Triangle { triangle: u32, area: f32, two_sided: bool },
-    Point { position: Vec3, intensity: Vec3 },
-    Spot { position: Vec3, direction: Vec3, intensity: Vec3, cos_inner: f32, cos_outer: f32 },
-    Directional { direction: Vec3, irradiance: Vec3 },
+    Triangle {
+        triangle: u32,
+        area: f32,
+        two_sided: bool,
+    },
+    Point {
+        position: Vec3,
+        intensity: Vec3,
+    },
+    Spot {
+        position: Vec3,
+        direction: Vec3,
+        intensity: Vec3,
+        cos_inner: f32,
+        cos_outer: f32,
+    },
+    Directional {
+        direction: Vec3,
+        irradiance: Vec3,
+    },
     Environment,
 }
 
@@ -79,30 +95,62 @@ impl LightSet {
                     continue;
                 }
                 triangle_light[i] = lights.len() as u32;
-                lights.push(Light::Triangle { triangle: i as u32, area, two_sided: m.double_sided });
+                lights.push(Light::Triangle {
+                    triangle: i as u32,
+                    area,
+                    two_sided: m.double_sided,
+                });
             }
         }
         for l in &scene.punctual_lights {
             let light = match *l {
-                PunctualLight::Point { position, intensity } => Light::Point { position, intensity },
-                PunctualLight::Spot { position, direction, intensity, cos_inner, cos_outer } => {
-                    Light::Spot { position, direction, intensity, cos_inner, cos_outer }
-                }
-                PunctualLight::Directional { direction, irradiance } => Light::Directional { direction, irradiance },
+                PunctualLight::Point {
+                    position,
+                    intensity,
+                } => Light::Point {
+                    position,
+                    intensity,
+                },
+                PunctualLight::Spot {
+                    position,
+                    direction,
+                    intensity,
+                    cos_inner,
+                    cos_outer,
+                } => Light::Spot {
+                    position,
+                    direction,
+                    intensity,
+                    cos_inner,
+                    cos_outer,
+                },
+                PunctualLight::Directional {
+                    direction,
+                    irradiance,
+                } => Light::Directional {
+                    direction,
+                    irradiance,
+                },
             };
             lights.push(light);
         }
         let mut environment = None;
-        if let Some(env) = &scene.environment {
-            if !env.is_black() {
-                environment = Some(lights.len() as u32);
-                lights.push(Light::Environment);
-            }
+        if let Some(env) = &scene.environment
+            && !env.is_black()
+        {
+            environment = Some(lights.len() as u32);
+            lights.push(Light::Environment);
         }
         let (lo, hi) = scene.mesh.bounds();
         let scene_centre = 0.5 * (lo + hi);
         let scene_radius = (0.5 * (hi - lo).length()).max(1e-3);
-        let mut set = Self { lights, triangle_light, environment, scene_radius, scene_centre };
+        let mut set = Self {
+            lights,
+            triangle_light,
+            environment,
+            scene_radius,
+            scene_centre,
+        };
         set.drop_powerless(scene);
         set
     }
@@ -125,7 +173,9 @@ impl LightSet {
                 *t = remap[*t as usize];
             }
         }
-        self.environment = self.environment.and_then(|e| (remap[e as usize] != u32::MAX).then_some(remap[e as usize]));
+        self.environment = self
+            .environment
+            .and_then(|e| (remap[e as usize] != u32::MAX).then_some(remap[e as usize]));
     }
 
     pub fn len(&self) -> usize {
@@ -139,24 +189,43 @@ impl LightSet {
     /// The light of an emissive triangle, if it is one.
     #[inline]
     pub fn light_of_triangle(&self, triangle: u32) -> Option<u32> {
-        self.triangle_light.get(triangle as usize).copied().filter(|&l| l != u32::MAX)
+        self.triangle_light
+            .get(triangle as usize)
+            .copied()
+            .filter(|&l| l != u32::MAX)
     }
 
     /// Total emitted power (luminance-weighted watts), the weight of the `power` sampler.
     pub fn power(&self, light: &Light, scene: &Scene) -> f32 {
         use crate::scene::environment::luminance;
         let p = match *light {
-            Light::Triangle { triangle, area, two_sided } => {
+            Light::Triangle {
+                triangle,
+                area,
+                two_sided,
+            } => {
                 let m = &scene.materials[scene.mesh.triangles[triangle as usize].material as usize];
-                luminance(m.average_emission(&scene.textures)) * area * PI * if two_sided { 2.0 } else { 1.0 }
+                luminance(m.average_emission(&scene.textures))
+                    * area
+                    * PI
+                    * if two_sided { 2.0 } else { 1.0 }
             }
             Light::Point { intensity, .. } => 4.0 * PI * luminance(intensity),
-            Light::Spot { intensity, cos_inner, cos_outer, .. } => {
-                2.0 * PI * luminance(intensity) * (1.0 - 0.5 * (cos_inner + cos_outer))
+            Light::Spot {
+                intensity,
+                cos_inner,
+                cos_outer,
+                ..
+            } => 2.0 * PI * luminance(intensity) * (1.0 - 0.5 * (cos_inner + cos_outer)),
+            Light::Directional { irradiance, .. } => {
+                PI * self.scene_radius * self.scene_radius * luminance(irradiance)
             }
-            Light::Directional { irradiance, .. } => PI * self.scene_radius * self.scene_radius * luminance(irradiance),
             Light::Environment => {
-                let avg = scene.environment.as_ref().map(|e| e.average()).unwrap_or(Vec3::ZERO);
+                let avg = scene
+                    .environment
+                    .as_ref()
+                    .map(|e| e.average())
+                    .unwrap_or(Vec3::ZERO);
                 4.0 * PI * PI * self.scene_radius * self.scene_radius * luminance(avg)
             }
         };
@@ -167,7 +236,11 @@ impl LightSet {
     #[inline]
     pub fn sample_li(&self, light: &Light, scene: &Scene, p: Vec3, u: Vec2) -> Option<LightSample> {
         match *light {
-            Light::Triangle { triangle, area, two_sided } => {
+            Light::Triangle {
+                triangle,
+                area,
+                two_sided,
+            } => {
                 let t = &scene.mesh.triangles[triangle as usize];
                 let [a, b, c] = scene.mesh.vertices(triangle as usize);
                 let bary = warp::square_to_triangle(u);
@@ -195,17 +268,38 @@ impl LightSet {
                 if !pdf.is_finite() {
                     return None;
                 }
-                Some(LightSample { wi, li: le, pdf, point: Some(q), delta: false })
+                Some(LightSample {
+                    wi,
+                    li: le,
+                    pdf,
+                    point: Some(q),
+                    delta: false,
+                })
             }
-            Light::Point { position, intensity } => {
+            Light::Point {
+                position,
+                intensity,
+            } => {
                 let d = position - p;
                 let dist2 = d.length_squared();
                 if !(dist2 > 0.0) {
                     return None;
                 }
-                Some(LightSample { wi: d / dist2.sqrt(), li: intensity / dist2, pdf: 1.0, point: Some(position), delta: true })
+                Some(LightSample {
+                    wi: d / dist2.sqrt(),
+                    li: intensity / dist2,
+                    pdf: 1.0,
+                    point: Some(position),
+                    delta: true,
+                })
             }
-            Light::Spot { position, direction, intensity, cos_inner, cos_outer } => {
+            Light::Spot {
+                position,
+                direction,
+                intensity,
+                cos_inner,
+                cos_outer,
+            } => {
                 let d = position - p;
                 let dist2 = d.length_squared();
                 if !(dist2 > 0.0) {
@@ -216,19 +310,44 @@ impl LightSet {
                 if falloff <= 0.0 {
                     return None;
                 }
-                Some(LightSample { wi, li: intensity * falloff / dist2, pdf: 1.0, point: Some(position), delta: true })
+                Some(LightSample {
+                    wi,
+                    li: intensity * falloff / dist2,
+                    pdf: 1.0,
+                    point: Some(position),
+                    delta: true,
+                })
             }
-            Light::Directional { direction, irradiance } => {
-                Some(LightSample { wi: -direction, li: irradiance, pdf: 1.0, point: None, delta: true })
-            }
+            Light::Directional {
+                direction,
+                irradiance,
+            } => Some(LightSample {
+                wi: -direction,
+                li: irradiance,
+                pdf: 1.0,
+                point: None,
+                delta: true,
+            }),
             Light::Environment => match scene.environment.as_ref()? {
                 Environment::Constant(c) => {
                     let wi = warp::square_to_uniform_sphere(u);
-                    Some(LightSample { wi, li: *c, pdf: warp::UNIFORM_SPHERE_PDF, point: None, delta: false })
+                    Some(LightSample {
+                        wi,
+                        li: *c,
+                        pdf: warp::UNIFORM_SPHERE_PDF,
+                        point: None,
+                        delta: false,
+                    })
                 }
                 Environment::Map(m) => {
                     let (wi, li, pdf) = m.sample(u)?;
-                    Some(LightSample { wi, li, pdf, point: None, delta: false })
+                    Some(LightSample {
+                        wi,
+                        li,
+                        pdf,
+                        point: None,
+                        delta: false,
+                    })
                 }
             },
         }
@@ -243,7 +362,11 @@ impl LightSet {
                 let d = q - p;
                 let dist2 = d.length_squared();
                 let cos = (d.dot(n) / dist2.sqrt()).abs();
-                if cos <= 0.0 || !(dist2 > 0.0) { 0.0 } else { dist2 / (cos * area) }
+                if cos <= 0.0 || !(dist2 > 0.0) {
+                    0.0
+                } else {
+                    dist2 / (cos * area)
+                }
             }
             _ => 0.0,
         }
@@ -265,4 +388,121 @@ impl LightSet {
 pub fn interpolate_uv(scene: &Scene, v: [u32; 3], b: Vec2) -> Vec2 {
     let uvs = &scene.mesh.uvs;
     uvs[v[0] as usize] * (1.0 - b.x - b.y) + uvs[v[1] as usize] * b.x + uvs[v[2] as usize] * b.y
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sampling::chi2::chi2_test_sphere;
+    use crate::scene::{Camera, Material, Mesh, Triangle};
+    use glam::Vec4;
+
+    /// One emissive triangle (one- or two-sided) seen from the origin.
+    fn triangle_scene(two_sided: bool) -> Scene {
+        let mesh = Mesh {
+            positions: vec![
+                Vec3::new(-0.5, 0.3, 1.0),
+                Vec3::new(0.8, -0.2, 1.4),
+                Vec3::new(0.1, 0.9, 0.6),
+            ],
+            normals: vec![Vec3::ZERO; 3],
+            uvs: vec![Vec2::ZERO; 3],
+            tangents: vec![Vec4::ZERO; 3],
+            triangles: vec![Triangle {
+                v: [0, 2, 1],
+                material: 0,
+                flags: 0,
+            }],
+        };
+        let m = Material {
+            emissive: Vec3::splat(2.0),
+            double_sided: two_sided,
+            ..Material::default()
+        };
+        Scene {
+            mesh,
+            materials: vec![m],
+            textures: Vec::new(),
+            cameras: vec![Camera::look_at(
+                "c".into(),
+                Vec3::ZERO,
+                Vec3::Z,
+                Vec3::Y,
+                1.0,
+            )],
+            punctual_lights: Vec::new(),
+            environment: None,
+            report: Default::default(),
+        }
+    }
+
+    #[test]
+    fn chi2_area_light_sampling() {
+        for two_sided in [true, false] {
+            let scene = triangle_scene(two_sided);
+            let set = LightSet::build(&scene);
+            assert_eq!(set.len(), 1);
+            let light = &set.lights[0];
+            // Receivers in front of and (for the two-sided case) behind the emitter.
+            for p in [Vec3::ZERO, Vec3::new(0.2, 0.3, 2.5)] {
+                let [a, b, c] = scene.mesh.vertices(0);
+                let n = (b - a).cross(c - a).normalize();
+                let facing = (p - a).dot(n) > 0.0;
+                let r = chi2_test_sphere(
+                    |u| set.sample_li(light, &scene, p, u).map(|s| s.wi),
+                    |wi| {
+                        // Find where the direction meets the triangle's plane, inside it.
+                        let t = (a - p).dot(n) / wi.dot(n);
+                        if !(t > 0.0) {
+                            return 0.0;
+                        }
+                        let q = p + wi * t;
+                        let (e1, e2, d) = (b - a, c - a, q - a);
+                        let (d11, d12, d22) = (e1.dot(e1), e1.dot(e2), e2.dot(e2));
+                        let (d1, d2) = (d.dot(e1), d.dot(e2));
+                        let det = d11 * d22 - d12 * d12;
+                        let (v, w) = ((d22 * d1 - d12 * d2) / det, (d11 * d2 - d12 * d1) / det);
+                        if v < 0.0 || w < 0.0 || v + w > 1.0 || (!two_sided && !facing) {
+                            return 0.0;
+                        }
+                        set.pdf_li_triangle(light, p, q, n)
+                    },
+                    200_000,
+                    64,
+                    128,
+                    5,
+                    0.01,
+                    4,
+                );
+                if !two_sided && !facing {
+                    // Behind a one-sided emitter nothing can be sampled.
+                    assert!(set.sample_li(light, &scene, p, Vec2::splat(0.3)).is_none());
+                    continue;
+                }
+                assert!(r.passed, "two_sided {two_sided}, p {p}: {}", r.message);
+            }
+        }
+    }
+
+    #[test]
+    fn zero_power_lights_are_excluded() {
+        let mut scene = triangle_scene(true);
+        scene.punctual_lights.push(PunctualLight::Point {
+            position: Vec3::ZERO,
+            intensity: Vec3::ZERO,
+        });
+        scene.punctual_lights.push(PunctualLight::Point {
+            position: Vec3::ONE,
+            intensity: Vec3::ONE,
+        });
+        scene.environment = Some(Environment::Constant(Vec3::ZERO));
+        let set = LightSet::build(&scene);
+        assert_eq!(
+            set.len(),
+            2,
+            "the black point light and black environment are left out"
+        );
+        assert_eq!(set.light_of_triangle(0), Some(0));
+        assert!(set.environment.is_none());
+    }
 }

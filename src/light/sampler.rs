@@ -21,7 +21,9 @@ pub enum LightSampler {
     Empty,
     /// Exactly one light: no table, probability 1.
     Single,
-    Uniform { count: usize },
+    Uniform {
+        count: usize,
+    },
     Power(Distribution1D),
 }
 
@@ -33,7 +35,11 @@ impl LightSampler {
             n => match kind {
                 LightSamplerKind::Uniform => LightSampler::Uniform { count: n },
                 LightSamplerKind::Power => {
-                    let w: Vec<f32> = lights.lights.iter().map(|l| lights.power(l, scene)).collect();
+                    let w: Vec<f32> = lights
+                        .lights
+                        .iter()
+                        .map(|l| lights.power(l, scene))
+                        .collect();
                     LightSampler::Power(Distribution1D::new(&w))
                 }
             },

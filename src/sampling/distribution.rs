@@ -40,7 +40,11 @@ impl Distribution1D {
             }
         }
         cdf[n] = 1.0;
-        Self { func, cdf, integral }
+        Self {
+            func,
+            cdf,
+            integral,
+        }
     }
 
     pub fn len(&self) -> usize {
@@ -61,9 +65,17 @@ impl Distribution1D {
     pub fn sample_discrete(&self, u: f32) -> (usize, f32, f32) {
         let n = self.func.len();
         // Largest i with cdf[i] <= u.
-        let i = self.cdf.partition_point(|&c| c <= u).saturating_sub(1).min(n - 1);
+        let i = self
+            .cdf
+            .partition_point(|&c| c <= u)
+            .saturating_sub(1)
+            .min(n - 1);
         let width = self.cdf[i + 1] - self.cdf[i];
-        let remapped = if width > 0.0 { ((u - self.cdf[i]) / width).clamp(0.0, 1.0 - f32::EPSILON) } else { 0.5 };
+        let remapped = if width > 0.0 {
+            ((u - self.cdf[i]) / width).clamp(0.0, 1.0 - f32::EPSILON)
+        } else {
+            0.5
+        };
         (i, width, remapped)
     }
 
@@ -116,7 +128,11 @@ impl Distribution2D {
             .collect();
         let row_integrals: Vec<f32> = conditional.iter().map(|c| c.integral()).collect();
         let marginal = Distribution1D::new(&row_integrals);
-        Self { conditional, marginal, width }
+        Self {
+            conditional,
+            marginal,
+            width,
+        }
     }
 
     /// Integral of the unnormalised function.
@@ -190,13 +206,26 @@ mod tests {
             .map(|i| ((i * 7919) % 13) as f32 + if i % 5 == 0 { 0.0 } else { 1.0 })
             .collect();
         let d = Distribution2D::new(&weights, w, h);
-        let r = chi2_test_square(|u| Some(d.sample(u).0), |p| d.pdf(p), 300_000, 16, 12, 4, 0.01, 1);
+        let r = chi2_test_square(
+            |u| Some(d.sample(u).0),
+            |p| d.pdf(p),
+            300_000,
+            16,
+            12,
+            4,
+            0.01,
+            1,
+        );
         assert!(r.passed, "{}", r.message);
         // The returned pdf equals pdf() at the sample.
         for i in 0..1000 {
             let u = crate::sampling::SampleStream::new(1, i, 0).next_2d();
             let (p, pdf) = d.sample(u);
-            assert!((pdf - d.pdf(p)).abs() <= 1e-3 * pdf.max(1.0), "{pdf} vs {}", d.pdf(p));
+            assert!(
+                (pdf - d.pdf(p)).abs() <= 1e-3 * pdf.max(1.0),
+                "{pdf} vs {}",
+                d.pdf(p)
+            );
         }
     }
 }

@@ -98,7 +98,11 @@ impl Frame {
             return Self::from_normal(n);
         }
         let s = s / len2.sqrt();
-        Self { s, t: n.cross(s), n }
+        Self {
+            s,
+            t: n.cross(s),
+            n,
+        }
     }
 
     #[inline(always)]
@@ -170,7 +174,10 @@ mod tests {
         );
         assert!(r.passed, "{}", r.message);
         let total = integrate_sphere(cosine_hemisphere_pdf, 64, 64);
-        assert!((total - 1.0).abs() < 1e-3, "cosine pdf integrates to {total}");
+        assert!(
+            (total - 1.0).abs() < 1e-3,
+            "cosine pdf integrates to {total}"
+        );
     }
 
     #[test]
@@ -185,7 +192,10 @@ mod tests {
             s += b;
         }
         let m = s / n as f32;
-        assert!((m.x - 1.0 / 3.0).abs() < 0.005 && (m.y - 1.0 / 3.0).abs() < 0.005, "{m}");
+        assert!(
+            (m.x - 1.0 / 3.0).abs() < 0.005 && (m.y - 1.0 / 3.0).abs() < 0.005,
+            "{m}"
+        );
     }
 
     #[test]

@@ -22,7 +22,14 @@ impl Camera {
         let up0 = m.y_axis.truncate();
         let right = forward.cross(up0).normalize_or(Vec3::X);
         let up = right.cross(forward);
-        Self { name, origin, right, up, forward, yfov }
+        Self {
+            name,
+            origin,
+            right,
+            up,
+            forward,
+            yfov,
+        }
     }
 
     /// A camera at `eye` looking at `target`.
@@ -30,7 +37,14 @@ impl Camera {
         let forward = (target - eye).normalize_or(Vec3::NEG_Z);
         let right = forward.cross(up).normalize_or(Vec3::X);
         let up = right.cross(forward);
-        Self { name, origin: eye, right, up, forward, yfov }
+        Self {
+            name,
+            origin: eye,
+            right,
+            up,
+            forward,
+            yfov,
+        }
     }
 
     /// Primary ray direction through film position `p` in pixels (x right, y down).

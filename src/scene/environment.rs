@@ -49,7 +49,14 @@ impl EnvironmentMap {
         }
         let distribution = Distribution2D::new(&weights, w, h);
         let rotation = rotation_degrees.to_radians();
-        Self { texture, intensity, rotation, distribution, cos_r: rotation.cos(), sin_r: rotation.sin() }
+        Self {
+            texture,
+            intensity,
+            rotation,
+            distribution,
+            cos_r: rotation.cos(),
+            sin_r: rotation.sin(),
+        }
     }
 
     /// World direction → map coordinates.
@@ -72,7 +79,11 @@ impl EnvironmentMap {
         // x = sin θ sin φ, z = −sin θ cos φ in the unrotated frame.
         let x = st * phi.sin();
         let z = -st * phi.cos();
-        Vec3::new(self.cos_r * x + self.sin_r * z, ct, -self.sin_r * x + self.cos_r * z)
+        Vec3::new(
+            self.cos_r * x + self.sin_r * z,
+            ct,
+            -self.sin_r * x + self.cos_r * z,
+        )
     }
 
     #[inline]
@@ -118,7 +129,9 @@ impl Environment {
     pub fn is_black(&self) -> bool {
         match self {
             Environment::Constant(c) => c.max_element() <= 0.0,
-            Environment::Map(m) => m.intensity <= 0.0 || m.texture.average.truncate().max_element() <= 0.0,
+            Environment::Map(m) => {
+                m.intensity <= 0.0 || m.texture.average.truncate().max_element() <= 0.0
+            }
         }
     }
 
@@ -138,15 +151,23 @@ mod tests {
     use glam::Vec4;
 
     fn test_map() -> EnvironmentMap {
-        let (w, h) = (32u32, 16u32);
+        // A smooth map with a strong bright lobe: the chi-square test integrates the pdf
+        // numerically per cell, which is accurate for it (sharp steps between texels would
+        // need far finer cells than the test uses).
+        let (w, h) = (128u32, 64u32);
         let texels: Vec<Vec4> = (0..w * h)
             .map(|i| {
                 let (x, y) = (i % w, i / w);
-                let bright = if (10..13).contains(&x) && (4..6).contains(&y) { 200.0 } else { 1.0 };
-                Vec4::new(bright * (1.0 + x as f32 / 8.0), bright, bright * 0.5, 1.0)
+                let (dx, dy) = (x as f32 - 40.0, y as f32 - 20.0);
+                let bright = 1.0 + 60.0 * (-(dx * dx + dy * dy) / 60.0).exp();
+                Vec4::new(bright * (1.0 + x as f32 / 64.0), bright, bright * 0.5, 1.0)
             })
             .collect();
-        EnvironmentMap::new(Texture::new("env".into(), w, h, texels, Wrap::Repeat, Wrap::ClampToEdge), 2.0, 30.0)
+        EnvironmentMap::new(
+            Texture::new("env".into(), w, h, texels, Wrap::Repeat, Wrap::ClampToEdge),
+            2.0,
+            30.0,
+        )
     }
 
     #[test]
@@ -158,7 +179,10 @@ mod tests {
             let d = m.uv_to_direction(uv);
             let back = m.direction_to_uv(d);
             let du = (back.x - uv.x).abs();
-            assert!(du.min(1.0 - du) < 1e-4 && (back.y - uv.y).abs() < 1e-4, "{uv} {back}");
+            assert!(
+                du.min(1.0 - du) < 1e-4 && (back.y - uv.y).abs() < 1e-4,
+                "{uv} {back}"
+            );
         }
     }
 

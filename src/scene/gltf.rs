@@ -29,7 +29,9 @@ pub struct LoadOptions {
 
 impl Default for LoadOptions {
     fn default() -> Self {
-        Self { lumens_per_watt: 683.0 }
+        Self {
+            lumens_per_watt: 683.0,
+        }
     }
 }
 
@@ -41,13 +43,16 @@ pub fn load(path: &Path, options: &LoadOptions) -> Result<Scene, String> {
     let result = std::panic::catch_unwind(|| load_inner(path, options));
     match result {
         Ok(r) => r.map_err(|e| format!("{shown}: {e}")),
-        Err(_) => Err(format!("{shown}: malformed glTF (the parser failed on inconsistent data)")),
+        Err(_) => Err(format!(
+            "{shown}: malformed glTF (the parser failed on inconsistent data)"
+        )),
     }
 }
 
 fn load_inner(path: &Path, options: &LoadOptions) -> Result<Scene, String> {
     let bytes = std::fs::read(path).map_err(|e| format!("cannot read the file: {e}"))?;
-    let gltf = gltf::Gltf::from_slice(&bytes).map_err(|e| format!("not a valid glTF 2.0 file: {e}"))?;
+    let gltf =
+        gltf::Gltf::from_slice(&bytes).map_err(|e| format!("not a valid glTF 2.0 file: {e}"))?;
     let unsupported: Vec<&str> = gltf
         .extensions_required()
         .filter(|e| !SUPPORTED_EXTENSIONS.contains(e))
@@ -70,7 +75,14 @@ fn load_inner(path: &Path, options: &LoadOptions) -> Result<Scene, String> {
     let mut texture_cache: HashMap<(usize, bool), u32> = HashMap::new();
     let mut materials = Vec::new();
     for m in doc.materials() {
-        let mat = load_material(&m, base, &buffers, &mut textures, &mut texture_cache, &mut report)?;
+        let mat = load_material(
+            &m,
+            base,
+            &buffers,
+            &mut textures,
+            &mut texture_cache,
+            &mut report,
+        )?;
         materials.push(mat);
     }
     let default_material = materials.len() as u32;
@@ -90,26 +102,43 @@ fn load_inner(path: &Path, options: &LoadOptions) -> Result<Scene, String> {
             let local = Mat4::from_cols_array_2d(&node.transform().matrix());
             let world = parent * local;
             if !world.is_finite() {
-                return Err(format!("node {} has a non-finite transform", describe(node.index(), node.name())));
+                return Err(format!(
+                    "node {} has a non-finite transform",
+                    describe(node.index(), node.name())
+                ));
             }
             if let Some(m) = node.mesh() {
                 for p in m.primitives() {
-                    load_primitive(&p, &m, world, &buffers, &materials, default_material, &mut mesh, &mut report)?;
+                    load_primitive(
+                        &p,
+                        &m,
+                        world,
+                        &buffers,
+                        &materials,
+                        default_material,
+                        &mut mesh,
+                        &mut report,
+                    )?;
                 }
             }
             if let Some(c) = node.camera() {
-                let name = c.name().map(str::to_string).unwrap_or_else(|| format!("camera{}", c.index()));
+                let name = c
+                    .name()
+                    .map(str::to_string)
+                    .unwrap_or_else(|| format!("camera{}", c.index()));
                 match c.projection() {
                     gltf::camera::Projection::Perspective(p) => {
                         let yfov = p.yfov();
                         if !(yfov > 0.0 && yfov < std::f32::consts::PI) {
-                            return Err(format!("camera '{name}' has yfov {yfov}: expected radians in (0, π)"));
+                            return Err(format!(
+                                "camera '{name}' has yfov {yfov}: expected radians in (0, π)"
+                            ));
                         }
                         cameras.push(Camera::from_transform(name, world, yfov));
                     }
-                    gltf::camera::Projection::Orthographic(_) => report
-                        .warnings
-                        .push(format!("camera '{name}' is orthographic, which lodestar does not support; skipped")),
+                    gltf::camera::Projection::Orthographic(_) => report.warnings.push(format!(
+                        "camera '{name}' is orthographic, which lodestar does not support; skipped"
+                    )),
                 }
             }
             if let Some(l) = node.light() {
@@ -123,7 +152,15 @@ fn load_inner(path: &Path, options: &LoadOptions) -> Result<Scene, String> {
     if mesh.triangles.is_empty() && punctual_lights.is_empty() {
         report.warnings.push("the scene has no triangles".into());
     }
-    Ok(Scene { mesh, materials, textures, cameras, punctual_lights, environment: None, report })
+    Ok(Scene {
+        mesh,
+        materials,
+        textures,
+        cameras,
+        punctual_lights,
+        environment: None,
+        report,
+    })
 }
 
 fn describe(index: usize, name: Option<&str>) -> String {
@@ -133,21 +170,39 @@ fn describe(index: usize, name: Option<&str>) -> String {
     }
 }
 
-fn load_light(l: &gltf::khr_lights_punctual::Light, world: Mat4, options: &LoadOptions) -> Result<PunctualLight, String> {
+fn load_light(
+    l: &gltf::khr_lights_punctual::Light,
+    world: Mat4,
+    options: &LoadOptions,
+) -> Result<PunctualLight, String> {
     let colour = Vec3::from(l.color());
     let intensity = l.intensity();
-    if !colour.is_finite() || !intensity.is_finite() || intensity < 0.0 || colour.min_element() < 0.0 {
-        return Err(format!("light {} has an invalid colour or intensity", describe(l.index(), l.name())));
+    if !colour.is_finite()
+        || !intensity.is_finite()
+        || intensity < 0.0
+        || colour.min_element() < 0.0
+    {
+        return Err(format!(
+            "light {} has an invalid colour or intensity",
+            describe(l.index(), l.name())
+        ));
     }
     let radiometric = colour * intensity / options.lumens_per_watt;
     let position = world.w_axis.truncate();
     let direction = (-world.z_axis.truncate()).normalize_or(Vec3::NEG_Z);
     Ok(match l.kind() {
-        gltf::khr_lights_punctual::Kind::Point => PunctualLight::Point { position, intensity: radiometric },
-        gltf::khr_lights_punctual::Kind::Directional => {
-            PunctualLight::Directional { direction, irradiance: radiometric }
-        }
-        gltf::khr_lights_punctual::Kind::Spot { inner_cone_angle, outer_cone_angle } => {
+        gltf::khr_lights_punctual::Kind::Point => PunctualLight::Point {
+            position,
+            intensity: radiometric,
+        },
+        gltf::khr_lights_punctual::Kind::Directional => PunctualLight::Directional {
+            direction,
+            irradiance: radiometric,
+        },
+        gltf::khr_lights_punctual::Kind::Spot {
+            inner_cone_angle,
+            outer_cone_angle,
+        } => {
             let outer = outer_cone_angle.clamp(1e-4, std::f32::consts::FRAC_PI_2);
             let inner = inner_cone_angle.clamp(0.0, outer);
             PunctualLight::Spot {
@@ -193,24 +248,41 @@ fn load_texture(
         return Ok(TextureRef(i));
     }
     let label = match image.source() {
-        gltf::image::Source::Uri { uri, .. } if !uri.starts_with("data:") => format!("image {} ('{uri}')", image.index()),
+        gltf::image::Source::Uri { uri, .. } if !uri.starts_with("data:") => {
+            format!("image {} ('{uri}')", image.index())
+        }
         _ => format!("image {}", describe(image.index(), image.name())),
     };
     if let gltf::image::Source::View { view, .. } = image.source() {
-        let len = buffers.get(view.buffer().index()).map(|b| b.0.len()).unwrap_or(0);
+        let len = buffers
+            .get(view.buffer().index())
+            .map(|b| b.0.len())
+            .unwrap_or(0);
         if view.offset() + view.length() > len {
-            return Err(format!("{label} of material {material}: its buffer view runs past the end of the buffer"));
+            return Err(format!(
+                "{label} of material {material}: its buffer view runs past the end of the buffer"
+            ));
         }
     }
     let data = gltf::image::Data::from_source(image.source(), Some(base), buffers)
         .map_err(|e| format!("cannot load {label} ({what} of material {material}): {e}"))?;
     let (w, h) = (data.width, data.height);
     if w == 0 || h == 0 {
-        return Err(format!("{label} ({what} of material {material}) is empty ({w}×{h})"));
+        return Err(format!(
+            "{label} ({what} of material {material}) is empty ({w}×{h})"
+        ));
     }
-    let texels = decode_texels(&data, srgb).ok_or_else(|| format!("{label}: unsupported pixel format {:?}", data.format))?;
+    let texels = decode_texels(&data, srgb)
+        .ok_or_else(|| format!("{label}: unsupported pixel format {:?}", data.format))?;
     let sampler = info_texture.sampler();
-    let tex = Texture::new(label, w, h, texels, wrap_mode(sampler.wrap_s()), wrap_mode(sampler.wrap_t()));
+    let tex = Texture::new(
+        label,
+        w,
+        h,
+        texels,
+        wrap_mode(sampler.wrap_s()),
+        wrap_mode(sampler.wrap_t()),
+    );
     textures.push(tex);
     let index = (textures.len() - 1) as u32;
     cache.insert(key, index);
@@ -225,7 +297,8 @@ fn decode_texels(data: &gltf::image::Data, srgb: bool) -> Option<Vec<Vec4>> {
     let n = (data.width as usize) * (data.height as usize);
     let conv = |v: f32| if srgb { srgb_to_linear(v) } else { v };
     let u16_at = |i: usize| u16::from_ne_bytes([px[2 * i], px[2 * i + 1]]) as f32 / 65535.0;
-    let f32_at = |i: usize| f32::from_ne_bytes([px[4 * i], px[4 * i + 1], px[4 * i + 2], px[4 * i + 3]]);
+    let f32_at =
+        |i: usize| f32::from_ne_bytes([px[4 * i], px[4 * i + 1], px[4 * i + 2], px[4 * i + 3]]);
     let (channels, kind) = match data.format {
         F::R8 => (1, 0),
         F::R8G8 => (2, 0),
@@ -283,9 +356,15 @@ fn load_material(
 ) -> Result<Material, String> {
     let index = m.index().unwrap_or(0);
     let label = describe(index, m.name());
-    let name = m.name().map(str::to_string).unwrap_or_else(|| format!("material{index}"));
+    let name = m
+        .name()
+        .map(str::to_string)
+        .unwrap_or_else(|| format!("material{index}"));
     let pbr = m.pbr_metallic_roughness();
-    let mut mat = Material { name, ..Material::default() };
+    let mut mat = Material {
+        name,
+        ..Material::default()
+    };
     mat.base_color = Vec4::from(pbr.base_color_factor());
     mat.metallic = pbr.metallic_factor();
     mat.roughness = pbr.roughness_factor();
@@ -293,8 +372,18 @@ fn load_material(
     mat.emissive = Vec3::from(m.emissive_factor()) * strength;
     mat.double_sided = m.double_sided();
     if let Some(t) = pbr.base_color_texture() {
-        mat.base_color_texture =
-            Some(load_texture(t.texture(), t.tex_coord(), true, "base colour", &label, base, buffers, textures, cache, report)?);
+        mat.base_color_texture = Some(load_texture(
+            t.texture(),
+            t.tex_coord(),
+            true,
+            "base colour",
+            &label,
+            base,
+            buffers,
+            textures,
+            cache,
+            report,
+        )?);
     }
     if let Some(t) = pbr.metallic_roughness_texture() {
         mat.metallic_roughness_texture = Some(load_texture(
@@ -311,25 +400,49 @@ fn load_material(
         )?);
     }
     if let Some(t) = m.normal_texture() {
-        mat.normal_texture =
-            Some(load_texture(t.texture(), t.tex_coord(), false, "normal map", &label, base, buffers, textures, cache, report)?);
+        mat.normal_texture = Some(load_texture(
+            t.texture(),
+            t.tex_coord(),
+            false,
+            "normal map",
+            &label,
+            base,
+            buffers,
+            textures,
+            cache,
+            report,
+        )?);
         mat.normal_scale = t.scale();
     }
     if let Some(t) = m.emissive_texture() {
-        mat.emissive_texture =
-            Some(load_texture(t.texture(), t.tex_coord(), true, "emission", &label, base, buffers, textures, cache, report)?);
+        mat.emissive_texture = Some(load_texture(
+            t.texture(),
+            t.tex_coord(),
+            true,
+            "emission",
+            &label,
+            base,
+            buffers,
+            textures,
+            cache,
+            report,
+        )?);
     }
     if let Some(s) = m.specular() {
         mat.specular_factor = s.specular_factor();
         mat.specular_color = Vec3::from(s.specular_color_factor());
         if s.specular_texture().is_some() || s.specular_color_texture().is_some() {
-            report.warnings.push(format!("material {label}: specular textures are ignored (factors used)"));
+            report.warnings.push(format!(
+                "material {label}: specular textures are ignored (factors used)"
+            ));
         }
     }
     if let Some(t) = m.transmission() {
         mat.transmission = t.transmission_factor();
         if t.transmission_texture().is_some() {
-            report.warnings.push(format!("material {label}: the transmission texture is ignored (factor used)"));
+            report.warnings.push(format!(
+                "material {label}: the transmission texture is ignored (factor used)"
+            ));
         }
     }
     if let Some(ior) = m.ior() {
@@ -339,18 +452,32 @@ fn load_material(
         gltf::material::AlphaMode::Opaque => AlphaMode::Opaque,
         gltf::material::AlphaMode::Mask => AlphaMode::Mask(m.alpha_cutoff().unwrap_or(0.5)),
         gltf::material::AlphaMode::Blend => {
-            report.warnings.push(format!("material {label}: alphaMode BLEND is rendered as OPAQUE"));
+            report.warnings.push(format!(
+                "material {label}: alphaMode BLEND is rendered as OPAQUE"
+            ));
             AlphaMode::Opaque
         }
     };
     let checks = [
-        ("baseColorFactor", mat.base_color.is_finite() && mat.base_color.min_element() >= 0.0),
+        (
+            "baseColorFactor",
+            mat.base_color.is_finite() && mat.base_color.min_element() >= 0.0,
+        ),
         ("metallicFactor", mat.metallic.is_finite()),
         ("roughnessFactor", mat.roughness.is_finite()),
-        ("emissiveFactor × emissiveStrength", mat.emissive.is_finite() && mat.emissive.min_element() >= 0.0),
-        ("specularFactor", mat.specular_factor.is_finite() && mat.specular_factor >= 0.0),
+        (
+            "emissiveFactor × emissiveStrength",
+            mat.emissive.is_finite() && mat.emissive.min_element() >= 0.0,
+        ),
+        (
+            "specularFactor",
+            mat.specular_factor.is_finite() && mat.specular_factor >= 0.0,
+        ),
         ("transmissionFactor", mat.transmission.is_finite()),
-        ("ior", mat.ior.is_finite() && (mat.ior >= 1.0 || mat.ior == 0.0)),
+        (
+            "ior",
+            mat.ior.is_finite() && (mat.ior >= 1.0 || mat.ior == 0.0),
+        ),
     ];
     for (field, ok) in checks {
         if !ok {
@@ -378,10 +505,17 @@ fn load_primitive(
     mesh: &mut Mesh,
     report: &mut LoadReport,
 ) -> Result<(), String> {
-    let label = format!("mesh {} primitive {}", describe(m.index(), m.name()), p.index());
+    let label = format!(
+        "mesh {} primitive {}",
+        describe(m.index(), m.name()),
+        p.index()
+    );
     if p.mode() != gltf::mesh::Mode::Triangles {
         report.skipped_primitives += 1;
-        report.warnings.push(format!("{label}: mode {:?} is not triangles; skipped", p.mode()));
+        report.warnings.push(format!(
+            "{label}: mode {:?} is not triangles; skipped",
+            p.mode()
+        ));
         return Ok(());
     }
     let reader = p.reader(|b| buffers.get(b.index()).map(|d| d.0.as_slice()));
@@ -391,21 +525,27 @@ fn load_primitive(
         .map(Vec3::from)
         .collect();
     if let Some(i) = positions.iter().position(|p| !p.is_finite()) {
-        return Err(format!("{label}: POSITION accessor has a non-finite value at vertex {i}"));
+        return Err(format!(
+            "{label}: POSITION accessor has a non-finite value at vertex {i}"
+        ));
     }
     let n = positions.len();
     let normals: Option<Vec<Vec3>> = reader.read_normals().map(|r| r.map(Vec3::from).collect());
-    let uvs: Option<Vec<Vec2>> = reader.read_tex_coords(0).map(|r| r.into_f32().map(Vec2::from).collect());
+    let uvs: Option<Vec<Vec2>> = reader
+        .read_tex_coords(0)
+        .map(|r| r.into_f32().map(Vec2::from).collect());
     let tangents: Option<Vec<Vec4>> = reader.read_tangents().map(|r| r.map(Vec4::from).collect());
     for (what, len) in [
         ("NORMAL", normals.as_ref().map(Vec::len)),
         ("TEXCOORD_0", uvs.as_ref().map(Vec::len)),
         ("TANGENT", tangents.as_ref().map(Vec::len)),
     ] {
-        if let Some(l) = len {
-            if l != n {
-                return Err(format!("{label}: {what} has {l} elements but POSITION has {n}"));
-            }
+        if let Some(l) = len
+            && l != n
+        {
+            return Err(format!(
+                "{label}: {what} has {l} elements but POSITION has {n}"
+            ));
         }
     }
     let indices: Vec<u32> = match reader.read_indices() {
@@ -413,10 +553,15 @@ fn load_primitive(
         None => (0..n as u32).collect(),
     };
     if let Some(&bad) = indices.iter().find(|&&i| i as usize >= n) {
-        return Err(format!("{label}: index {bad} is out of range for {n} vertices"));
+        return Err(format!(
+            "{label}: index {bad} is out of range for {n} vertices"
+        ));
     }
-    if indices.len() % 3 != 0 {
-        report.warnings.push(format!("{label}: {} indices is not a multiple of 3; the remainder is ignored", indices.len()));
+    if !indices.len().is_multiple_of(3) {
+        report.warnings.push(format!(
+            "{label}: {} indices is not a multiple of 3; the remainder is ignored",
+            indices.len()
+        ));
     }
     let material = match p.material().index() {
         Some(i) if i < materials.len() => i as u32,
@@ -432,13 +577,18 @@ fn load_primitive(
     let mirrored = m3.determinant() < 0.0;
     let base = mesh.positions.len() as u32;
     let mut tri_flags = 0;
-    mesh.positions.extend(positions.iter().map(|&p| world.transform_point3(p)));
+    mesh.positions
+        .extend(positions.iter().map(|&p| world.transform_point3(p)));
     match &normals {
         Some(ns) => {
             tri_flags |= flags::NORMALS;
             mesh.normals.extend(ns.iter().map(|&nn| {
                 let w = normal_matrix * nn;
-                if w.is_finite() { w.normalize_or_zero() } else { Vec3::ZERO }
+                if w.is_finite() {
+                    w.normalize_or_zero()
+                } else {
+                    Vec3::ZERO
+                }
             }));
         }
         None => mesh.normals.extend(std::iter::repeat_n(Vec3::ZERO, n)),
@@ -446,7 +596,10 @@ fn load_primitive(
     match &uvs {
         Some(uv) => {
             tri_flags |= flags::UVS;
-            mesh.uvs.extend(uv.iter().map(|&u| if u.is_finite() { u } else { Vec2::ZERO }));
+            mesh.uvs.extend(
+                uv.iter()
+                    .map(|&u| if u.is_finite() { u } else { Vec2::ZERO }),
+            );
         }
         None => mesh.uvs.extend(std::iter::repeat_n(Vec2::ZERO, n)),
     }
@@ -456,15 +609,23 @@ fn load_primitive(
             let sign = if mirrored { -1.0 } else { 1.0 };
             mesh.tangents.extend(ts.iter().map(|t| {
                 let xyz = m3 * t.truncate();
-                if xyz.is_finite() { xyz.normalize_or_zero().extend(t.w.signum() * sign) } else { Vec4::ZERO }
+                if xyz.is_finite() {
+                    xyz.normalize_or_zero().extend(t.w.signum() * sign)
+                } else {
+                    Vec4::ZERO
+                }
             }));
         }
         _ => mesh.tangents.extend(std::iter::repeat_n(Vec4::ZERO, n)),
     }
     if mat.normal_texture.is_some() && uvs.is_none() {
-        report.warnings.push(format!("{label}: a normal map without TEXCOORD_0 is ignored"));
+        report.warnings.push(format!(
+            "{label}: a normal map without TEXCOORD_0 is ignored"
+        ));
     }
-    if matches!(mat.alpha_mode, AlphaMode::Mask(_)) && (mat.base_color_texture.is_some() || mat.base_color.w < 1.0) {
+    if matches!(mat.alpha_mode, AlphaMode::Mask(_))
+        && (mat.base_color_texture.is_some() || mat.base_color.w < 1.0)
+    {
         tri_flags |= flags::MASKED;
     }
     for t in indices.chunks_exact(3) {
@@ -480,7 +641,11 @@ fn load_primitive(
             report.degenerate_triangles += 1;
             continue;
         }
-        mesh.triangles.push(Triangle { v, material, flags: tri_flags });
+        mesh.triangles.push(Triangle {
+            v,
+            material,
+            flags: tri_flags,
+        });
     }
     Ok(())
 }

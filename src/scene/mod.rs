@@ -6,6 +6,7 @@ pub mod environment;
 pub mod gltf;
 pub mod material;
 pub mod mesh;
+pub mod procedural;
 pub mod texture;
 
 pub use camera::Camera;
@@ -23,7 +24,13 @@ pub enum PunctualLight {
     Point { position: Vec3, intensity: Vec3 },
     /// A spot light pointing along `direction` with a smooth falloff between the cosines of
     /// the inner and outer cone angles (the spec's smooth angular attenuation).
-    Spot { position: Vec3, direction: Vec3, intensity: Vec3, cos_inner: f32, cos_outer: f32 },
+    Spot {
+        position: Vec3,
+        direction: Vec3,
+        intensity: Vec3,
+        cos_inner: f32,
+        cos_outer: f32,
+    },
     /// Irradiance `irradiance` (W/m²) on a surface facing the light, travelling along `direction`.
     Directional { direction: Vec3, irradiance: Vec3 },
 }
@@ -54,20 +61,33 @@ impl Scene {
     /// the file has no camera.
     pub fn select_camera(&self, selector: &str) -> Result<Camera, String> {
         if selector.is_empty() {
-            return Ok(self.cameras.first().cloned().unwrap_or_else(|| self.default_camera()));
+            return Ok(self
+                .cameras
+                .first()
+                .cloned()
+                .unwrap_or_else(|| self.default_camera()));
         }
         if let Some(c) = self.cameras.iter().find(|c| c.name == selector) {
             return Ok(c.clone());
         }
-        if let Ok(i) = selector.parse::<usize>() {
-            if let Some(c) = self.cameras.get(i) {
-                return Ok(c.clone());
-            }
+        if let Ok(i) = selector.parse::<usize>()
+            && let Some(c) = self.cameras.get(i)
+        {
+            return Ok(c.clone());
         }
-        let names: Vec<String> = self.cameras.iter().enumerate().map(|(i, c)| format!("{i}: '{}'", c.name)).collect();
+        let names: Vec<String> = self
+            .cameras
+            .iter()
+            .enumerate()
+            .map(|(i, c)| format!("{i}: '{}'", c.name))
+            .collect();
         Err(format!(
             "no camera named or numbered '{selector}'; the scene has {}",
-            if names.is_empty() { "no cameras".to_string() } else { names.join(", ") }
+            if names.is_empty() {
+                "no cameras".to_string()
+            } else {
+                names.join(", ")
+            }
         ))
     }
 
@@ -78,11 +98,19 @@ impl Scene {
         let radius = (0.5 * (hi - lo).length()).max(1e-3);
         let yfov = 45f32.to_radians();
         let dist = radius / (0.5 * yfov).sin();
-        Camera::look_at("default".into(), centre + Vec3::new(0.0, 0.0, dist), centre, Vec3::Y, yfov)
+        Camera::look_at(
+            "default".into(),
+            centre + Vec3::new(0.0, 0.0, dist),
+            centre,
+            Vec3::Y,
+            yfov,
+        )
     }
 
     /// Does any material cut out geometry by alpha?
     pub fn has_masked_materials(&self) -> bool {
-        self.materials.iter().any(|m| matches!(m.alpha_mode, AlphaMode::Mask(_)))
+        self.materials
+            .iter()
+            .any(|m| matches!(m.alpha_mode, AlphaMode::Mask(_)))
     }
 }

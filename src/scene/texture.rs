@@ -28,18 +28,33 @@ pub struct Texture {
 /// sRGB electro-optical transfer function (IEC 61966-2-1).
 #[inline]
 pub fn srgb_to_linear(c: f32) -> f32 {
-    if c <= 0.04045 { c / 12.92 } else { ((c + 0.055) / 1.055).powf(2.4) }
+    if c <= 0.04045 {
+        c / 12.92
+    } else {
+        ((c + 0.055) / 1.055).powf(2.4)
+    }
 }
 
 /// Inverse of [`srgb_to_linear`].
 #[inline]
 pub fn linear_to_srgb(c: f32) -> f32 {
-    if c <= 0.003_130_8 { c * 12.92 } else { 1.055 * c.powf(1.0 / 2.4) - 0.055 }
+    if c <= 0.003_130_8 {
+        c * 12.92
+    } else {
+        1.055 * c.powf(1.0 / 2.4) - 0.055
+    }
 }
 
 impl Texture {
     /// Builds a texture; non-finite texels are replaced by zero (reported by the caller).
-    pub fn new(name: String, width: u32, height: u32, mut texels: Vec<Vec4>, wrap_s: Wrap, wrap_t: Wrap) -> Self {
+    pub fn new(
+        name: String,
+        width: u32,
+        height: u32,
+        mut texels: Vec<Vec4>,
+        wrap_s: Wrap,
+        wrap_t: Wrap,
+    ) -> Self {
         for t in texels.iter_mut() {
             if !t.is_finite() {
                 *t = Vec4::ZERO;
@@ -49,8 +64,20 @@ impl Texture {
         for t in &texels {
             sum += t.as_dvec4();
         }
-        let average = if texels.is_empty() { Vec4::ZERO } else { (sum / texels.len() as f64).as_vec4() };
-        Self { name, width, height, texels, wrap_s, wrap_t, average }
+        let average = if texels.is_empty() {
+            Vec4::ZERO
+        } else {
+            (sum / texels.len() as f64).as_vec4()
+        };
+        Self {
+            name,
+            width,
+            height,
+            texels,
+            wrap_s,
+            wrap_t,
+            average,
+        }
     }
 
     #[inline]
@@ -123,7 +150,10 @@ mod tests {
         assert!((t.sample(Vec2::new(0.5, 0.5)).x - 0.5).abs() < 1e-6);
         assert!((t.sample(Vec2::new(0.0, 0.5)).x - 0.0).abs() < 1e-6);
         assert!((t.sample(Vec2::new(1.0, 0.5)).x - 1.0).abs() < 1e-6);
-        let r = Texture { wrap_s: Wrap::Repeat, ..t.clone() };
+        let r = Texture {
+            wrap_s: Wrap::Repeat,
+            ..t.clone()
+        };
         // At u = 0 with repeat, halfway between the last and first texel.
         assert!((r.sample(Vec2::new(0.0, 0.5)).x - 0.5).abs() < 1e-6);
         assert!((r.sample(Vec2::new(f32::NAN, 0.5)).x - 0.5).abs() < 1e-6);

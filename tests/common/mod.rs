@@ -1,0 +1,147 @@
+//! Helpers shared by the integration tests.
+#![allow(dead_code)]
+
+use glam::{Vec2, Vec3, Vec4};
+use lodestar::config::{Config, ConfigBuilder};
+use lodestar::film::Film;
+use lodestar::render::{self, RenderControl};
+use lodestar::scene::{Camera, Material, Mesh, Scene, Triangle};
+use std::path::{Path, PathBuf};
+
+pub fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// The shared reference scenes (`../shared/scenes` beside the repository).
+pub fn shared_scenes() -> PathBuf {
+    repo().join("../shared/scenes")
+}
+
+/// A config for `gltf` with `sets` applied (`section.key=value`).
+pub fn config_for(gltf: &Path, sets: &[&str]) -> Config {
+    let mut b = ConfigBuilder::new();
+    b.set(&format!("scene.file=\"{}\"", gltf.display()))
+        .unwrap();
+    for s in sets {
+        b.set(s).unwrap();
+    }
+    b.build().unwrap()
+}
+
+pub fn render_config(config: &Config) -> Film {
+    let prepared = render::prepare(config).unwrap();
+    let r = render::render(&prepared, config, &RenderControl { progress: false });
+    assert!(r.error.is_none(), "{:?}", r.error);
+    r.film
+}
+
+pub fn render_scene(scene: Scene, config: &Config) -> Film {
+    let prepared = render::prepare_scene(scene, config, Default::default()).unwrap();
+    let r = render::render(&prepared, config, &RenderControl { progress: false });
+    assert!(r.error.is_none(), "{:?}", r.error);
+    r.film
+}
+
+/// Appends a UV sphere to `mesh` with smooth normals.
+pub fn add_sphere(
+    mesh: &mut Mesh,
+    centre: Vec3,
+    radius: f32,
+    material: u32,
+    rings: u32,
+    segments: u32,
+) {
+    let base = mesh.positions.len() as u32;
+    for i in 0..=rings {
+        let theta = std::f32::consts::PI * i as f32 / rings as f32;
+        for j in 0..=segments {
+            let phi = 2.0 * std::f32::consts::PI * j as f32 / segments as f32;
+            let n = Vec3::new(
+                theta.sin() * phi.cos(),
+                theta.cos(),
+                theta.sin() * phi.sin(),
+            );
+            mesh.positions.push(centre + n * radius);
+            mesh.normals.push(n);
+            mesh.uvs.push(Vec2::new(
+                j as f32 / segments as f32,
+                i as f32 / rings as f32,
+            ));
+            mesh.tangents.push(Vec4::ZERO);
+        }
+    }
+    let stride = segments + 1;
+    for i in 0..rings {
+        for j in 0..segments {
+            let a = base + i * stride + j;
+            let b = a + stride;
+            // Counter-clockwise seen from outside.
+            for v in [[a, a + 1, b], [a + 1, b + 1, b]] {
+                let t = Triangle {
+                    v,
+                    material,
+                    flags: lodestar::scene::mesh::flags::NORMALS,
+                };
+                let p = [
+                    mesh.positions[v[0] as usize],
+                    mesh.positions[v[1] as usize],
+                    mesh.positions[v[2] as usize],
+                ];
+                if (p[1] - p[0]).cross(p[2] - p[0]).length_squared() > 0.0 {
+                    mesh.triangles.push(t);
+                }
+            }
+        }
+    }
+}
+
+pub fn lambert(albedo: Vec3) -> Material {
+    Material {
+        name: "lambert".into(),
+        base_color: albedo.extend(1.0),
+        metallic: 0.0,
+        roughness: 1.0,
+        specular_factor: 0.0,
+        double_sided: true,
+        ..Material::default()
+    }
+}
+
+pub fn scene_with(mesh: Mesh, materials: Vec<Material>, camera: Camera) -> Scene {
+    Scene {
+        mesh,
+        materials,
+        textures: Vec::new(),
+        cameras: vec![camera],
+        punctual_lights: Vec::new(),
+        environment: None,
+        report: Default::default(),
+    }
+}
+
+/// Block means and block variances of the means (pixels grouped `b`×`b`), for statistical
+/// comparisons that are close to Gaussian even where single pixels are heavy-tailed.
+pub fn blocks(film: &Film, b: u32) -> Vec<(Vec3, Vec3)> {
+    let (bw, bh) = (film.width / b, film.height / b);
+    let mut out = Vec::new();
+    for by in 0..bh {
+        for bx in 0..bw {
+            let mut m = Vec3::ZERO;
+            let mut v = Vec3::ZERO;
+            for y in by * b..(by + 1) * b {
+                for x in bx * b..(bx + 1) * b {
+                    let p = &film.pixels[(y * film.width + x) as usize];
+                    m += p.mean();
+                    v += p.variance_of_mean();
+                }
+            }
+            let n = (b * b) as f32;
+            out.push((m / n, v / (n * n)));
+        }
+    }
+    out
+}
+
+pub fn film_rgb(film: &Film) -> Vec<Vec3> {
+    film.pixels.iter().map(|p| p.mean()).collect()
+}

@@ -1,0 +1,111 @@
+//! Agreement with independent reference renders (Mitsuba 3, checked against Blender Cycles) of
+//! the shared scenes: at 256 spp and the references' depth (18, Mitsuba's convention), the
+//! image mean is within 2% of the reference and the relMSE is no worse than 1.5× that of
+//! Mitsuba's own 256-spp render (figures from `../shared/scenes/figures.tsv`).
+
+mod common;
+use common::*;
+use lodestar::compare::metrics;
+
+/// (scene, Mitsuba's own relMSE at 256 spp), read from figures.tsv.
+fn figure(scene: &str) -> f64 {
+    let text = std::fs::read_to_string(shared_scenes().join("figures.tsv")).expect("figures.tsv");
+    text.lines()
+        .filter(|l| !l.starts_with('#'))
+        .find_map(|l| {
+            let f: Vec<&str> = l.split('\t').collect();
+            (f.first() == Some(&scene)).then(|| f[2].trim().parse::<f64>().unwrap())
+        })
+        .unwrap_or_else(|| panic!("{scene} not in figures.tsv"))
+}
+
+fn check(scene: &str) {
+    let dir = shared_scenes().join(scene);
+    let config = config_for(
+        &dir.join(format!("{scene}.gltf")),
+        &[
+            "render.width=256",
+            "render.height=256",
+            "render.spp=256",
+            "integrator.max_depth=18",
+        ],
+    );
+    let film = render_config(&config);
+    let (w, h, reference) =
+        lodestar::film::output::read_exr_rgb(&dir.join("reference.exr")).unwrap();
+    assert_eq!((w, h), (256, 256));
+    let img = film_rgb(&film);
+    let e = metrics::compare(&img, &reference).unwrap();
+    let limit = 1.5 * figure(scene);
+    eprintln!(
+        "{scene}: relMSE {:.6} (limit {limit:.6}), mean ratio {:.5}",
+        e.rel_mse, e.mean_ratio
+    );
+    assert!(
+        (e.mean_ratio - 1.0).abs() < 0.02,
+        "{scene}: mean ratio {}",
+        e.mean_ratio
+    );
+    assert!(
+        e.rel_mse <= limit,
+        "{scene}: relMSE {} > {limit}",
+        e.rel_mse
+    );
+}
+
+#[test]
+fn cornell() {
+    check("cornell");
+}
+
+#[test]
+fn indirect_room() {
+    check("indirect_room");
+}
+
+#[test]
+fn many_lights() {
+    check("many_lights");
+}
+
+#[test]
+fn furnace() {
+    check("furnace");
+}
+
+#[test]
+fn furnace_closed() {
+    check("furnace_closed");
+}
+
+/// The closed furnace also has an analytic answer: Le·Σρⁱ over the 17 reflections that depth
+/// 18 allows, 0.2·(1 − 0.8¹⁸)/(1 − 0.8) = 0.98199 in every pixel.
+#[test]
+fn furnace_closed_analytic() {
+    let dir = shared_scenes().join("furnace_closed");
+    let config = config_for(
+        &dir.join("furnace_closed.gltf"),
+        &[
+            "render.width=32",
+            "render.height=32",
+            "render.spp=256",
+            "integrator.max_depth=18",
+        ],
+    );
+    let film = render_config(&config);
+    let m = film.mean();
+    let expect = 0.2 * (1.0 - 0.8f32.powi(18)) / 0.2;
+    for c in 0..3 {
+        assert!(
+            (m[c] - expect).abs() < 0.005 * expect,
+            "mean {m} vs {expect}"
+        );
+    }
+    // Infinite depth converges to Le / (1 − ρ) = 1.
+    let config = config_for(
+        &dir.join("furnace_closed.gltf"),
+        &["render.width=32", "render.height=32", "render.spp=256"],
+    );
+    let m = render_config(&config).mean();
+    assert!((m.x - 1.0).abs() < 0.01, "infinite depth: {m}");
+}
