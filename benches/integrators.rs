@@ -27,7 +27,6 @@ fn integrators(c: &mut Criterion) {
         Ok(p) => p,
         Err(e) => panic!("cannot prepare {}: {e}", base.scene.file),
     };
-    let control = RenderControl { progress: false };
 
     let mut group = c.benchmark_group("integrators/cornell-256");
     group
@@ -42,7 +41,7 @@ fn integrators(c: &mut Criterion) {
         ("mis", IntegratorKind::Mis),
     ] {
         let config = cornell_config(kind);
-        let check = render(&prepared, &config, &control);
+        let check = render(&prepared, &config, RenderControl::quiet());
         assert!(check.error.is_none(), "{name}: {:?}", check.error);
         assert_eq!(
             check.stats.samples,
@@ -59,7 +58,11 @@ fn integrators(c: &mut Criterion) {
             check.stats.mean_radiance
         );
         group.bench_function(name, |b| {
-            b.iter(|| render(&prepared, &config, &control).stats.samples)
+            b.iter(|| {
+                render(&prepared, &config, RenderControl::quiet())
+                    .stats
+                    .samples
+            })
         });
     }
     group.finish();

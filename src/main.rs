@@ -154,8 +154,9 @@ fn run_render(args: &RenderArgs) -> Result<(), String> {
     let result = render::render(
         &prepared,
         &config,
-        &RenderControl {
+        RenderControl {
             progress: !args.quiet,
+            ..Default::default()
         },
     );
     let written = render::write_outputs(&result, &config);

@@ -194,12 +194,31 @@ fn render_sample(
 }
 
 /// Options of a render that are not part of the scene's config.
-pub struct RenderControl {
+/// A callback after each completed pass: (film, render seconds so far, spp done).
+pub type PassObserver<'a> = dyn FnMut(&Film, f64, u32) + 'a;
+
+#[derive(Default)]
+pub struct RenderControl<'a> {
+    /// Show a progress bar (only when stderr is a terminal).
     pub progress: bool,
+    /// Called after every completed pass with the film, the render time so far in seconds
+    /// (time spent inside the observer excluded, and added to any time budget) and the spp
+    /// done. Used for convergence snapshots.
+    pub observer: Option<&'a mut PassObserver<'a>>,
+    /// Longest wanted pass in seconds (0 = the default, 0.5 s); shorter passes give finer
+    /// snapshots at a small cost per pass.
+    pub max_pass_seconds: f64,
+}
+
+impl RenderControl<'_> {
+    /// No progress bar, no observer.
+    pub fn quiet() -> Self {
+        Self::default()
+    }
 }
 
 /// Runs the passes.
-pub fn render(prepared: &Prepared, config: &Config, control: &RenderControl) -> RenderResult {
+pub fn render(prepared: &Prepared, config: &Config, mut control: RenderControl) -> RenderResult {
     let (w, h) = (config.render.width, config.render.height);
     let mut film = Film::new(w, h);
     let tracer = PathTracer::new(
@@ -251,8 +270,14 @@ pub fn render(prepared: &Prepared, config: &Config, control: &RenderControl) -> 
         None
     };
 
-    let start = Instant::now();
+    let mut start = Instant::now();
     let deadline = budget.map(|b| start + b);
+    let mut deadline = deadline;
+    let max_pass = if control.max_pass_seconds > 0.0 {
+        control.max_pass_seconds
+    } else {
+        0.5
+    };
     let mut done: u32 = 0;
     let mut passes = 0u32;
     let mut counts = RayCounts::default();
@@ -363,8 +388,16 @@ pub fn render(prepared: &Prepared, config: &Config, control: &RenderControl) -> 
         });
         // Grow passes towards about half a second each: responsive progress and interrupts,
         // little per-pass overhead.
-        let ideal = (0.5 / sps.max(1e-9)).clamp(1.0, 1e6) as u32;
+        let ideal = (max_pass / sps.max(1e-9)).clamp(1.0, 1e6) as u32;
         pass_spp = ideal.min(pass_spp.saturating_mul(2)).max(1);
+        if let Some(observe) = control.observer.as_mut() {
+            let t0 = Instant::now();
+            observe(&film, t0.duration_since(start).as_secs_f64(), done);
+            // The observer's time is not render time: shift the clock and the budget.
+            let spent = t0.elapsed();
+            start += spent;
+            deadline = deadline.map(|d| d + spent);
+        }
         if let Some(b) = &bar {
             let elapsed = start.elapsed().as_secs_f64();
             let rate = film.total_samples() as f64 / elapsed.max(1e-9);

@@ -30,14 +30,14 @@ pub fn config_for(gltf: &Path, sets: &[&str]) -> Config {
 
 pub fn render_config(config: &Config) -> Film {
     let prepared = render::prepare(config).unwrap();
-    let r = render::render(&prepared, config, &RenderControl { progress: false });
+    let r = render::render(&prepared, config, RenderControl::quiet());
     assert!(r.error.is_none(), "{:?}", r.error);
     r.film
 }
 
 pub fn render_scene(scene: Scene, config: &Config) -> Film {
     let prepared = render::prepare_scene(scene, config, Default::default()).unwrap();
-    let r = render::render(&prepared, config, &RenderControl { progress: false });
+    let r = render::render(&prepared, config, RenderControl::quiet());
     assert!(r.error.is_none(), "{:?}", r.error);
     r.film
 }
