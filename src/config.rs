@@ -20,7 +20,51 @@ pub struct Config {
     pub render: RenderConfig,
     pub integrator: IntegratorConfig,
     pub environment: EnvironmentConfig,
+    pub adaptive: AdaptiveConfig,
     pub output: OutputConfig,
+}
+
+/// Adaptive sampling (see `film::adaptive` for the estimators and the allocation).
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AdaptiveConfig {
+    pub enabled: bool,
+    /// Relative error target; a pixel stops when its estimate is below it. 0 = never stop
+    /// early, only allocate by error.
+    pub threshold: f32,
+    /// Samples every pixel gets before any may stop; 0 = automatic (4/√threshold in [16, 1024]).
+    pub min_spp: u32,
+    /// Samples per active pixel (on average) between error estimates.
+    pub step: u32,
+    pub estimator: crate::film::adaptive::ErrorEstimator,
+}
+
+impl Default for AdaptiveConfig {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            threshold: 0.01,
+            min_spp: 0,
+            step: 4,
+            estimator: crate::film::adaptive::ErrorEstimator::Variance,
+        }
+    }
+}
+
+impl AdaptiveConfig {
+    /// The settings with `min_spp` resolved.
+    pub fn resolve(&self) -> crate::film::adaptive::Adaptive {
+        crate::film::adaptive::Adaptive {
+            threshold: self.threshold,
+            min_spp: if self.min_spp == 0 {
+                crate::film::adaptive::auto_min_spp(self.threshold)
+            } else {
+                self.min_spp
+            },
+            step: self.step.max(1),
+            estimator: self.estimator,
+        }
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
@@ -85,6 +129,8 @@ pub struct OutputConfig {
     pub tonemap: Tonemap,
     /// Write the render summary as JSON to this path; empty = don't.
     pub stats: String,
+    /// Write a false-colour PNG of the per-pixel sample counts here; empty = don't.
+    pub spp_map: String,
 }
 
 impl Default for SceneConfig {
@@ -142,6 +188,7 @@ impl Default for OutputConfig {
             exposure: 0.0,
             tonemap: Tonemap::Aces,
             stats: String::new(),
+            spp_map: String::new(),
         }
     }
 }
@@ -288,6 +335,16 @@ impl Config {
         }
         if !(self.scene.lumens_per_watt > 0.0 && self.scene.lumens_per_watt.is_finite()) {
             return Err("scene.lumens_per_watt must be positive".into());
+        }
+        let a = &self.adaptive;
+        if !(a.threshold.is_finite() && a.threshold >= 0.0) {
+            return Err(format!(
+                "adaptive.threshold must be ≥ 0 (got {})",
+                a.threshold
+            ));
+        }
+        if a.step == 0 {
+            return Err("adaptive.step must be ≥ 1".into());
         }
         if !self.output.exposure.is_finite() {
             return Err("output.exposure must be finite".into());

@@ -49,6 +49,15 @@ struct RenderArgs {
     /// Write the render summary as JSON.
     #[arg(long)]
     stats: Option<PathBuf>,
+    /// Adaptive sampling: on | off.
+    #[arg(long, value_parser = ["on", "off"])]
+    adaptive: Option<String>,
+    /// Adaptive sampling's relative error target (e.g. 0.01).
+    #[arg(long)]
+    threshold: Option<f32>,
+    /// Write a false-colour PNG of the per-pixel sample counts.
+    #[arg(long)]
+    spp_map: Option<PathBuf>,
     /// Any config key: --set section.key=value (repeatable).
     #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
     set: Vec<String>,
@@ -60,7 +69,7 @@ struct RenderArgs {
 #[derive(Subcommand)]
 enum Command {
     /// Render a scene to EXR (plus a PNG preview).
-    Render(RenderArgs),
+    Render(Box<RenderArgs>),
     /// Print what a scene contains: triangles, materials, lights, textures, bounds, BVH build time.
     Info {
         /// A render TOML or a .gltf/.glb file.
@@ -113,6 +122,15 @@ fn build_config(args: &RenderArgs) -> Result<Config, String> {
     if let Some(v) = &args.stats {
         b.set(&format!("output.stats={}", q(&v.to_string_lossy())))?;
     }
+    if let Some(v) = &args.adaptive {
+        b.set(&format!("adaptive.enabled={}", v == "on"))?;
+    }
+    if let Some(v) = args.threshold {
+        b.set(&format!("adaptive.threshold={v:?}"))?;
+    }
+    if let Some(v) = &args.spp_map {
+        b.set(&format!("output.spp_map={}", q(&v.to_string_lossy())))?;
+    }
     for s in &args.set {
         b.set(s)?;
     }
@@ -162,10 +180,10 @@ fn run_render(args: &RenderArgs) -> Result<(), String> {
     let written = render::write_outputs(&result, &config);
     let s = &result.stats;
     eprintln!(
-        "{}×{} · {} spp in {} passes · {:.2} s ({}) · {:.2} Msamples/s · rays: {} camera, {} extension, {} shadow · load {:.3} s, BVH {:.3} s · peak memory {:.1} MiB",
+        "{}×{} · {:.1} spp in {} passes · {:.2} s ({}) · {:.2} Msamples/s · rays: {} camera, {} extension, {} shadow · load {:.3} s, BVH {:.3} s · peak memory {:.1} MiB",
         s.width,
         s.height,
-        s.spp,
+        s.samples as f64 / (s.width as f64 * s.height as f64).max(1.0),
         s.passes,
         s.render_seconds,
         s.stop_reason,
@@ -177,6 +195,13 @@ fn run_render(args: &RenderArgs) -> Result<(), String> {
         s.bvh_build_seconds,
         s.peak_memory_bytes as f64 / (1024.0 * 1024.0)
     );
+    if let (Some(c), Some(e), Some(t)) = (s.converged_share, s.mean_error, s.adaptive_seconds) {
+        eprintln!(
+            "adaptive: {:.1}% of pixels converged, mean error estimate {e:.5}, bookkeeping {t:.3} s ({:.2}% of render time)",
+            100.0 * c,
+            100.0 * t / s.render_seconds.max(1e-9)
+        );
+    }
     match written {
         Ok(files) => eprintln!("wrote {}", files.join(", ")),
         Err(e) => return Err(e),
@@ -206,6 +231,9 @@ fn run_info(scene: &Path) -> Result<(), String> {
         seed: None,
         integrator: None,
         stats: None,
+        adaptive: None,
+        threshold: None,
+        spp_map: None,
         set: Vec::new(),
         quiet: true,
     };

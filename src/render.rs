@@ -145,6 +145,11 @@ pub struct RenderStats {
     pub interrupted: bool,
     pub stop_reason: String,
     pub mean_radiance: [f32; 3],
+    /// Adaptive renders: share of converged pixels and mean error estimate at the end.
+    pub converged_share: Option<f32>,
+    pub mean_error: Option<f32>,
+    /// Adaptive renders: seconds spent estimating errors and planning passes.
+    pub adaptive_seconds: Option<f64>,
 }
 
 /// The outcome: the film (always, whatever happened) and what happened.
@@ -271,54 +276,110 @@ pub fn render(prepared: &Prepared, config: &Config, mut control: RenderControl) 
     };
 
     let mut start = Instant::now();
-    let deadline = budget.map(|b| start + b);
-    let mut deadline = deadline;
+    let mut deadline = budget.map(|b| start + b);
     let max_pass = if control.max_pass_seconds > 0.0 {
         control.max_pass_seconds
     } else {
         0.5
     };
+    let n_pixels = (w as u64) * (h as u64);
+    let adaptive = config.adaptive.enabled.then(|| config.adaptive.resolve());
+    // The sample budget: spp per pixel, or (adaptive) spp × pixels in total.
+    let total_budget: u64 = if target == u32::MAX {
+        u64::MAX
+    } else {
+        target as u64 * n_pixels
+    };
     let mut done: u32 = 0;
     let mut passes = 0u32;
     let mut counts = RayCounts::default();
     let mut pass_spp: u32 = 1;
-    let mut seconds_per_spp: Option<f64> = None;
+    // Multiplier of the adaptive pass budget under a time budget (1 otherwise, so that a
+    // sample-budget render is the same whatever the machine's speed).
+    let mut adaptive_scale: f64 = 1.0;
+    let mut seconds_per_sample: Option<f64> = None;
     let mut error = None;
     let mut stop_reason = "sample budget reached";
+    let mut last_plan_info = (0.0f32, f32::INFINITY);
+    let mut adaptive_time = Duration::ZERO;
+    let mut last_active = n_pixels as usize;
     let rows: Vec<u32> = (0..h).collect();
     loop {
-        if done >= target {
+        let spent = film.total_samples();
+        if spent >= total_budget || (adaptive.is_none() && done >= target) {
             break;
         }
         if INTERRUPTED.load(Ordering::Relaxed) {
             stop_reason = "interrupted";
             break;
         }
-        let mut n = pass_spp.min(target - done);
-        if let Some(dl) = deadline {
-            let now = Instant::now();
-            if now >= dl {
-                stop_reason = "time budget reached";
-                break;
+        let now = Instant::now();
+        let remaining_time = deadline.map(|dl| dl.saturating_duration_since(now).as_secs_f64());
+        if remaining_time == Some(0.0) {
+            stop_reason = "time budget reached";
+            break;
+        }
+        // Plan the pass: per-pixel sample counts.
+        let plan: Vec<u32>;
+        let mut pass_total: u64;
+        // Adaptive renders start with uniform passes up to min_spp (time-sized like any
+        // uniform pass), then plan by error.
+        let warmup_target = adaptive.map(|a| a.min_spp.min(target));
+        let mode = match (adaptive, warmup_target) {
+            (Some(a), Some(wt)) if done >= wt => Some(a),
+            _ => None,
+        };
+        match mode {
+            None => {
+                let cap = warmup_target.unwrap_or(target);
+                let mut n = pass_spp.min(cap - done).min(target - done);
+                if let (Some(rem), Some(sps)) = (remaining_time, seconds_per_sample) {
+                    // Size the pass to end at the deadline (at least one sample per pixel).
+                    let fits = (rem / (sps * n_pixels as f64)).ceil().max(1.0);
+                    n = n.min(fits as u32).max(1);
+                }
+                plan = Vec::new();
+                pass_total = n as u64 * n_pixels;
+                pass_spp = n;
             }
-            if let Some(sps) = seconds_per_spp {
-                let remaining = (dl - now).as_secs_f64();
-                let fits = (remaining / sps).floor();
-                if fits < 1.0 {
-                    // Not even one more sample per pixel fits: stop at the budget instead of
-                    // overrunning it.
-                    stop_reason = "time budget reached";
+            Some(a) => {
+                let t_plan = Instant::now();
+                // The active set of the previous plan sizes this pass's budget.
+                let active = last_active;
+                let budget_samples =
+                    ((a.step as f64 * active as f64 * adaptive_scale).ceil() as u64).max(1);
+                let mut budget_samples = budget_samples.min(total_budget - spent);
+                if let (Some(rem), Some(sps)) = (remaining_time, seconds_per_sample) {
+                    budget_samples = budget_samples.min(((rem / sps).ceil() as u64).max(1));
+                }
+                let p = crate::film::adaptive::plan(&film, &a, budget_samples, passes, seed);
+                last_plan_info = (p.converged_share, p.mean_error);
+                last_active = p.active.max(1);
+                adaptive_time += t_plan.elapsed();
+                if p.active == 0 {
+                    stop_reason = "every pixel converged";
                     break;
                 }
-                n = n.min(fits as u32).max(1);
+                if p.total == 0 {
+                    break; // the sample budget is spent
+                }
+                pass_total = p.total;
+                plan = p.samples;
             }
         }
         let pass_start = Instant::now();
-        let base = done;
+        // A pass that overruns the deadline by more than this is dropped whole.
+        let slack = Duration::from_secs_f64(
+            (0.02 * config.render.time)
+                .max(2.0 * seconds_per_sample.unwrap_or(0.0) * pass_total as f64)
+                .max(0.1),
+        );
+        let hard_deadline = deadline.map(|d| d + slack);
         let abort = || {
             INTERRUPTED.load(Ordering::Relaxed)
-                || deadline.is_some_and(|dl| Instant::now() >= dl + Duration::from_millis(200))
+                || hard_deadline.is_some_and(|dl| Instant::now() >= dl)
         };
+        let uniform_n = pass_spp;
         let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
             pool.install(|| {
                 rows.par_iter()
@@ -326,11 +387,18 @@ pub fn render(prepared: &Prepared, config: &Config, mut control: RenderControl) 
                         if abort() {
                             return None;
                         }
+                        let start_i = (y * w) as usize;
                         let mut row: Vec<Pixel> =
-                            film.pixels[(y * w) as usize..((y + 1) * w) as usize].to_vec();
+                            film.pixels[start_i..start_i + w as usize].to_vec();
                         let mut c = RayCounts::default();
                         for (x, px) in row.iter_mut().enumerate() {
-                            for s in 0..n {
+                            let n = if plan.is_empty() {
+                                uniform_n
+                            } else {
+                                plan[start_i + x]
+                            };
+                            for _ in 0..n {
+                                let index = px.count;
                                 render_sample(
                                     &tracer,
                                     &prepared.camera,
@@ -338,7 +406,7 @@ pub fn render(prepared: &Prepared, config: &Config, mut control: RenderControl) 
                                     h,
                                     x as u32,
                                     y,
-                                    base + s,
+                                    index,
                                     seed,
                                     &mut c,
                                     px,
@@ -359,7 +427,8 @@ pub fn render(prepared: &Prepared, config: &Config, mut control: RenderControl) 
                     .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
                     .unwrap_or_else(|| "unknown panic".into());
                 error = Some(format!(
-                    "a render worker failed ({msg}); the image holds the {done} spp completed before it"
+                    "a render worker failed ({msg}); the image holds the {} samples completed before it",
+                    film.total_samples()
                 ));
                 stop_reason = "worker failure";
                 break;
@@ -378,18 +447,31 @@ pub fn render(prepared: &Prepared, config: &Config, mut control: RenderControl) 
             film.row_mut(y as u32).copy_from_slice(&row);
             counts.add(&c);
         }
-        done += n;
+        if mode.is_none() {
+            done += pass_spp;
+        } else {
+            done = film.min_spp();
+        }
+        pass_total = pass_total.max(1);
         passes += 1;
         let dt = pass_start.elapsed().as_secs_f64();
-        let sps = dt / n as f64;
-        seconds_per_spp = Some(match seconds_per_spp {
+        let sps = dt / pass_total as f64;
+        seconds_per_sample = Some(match seconds_per_sample {
             Some(old) => 0.5 * (old + sps),
             None => sps,
         });
-        // Grow passes towards about half a second each: responsive progress and interrupts,
+        // Grow passes towards `max_pass` seconds each: responsive progress and interrupts,
         // little per-pass overhead.
-        let ideal = (max_pass / sps.max(1e-9)).clamp(1.0, 1e6) as u32;
+        let per_spp = sps * n_pixels as f64;
+        let ideal = (max_pass / per_spp.max(1e-12)).clamp(1.0, 1e6) as u32;
         pass_spp = ideal.min(pass_spp.saturating_mul(2)).max(1);
+        if budget.is_some()
+            && let Some(a) = adaptive
+        {
+            let active = last_active as f64;
+            let ideal = max_pass / (sps.max(1e-12) * a.step as f64 * active);
+            adaptive_scale = ideal.clamp(0.25, (adaptive_scale * 2.0).max(1.0));
+        }
         if let Some(observe) = control.observer.as_mut() {
             let t0 = Instant::now();
             observe(&film, t0.duration_since(start).as_secs_f64(), done);
@@ -401,9 +483,22 @@ pub fn render(prepared: &Prepared, config: &Config, mut control: RenderControl) 
         if let Some(b) = &bar {
             let elapsed = start.elapsed().as_secs_f64();
             let rate = film.total_samples() as f64 / elapsed.max(1e-9);
-            b.set_message(format!("{:.2} Msamples/s, pass {passes}", rate / 1e6));
+            let mut msg = format!("{:.2} Msamples/s, pass {passes}", rate / 1e6);
+            if adaptive.is_some() {
+                msg += &format!(
+                    ", {:.1}% converged, mean error {:.4}",
+                    100.0 * last_plan_info.0,
+                    last_plan_info.1
+                );
+            }
+            b.set_message(msg);
             if target != u32::MAX {
-                b.set_position(done as u64);
+                let pos = if adaptive.is_some() {
+                    film.total_samples() / n_pixels
+                } else {
+                    done as u64
+                };
+                b.set_position(pos);
             } else {
                 b.set_position(start.elapsed().as_millis() as u64);
             }
@@ -432,6 +527,9 @@ pub fn render(prepared: &Prepared, config: &Config, mut control: RenderControl) 
         interrupted: stop_reason == "interrupted",
         stop_reason: stop_reason.to_string(),
         mean_radiance: mean.to_array(),
+        converged_share: adaptive.map(|_| last_plan_info.0),
+        mean_error: adaptive.map(|_| last_plan_info.1),
+        adaptive_seconds: adaptive.map(|_| adaptive_time.as_secs_f64()),
     };
     RenderResult { film, stats, error }
 }
@@ -440,7 +538,18 @@ pub fn render(prepared: &Prepared, config: &Config, mut control: RenderControl) 
 pub fn write_outputs(result: &RenderResult, config: &Config) -> Result<Vec<String>, String> {
     let mut written = Vec::new();
     let exr = config.output_path();
-    crate::film::output::write_exr(&result.film, &config.output.aovs, &exr)?;
+    let mut aovs = config.output.aovs.clone();
+    if config.adaptive.enabled {
+        for a in [
+            crate::film::output::Aov::Spp,
+            crate::film::output::Aov::Error,
+        ] {
+            if !aovs.contains(&a) {
+                aovs.push(a);
+            }
+        }
+    }
+    crate::film::output::write_exr(&result.film, &aovs, config.adaptive.estimator, &exr)?;
     written.push(exr.display().to_string());
     if config.output.png {
         let png = exr.with_extension("png");
@@ -451,6 +560,11 @@ pub fn write_outputs(result: &RenderResult, config: &Config) -> Result<Vec<Strin
             &png,
         )?;
         written.push(png.display().to_string());
+    }
+    if !config.output.spp_map.is_empty() {
+        let path = Path::new(&config.output.spp_map);
+        crate::film::output::write_spp_map(&result.film, path)?;
+        written.push(path.display().to_string());
     }
     if !config.output.stats.is_empty() {
         let path = Path::new(&config.output.stats);

@@ -4,6 +4,7 @@
 //! Samples are added to a pixel strictly in sample-index order, so the sums — and the image —
 //! are bit-identical whatever the thread count and however the render was split into passes.
 
+pub mod adaptive;
 pub mod output;
 
 use glam::{DVec3, Vec3};
@@ -13,6 +14,12 @@ use glam::{DVec3, Vec3};
 pub struct Pixel {
     pub sum: DVec3,
     pub sum_sq: DVec3,
+    /// Sum of the samples with even index (the "A" buffer of the two-buffer error estimate).
+    pub sum_even: DVec3,
+    /// Welford running mean and M2 of the samples' luminance (adaptive sampling's variance
+    /// estimate; numerically stable whatever the sample count).
+    pub lum_mean: f64,
+    pub lum_m2: f64,
     pub count: u32,
     pub albedo: Vec3,
     pub normal: Vec3,
@@ -24,9 +31,16 @@ impl Pixel {
     #[inline]
     pub fn add(&mut self, radiance: Vec3, albedo: Vec3, normal: Vec3, depth: f32) {
         let r = radiance.as_dvec3();
+        if self.count.is_multiple_of(2) {
+            self.sum_even += r;
+        }
         self.sum += r;
         self.sum_sq += r * r;
         self.count += 1;
+        let l = r.dot(glam::DVec3::new(0.2126, 0.7152, 0.0722));
+        let delta = l - self.lum_mean;
+        self.lum_mean += delta / self.count as f64;
+        self.lum_m2 += delta * (l - self.lum_mean);
         self.albedo += albedo;
         self.normal += normal;
         self.depth += depth;

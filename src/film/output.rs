@@ -16,6 +16,9 @@ pub enum Aov {
     Spp,
     /// Per-channel variance of the pixel estimate (`variance.R/G/B`).
     Variance,
+    /// The adaptive sampler's per-pixel error estimate (`error`), with the estimator the
+    /// render used (`variance` when not adaptive).
+    Error,
     /// First-hit albedo estimate (`albedo.R/G/B`).
     Albedo,
     /// First-hit shading normal, world space (`normal.X/Y/Z`).
@@ -76,7 +79,12 @@ pub fn check_writable(path: &Path) -> Result<(), String> {
 }
 
 /// Writes the film's mean radiance plus `aovs` to an EXR file.
-pub fn write_exr(film: &Film, aovs: &[Aov], path: &Path) -> Result<(), String> {
+pub fn write_exr(
+    film: &Film,
+    aovs: &[Aov],
+    estimator: super::adaptive::ErrorEstimator,
+    path: &Path,
+) -> Result<(), String> {
     use exr::prelude::*;
     let (w, h) = (film.width as usize, film.height as usize);
     let mut channels: Vec<AnyChannel<FlatSamples>> = Vec::new();
@@ -97,6 +105,7 @@ pub fn write_exr(film: &Film, aovs: &[Aov], path: &Path) -> Result<(), String> {
     for aov in aovs {
         match aov {
             Aov::Spp => push("spp", &|p| p.count as f32),
+            Aov::Error => push("error", &|p| super::adaptive::pixel_error(p, estimator)),
             Aov::Variance => {
                 push("variance.R", &|p| p.variance_of_mean().x);
                 push("variance.G", &|p| p.variance_of_mean().y);
@@ -180,4 +189,53 @@ pub fn read_exr_rgb(path: &Path) -> Result<(usize, usize, Vec<Vec3>), String> {
     let bv: Vec<f32> = b.sample_data.values_as_f32().collect();
     let px = (0..w * h).map(|i| Vec3::new(rv[i], gv[i], bv[i])).collect();
     Ok((w, h, px))
+}
+
+/// A false-colour PNG of the per-pixel sample counts (dark blue = fewest, yellow = most, on a
+/// linear scale from 0 to the maximum count).
+pub fn write_spp_map(film: &Film, path: &Path) -> Result<(), String> {
+    let max = film
+        .pixels
+        .iter()
+        .map(|p| p.count)
+        .max()
+        .unwrap_or(0)
+        .max(1) as f32;
+    let mut bytes = Vec::with_capacity(film.pixels.len() * 3);
+    for p in &film.pixels {
+        let c = false_colour(p.count as f32 / max);
+        bytes.extend_from_slice(&c);
+    }
+    let img = image::RgbImage::from_raw(film.width, film.height, bytes)
+        .ok_or("internal error: PNG buffer size")?;
+    let tmp = temp_beside(path);
+    img.save_with_format(&tmp, image::ImageFormat::Png)
+        .map_err(|e| {
+            let _ = std::fs::remove_file(&tmp);
+            format!("cannot write {}: {e}", path.display())
+        })?;
+    finish(&tmp, path)
+}
+
+/// A perceptually ordered colour ramp (piecewise-linear through viridis-like key colours).
+pub fn false_colour(t: f32) -> [u8; 3] {
+    const KEYS: [[f32; 3]; 5] = [
+        [68.0, 1.0, 84.0],
+        [59.0, 82.0, 139.0],
+        [33.0, 145.0, 140.0],
+        [94.0, 201.0, 98.0],
+        [253.0, 231.0, 37.0],
+    ];
+    let t = if t.is_finite() {
+        t.clamp(0.0, 1.0)
+    } else {
+        1.0
+    } * (KEYS.len() - 1) as f32;
+    let i = (t.floor() as usize).min(KEYS.len() - 2);
+    let f = t - i as f32;
+    let mut out = [0u8; 3];
+    for c in 0..3 {
+        out[c] = (KEYS[i][c] * (1.0 - f) + KEYS[i + 1][c] * f).round() as u8;
+    }
+    out
 }

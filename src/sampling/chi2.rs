@@ -17,10 +17,14 @@
 //!    globally adaptive 5×5 Gauss–Legendre cubature inside each cell: a region's error is
 //!    estimated per axis, as the difference between the rule on the region and on its two
 //!    halves across that axis; the worst region is halved across its worse axis until the
-//!    estimated error is below 1% of the cell's Poisson noise `sqrt(expected)` and below a
-//!    relative 1e-5 (or a budget of about 2·10⁵ evaluations per cell is spent). Sharp lobes
-//!    (a GGX lobe with roughness 0.05, a cos^1000 lobe) and discontinuities inside cells (a
-//!    cone's rim) are therefore resolved, while a smooth cell costs 125 evaluations.
+//!    estimated error is below 2% of the cell's Poisson noise `sqrt(expected)` or a relative
+//!    1e-3, whichever is smaller (or a budget of about 2·10⁵ evaluations per cell is spent).
+//!    Sharp lobes (a GGX lobe with roughness 0.05, a cos^1000 lobe) and discontinuities inside
+//!    cells (a cone's rim) are therefore resolved, while a smooth cell costs 125 evaluations.
+//!    Features narrower than the rule's nodes are invisible to any error estimate, but not to
+//!    the sampler: the first 32 samples of each cell are used as probes, and a region whose pdf
+//!    at a probe is far above the region's average is split until the feature shows (this is
+//!    what finds a small bright texel of an environment map inside a large cell).
 //! 4. Cells are sorted by expected count and those expecting fewer than 5 samples are pooled
 //!    into merged bins of at least 5 (Mitsuba's approach; a leftover pool is folded into the
 //!    next bin), so the χ² approximation holds. The statistic `Σ (O − E)² / E` over the bins has
@@ -34,9 +38,10 @@
 //!
 //! Independently of the statistic the test fails when the pdf's total mass disagrees with the
 //! observed fraction of successful samples by more than five binomial standard deviations plus
-//! 5e-4 (the pdf is then wrong as a whole, e.g. it ignores failed samples or is not
-//! normalised; the slack absorbs quadrature error of `f32` pdfs, so failure counts are not put
-//! into the statistic, where a mass error of 1e-6 would already matter at 10⁷ samples), when the
+//! 5e-4 plus the cubature's error estimate (the pdf is then wrong as a whole, e.g. it ignores
+//! failed samples or is not normalised; the slack absorbs quadrature error and `f32` rounding,
+//! which is why failure counts are not put into the statistic, where a mass error of 1e-6
+//! would already matter at 10⁷ samples), when the
 //! pdf returns negative or non-finite values, and when the sampler returns points outside the
 //! domain (non-finite, or directions that are not unit length).
 
@@ -67,20 +72,33 @@ pub struct Chi2Result {
 /// Cells expecting fewer samples than this are pooled.
 const MIN_EXPECTED: f64 = 5.0;
 /// Target quadrature error of a cell, as a fraction of its Poisson noise `sqrt(expected)`.
-const NOISE_FRACTION: f64 = 0.01;
+const NOISE_FRACTION: f64 = 0.02;
 /// Largest acceptable quadrature error estimate of a cell, as a fraction of its Poisson noise;
 /// cells above it are reported (they bias the statistic by up to this fraction squared).
 const REQUIRED_NOISE_FRACTION: f64 = 0.05;
-/// Target relative accuracy of a cell's integral. Peaked pdfs evaluated in `f32` are noisy at
-/// about this level, so a tighter target only burns the split budget.
-const RELATIVE_TOLERANCE: f64 = 1e-5;
+/// Target relative accuracy of a cell's integral in the chi-square tests, which binds only in
+/// cells expecting fewer than ~400 samples (elsewhere the noise target is stricter). Tighter
+/// targets burn the split budget on discontinuities (texel edges of an environment map), where
+/// the cubature converges slowly; the mass check allows for the remaining error estimate.
+const RELATIVE_TOLERANCE: f64 = 1e-3;
+/// Target relative accuracy of a cell's integral in [`integrate_sphere`]. Peaked pdfs
+/// evaluated in `f32` are noisy at about this level.
+const INTEGRATE_RELATIVE_TOLERANCE: f64 = 1e-5;
 /// At most this many region splits per cell (each split costs 200 pdf evaluations).
 const MAX_SPLITS_PER_CELL: usize = 1024;
 /// Allowed absolute deviation between the pdf's mass and the observed success fraction, on top
-/// of five standard deviations of binomial noise. Covers quadrature error and `f32` rounding:
+/// of five standard deviations of binomial noise and the cubature's summed error estimate.
+/// Covers `f32` rounding:
 /// e.g. a pdf with a 1/sin θ pole singularity (equirectangular maps) loses ~1e-4 of its mass
 /// because directions within 2.4e-4 rad of ±Z all have `z == ±1.0` in `f32`.
 const MASS_SLACK: f64 = 5e-4;
+/// The first this many samples of every cell guide the cubature (see [`integrate_rect`]).
+const POINTS_PER_CELL: u64 = 32;
+/// A sample point whose pdf value times its region's area exceeds this multiple of the
+/// region's integral forces a split.
+const SPIKE_RATIO: f64 = 4.0;
+/// Regions are not split by sample points below this size relative to their cell (2^-30).
+const MIN_RELATIVE_SIZE: f64 = 1.0 / 1_073_741_824.0;
 /// Largest accepted number of cells.
 const MAX_CELLS: usize = 1 << 24;
 /// Sampled directions whose squared length is further than this from 1 are rejected.
@@ -121,7 +139,13 @@ pub fn chi2_test_sphere(
     let integrand = |phi: f64, z: f64| pdf(direction(z, phi)) as f64;
     let grid = sphere_grid(res_theta, res_phi);
     let required = |mass: f64| REQUIRED_NOISE_FRACTION * poisson_noise(mass, n_samples as f64);
-    let expectation = integrate_grid(&checked(&integrand), &grid, tolerance, required);
+    let expectation = integrate_grid(
+        &checked(&integrand),
+        &grid,
+        &tally.points,
+        tolerance,
+        required,
+    );
     evaluate(
         tally,
         expectation,
@@ -157,7 +181,13 @@ pub fn chi2_test_square(
     let integrand = |x: f64, y: f64| pdf(Vec2::new(x as f32, y as f32)) as f64;
     let required = |mass: f64| REQUIRED_NOISE_FRACTION * poisson_noise(mass, n_samples as f64);
     let grid = square_grid(res_x, res_y);
-    let expectation = integrate_grid(&checked(&integrand), &grid, tolerance, required);
+    let expectation = integrate_grid(
+        &checked(&integrand),
+        &grid,
+        &tally.points,
+        tolerance,
+        required,
+    );
     evaluate(tally, expectation, n_samples, alpha, test_count, "points")
 }
 
@@ -174,11 +204,11 @@ pub fn integrate_sphere(f: impl Fn(Vec3) -> f32, res_theta: usize, res_phi: usiz
     }
     let cell_area = 4.0 * PI / (res_theta * res_phi) as f64;
     let integrand = |phi: f64, z: f64| f(direction(z, phi)) as f64;
-    let tolerance = |mass: f64| RELATIVE_TOLERANCE * mass.abs() + 1e-12 * cell_area;
+    let tolerance = |mass: f64| INTEGRATE_RELATIVE_TOLERANCE * mass.abs() + 1e-12 * cell_area;
     let grid = sphere_grid(res_theta, res_phi);
     let mut total = 0.0;
     for rect in &grid {
-        total += integrate_rect(&integrand, rect, &tolerance).0;
+        total += integrate_rect(&integrand, rect, &[], &tolerance).0;
     }
     total
 }
@@ -209,9 +239,10 @@ impl SplitMix64 {
     }
 }
 
-/// Where a sample went: a cell, or outside the domain.
+/// Where a sample went: a cell (with the sample's coordinates in the cell's parameterisation),
+/// or outside the domain.
 enum Bin {
-    Cell(usize),
+    Cell(usize, [f64; 2]),
     Invalid,
 }
 
@@ -219,6 +250,8 @@ struct Tally {
     counts: Vec<u64>,
     absorbed: u64,
     invalid: u64,
+    /// The first [`POINTS_PER_CELL`] samples of every cell, as (cell, coordinates).
+    points: Vec<(usize, [f64; 2])>,
 }
 
 fn draw_histogram(
@@ -232,17 +265,24 @@ fn draw_histogram(
         counts: vec![0; cells],
         absorbed: 0,
         invalid: 0,
+        points: Vec::new(),
     };
     for _ in 0..n_samples {
         match sample(rng.next_vec2()) {
             None => tally.absorbed += 1,
             Some(Bin::Invalid) => tally.invalid += 1,
-            Some(Bin::Cell(i)) => match tally.counts.get_mut(i) {
-                Some(c) => *c += 1,
+            Some(Bin::Cell(i, point)) => match tally.counts.get_mut(i) {
+                Some(c) => {
+                    if *c < POINTS_PER_CELL {
+                        tally.points.push((i, point));
+                    }
+                    *c += 1;
+                }
                 None => tally.invalid += 1,
             },
         }
     }
+    tally.points.sort_by_key(|&(i, _)| i);
     tally
 }
 
@@ -265,7 +305,7 @@ fn bin_direction(d: Vec3, res_theta: usize, res_phi: usize) -> Bin {
     }
     let row = interval_index(0.5 * (z + 1.0), res_theta);
     let col = interval_index(phi / TAU, res_phi);
-    Bin::Cell(row * res_phi + col)
+    Bin::Cell(row * res_phi + col, [phi, z])
 }
 
 fn bin_square(p: Vec2, res_x: usize, res_y: usize) -> Bin {
@@ -274,7 +314,7 @@ fn bin_square(p: Vec2, res_x: usize, res_y: usize) -> Bin {
     }
     let col = interval_index(p.x as f64, res_x);
     let row = interval_index(p.y as f64, res_y);
-    Bin::Cell(row * res_x + col)
+    Bin::Cell(row * res_x + col, [p.x as f64, p.y as f64])
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -305,6 +345,18 @@ impl Rect {
             hi.y0 = ym;
         }
         [lo, hi]
+    }
+
+    fn contains(&self, p: [f64; 2]) -> bool {
+        self.x0 <= p[0] && p[0] <= self.x1 && self.y0 <= p[1] && p[1] <= self.y1
+    }
+
+    fn clamp(&self, p: [f64; 2]) -> [f64; 2] {
+        [p[0].clamp(self.x0, self.x1), p[1].clamp(self.y0, self.y1)]
+    }
+
+    fn area(&self) -> f64 {
+        (self.x1 - self.x0) * (self.y1 - self.y0)
     }
 }
 
@@ -402,18 +454,19 @@ fn gauss_rect(f: &impl Fn(f64, f64) -> f64, r: &Rect) -> f64 {
     sum * hx * hy
 }
 
-/// A region of the adaptive cubature. Besides the rule on the region itself (`coarse`), the
-/// rule is applied to its two halves across x and its two halves across y. Halving across x
-/// keeps the y nodes, so `|x halves − coarse|` estimates the x part of the coarse rule's
-/// error alone (and likewise for y): the region is split across the axis with the larger
-/// part, which lets a discontinuity or ridge along one axis (a cone's rim, a lobe at the pole)
-/// be refined at a cost linear in the depth.
+/// A region of the adaptive cubature. Besides the rule on the region itself (the coarse
+/// estimate, passed in), the rule is applied to its two halves across x and its two halves
+/// across y. Halving across x keeps the y nodes, so `|x halves − coarse|` estimates the x part
+/// of the coarse rule's error alone (and likewise for y): error-driven refinement halves a
+/// region across the axis with the larger part, which lets a discontinuity or ridge along one
+/// axis (a cone's rim, a lobe at the pole) be refined at a cost linear in the depth.
 struct Region {
     rect: Rect,
+    across_x: [f64; 2],
+    across_y: [f64; 2],
+    /// Whether the x part of the error dominates.
     split_x: bool,
-    /// The rule on the two halves of the chosen split (the children's coarse estimates).
-    halves: [f64; 2],
-    /// Best estimate of the integral: the sum of `halves`.
+    /// Best estimate of the integral: the halves across the dominant axis.
     value: f64,
     /// Error estimate: the sum of both axes' parts.
     error: f64,
@@ -426,67 +479,183 @@ impl Region {
         let error_x = (across_x[0] + across_x[1] - coarse).abs();
         let error_y = (across_y[0] + across_y[1] - coarse).abs();
         let split_x = error_x > error_y;
-        let halves = if split_x { across_x } else { across_y };
+        let value = if split_x {
+            across_x[0] + across_x[1]
+        } else {
+            across_y[0] + across_y[1]
+        };
         Region {
             rect,
+            across_x,
+            across_y,
             split_x,
-            halves,
-            value: halves[0] + halves[1],
+            value,
             error: error_x + error_y,
         }
     }
 }
 
-impl PartialEq for Region {
-    fn eq(&self, other: &Self) -> bool {
-        self.cmp(other) == Ordering::Equal
-    }
+/// The regions of one cell's cubature: an arena of all regions ever made (split ones are
+/// marked dead), a max-heap of (error, index) for the error-driven phase (stale entries are
+/// skipped when popped), and running sums over the live regions.
+struct Partition {
+    regions: Vec<Region>,
+    alive: Vec<bool>,
+    heap: BinaryHeap<(OrderedError, usize)>,
+    value: f64,
+    error: f64,
 }
-impl Eq for Region {}
-impl PartialOrd for Region {
+
+/// `f64` error ordered by `total_cmp`, for the heap.
+#[derive(PartialEq, Clone, Copy)]
+struct OrderedError(f64);
+
+impl Eq for OrderedError {}
+impl PartialOrd for OrderedError {
     fn partial_cmp(&self, other: &Self) -> Option<Ordering> {
         Some(self.cmp(other))
     }
 }
-impl Ord for Region {
+impl Ord for OrderedError {
     fn cmp(&self, other: &Self) -> Ordering {
-        self.error.total_cmp(&other.error)
+        self.0.total_cmp(&other.0)
     }
 }
 
-/// Globally adaptive integration of `f` over `rect` until the summed error estimate is below
-/// `tolerance(current estimate)` or [`MAX_SPLITS_PER_CELL`] splits were made. Returns the
-/// integral and the remaining error estimate (an upper bound in practice: it is the error of
-/// the coarser of the two rules compared).
+impl Partition {
+    fn new(root: Region) -> Self {
+        let mut p = Partition {
+            regions: Vec::new(),
+            alive: Vec::new(),
+            heap: BinaryHeap::new(),
+            value: 0.0,
+            error: 0.0,
+        };
+        p.add(root);
+        p
+    }
+
+    fn add(&mut self, r: Region) {
+        self.value += r.value;
+        self.error += r.error;
+        self.heap.push((OrderedError(r.error), self.regions.len()));
+        self.regions.push(r);
+        self.alive.push(true);
+    }
+
+    /// Replaces live region `i` by its two halves across x (`along_x`) or y.
+    fn split(&mut self, f: &impl Fn(f64, f64) -> f64, i: usize, along_x: bool) {
+        self.alive[i] = false;
+        let r = &self.regions[i];
+        self.value -= r.value;
+        self.error -= r.error;
+        let coarse = if along_x { r.across_x } else { r.across_y };
+        let halves = r.rect.halves(along_x);
+        for (half, c) in halves.into_iter().zip(coarse) {
+            self.add(Region::new(f, half, c));
+        }
+        self.error = self.error.max(0.0);
+    }
+
+    /// Index of the live region with the largest error.
+    fn worst(&mut self) -> Option<usize> {
+        while let Some(&(_, i)) = self.heap.peek() {
+            if self.alive[i] {
+                return Some(i);
+            }
+            self.heap.pop();
+        }
+        None
+    }
+
+    /// Index of a live region containing `p`.
+    fn find(&self, p: [f64; 2]) -> Option<usize> {
+        (0..self.regions.len()).find(|&i| self.alive[i] && self.regions[i].rect.contains(p))
+    }
+
+    /// Exact sums over the live regions: (integral, error estimate).
+    fn totals(&self) -> (f64, f64) {
+        self.regions
+            .iter()
+            .zip(&self.alive)
+            .filter(|(_, alive)| **alive)
+            .fold((0.0, 0.0), |(v, e), (r, _)| (v + r.value, e + r.error))
+    }
+}
+
+/// Globally adaptive integration of `f` over `rect`, guided by sample points that fell into it.
+///
+/// Error-driven phase: the region with the largest error estimate is split until the summed
+/// estimate is below `tolerance(current integral)`. A feature that falls between all nodes
+/// (a small bright texel of an environment map inside a large cell) is invisible to any error
+/// estimate, though; but the sampler puts samples on it. So in the point-driven phase every
+/// sample point `p` is checked against the region containing it: while that region's error
+/// estimate is small but `f(p) · area` exceeds [`SPIKE_RATIO`] times its integral (plus the
+/// tolerance), `f` must vary strongly inside it unseen, and it is halved across its
+/// relatively longer side. The phases alternate until neither splits anything or
+/// [`MAX_SPLITS_PER_CELL`] splits were made. Returns the integral and the remaining error
+/// estimate.
 fn integrate_rect(
     f: &impl Fn(f64, f64) -> f64,
     rect: &Rect,
+    points: &[[f64; 2]],
     tolerance: &impl Fn(f64) -> f64,
 ) -> (f64, f64) {
     let root = Region::new(f, *rect, gauss_rect(f, rect));
-    if root.error.is_nan() || root.error <= tolerance(root.value) {
-        // Converged at once (or NaN, which the caller reports).
+    if points.is_empty() && (root.error.is_nan() || root.error <= tolerance(root.value)) {
+        // The common case: a smooth cell, converged at once (or NaN, reported by the caller).
         return (root.value, root.error);
     }
-    let mut error = root.error;
-    let mut heap = BinaryHeap::new();
-    heap.push(root);
-    for _ in 0..MAX_SPLITS_PER_CELL {
-        let total: f64 = heap.iter().map(|r| r.value).sum();
-        if error <= tolerance(total) || !error.is_finite() {
+    let mut part = Partition::new(root);
+    let points: Vec<([f64; 2], f64)> = points
+        .iter()
+        .map(|&p| {
+            let p = rect.clamp(p);
+            (p, f(p[0], p[1]))
+        })
+        .collect();
+    let (width, height) = (rect.x1 - rect.x0, rect.y1 - rect.y0);
+    let mut splits = 0;
+    loop {
+        // Error-driven refinement.
+        while splits < MAX_SPLITS_PER_CELL
+            && part.error > tolerance(part.value)
+            && part.error.is_finite()
+        {
+            let Some(worst) = part.worst() else { break };
+            let along_x = part.regions[worst].split_x;
+            part.split(f, worst, along_x);
+            splits += 1;
+        }
+        // Point-driven refinement.
+        let floor = tolerance(part.value);
+        let mut refined = false;
+        for &(p, fp) in &points {
+            while splits < MAX_SPLITS_PER_CELL {
+                let Some(i) = part.find(p) else { break };
+                let r = &part.regions[i];
+                // Once the error estimate sees the feature, the error-driven phase takes over.
+                if r.error > floor
+                    || fp.is_nan()
+                    || fp * r.rect.area() <= SPIKE_RATIO * r.value.max(0.0) + floor
+                {
+                    break;
+                }
+                let rel_w = (r.rect.x1 - r.rect.x0) / width;
+                let rel_h = (r.rect.y1 - r.rect.y0) / height;
+                if rel_w.max(rel_h) < MIN_RELATIVE_SIZE {
+                    break;
+                }
+                part.split(f, i, rel_w >= rel_h);
+                splits += 1;
+                refined = true;
+            }
+        }
+        if !refined || splits >= MAX_SPLITS_PER_CELL {
             break;
         }
-        let Some(worst) = heap.pop() else { break };
-        error -= worst.error;
-        let halves = worst.rect.halves(worst.split_x);
-        for (half, coarse) in halves.into_iter().zip(worst.halves) {
-            let child = Region::new(f, half, coarse);
-            error += child.error;
-            heap.push(child);
-        }
-        error = error.max(0.0);
     }
-    (heap.iter().map(|r| r.value).sum(), error)
+    part.totals()
 }
 
 struct Expectation {
@@ -496,23 +665,40 @@ struct Expectation {
     bad_evaluations: usize,
     /// Cells whose remaining error estimate is too large for the statistic.
     unconverged: usize,
+    /// Sum of the cells' remaining error estimates.
+    error: f64,
 }
 
-/// Integrates `f` over every cell to the target `tolerance`; cells whose final error estimate
-/// exceeds `required` are counted as unconverged.
+/// Integrates `f` over every cell to the target `tolerance`, guided by the sample `points`
+/// (sorted by cell); cells whose final error estimate exceeds `required` are counted as
+/// unconverged.
 fn integrate_grid<F: Fn(f64, f64) -> f64>(
     f: &Checked<'_, F>,
     cells: &[Rect],
+    points: &[(usize, [f64; 2])],
     tolerance: impl Fn(f64) -> f64,
     required: impl Fn(f64) -> f64,
 ) -> Expectation {
     let eval = |x: f64, y: f64| f.eval(x, y);
     let mut unconverged = 0;
+    let mut total_error = 0.0;
+    let mut rest = points;
+    let mut cell_points = Vec::with_capacity(POINTS_PER_CELL as usize);
     let mass = cells
         .iter()
-        .map(|rect| {
-            let (m, error) = integrate_rect(&eval, rect, &tolerance);
+        .enumerate()
+        .map(|(i, rect)| {
+            cell_points.clear();
+            while let Some((&(cell, p), tail)) = rest.split_first() {
+                if cell != i {
+                    break;
+                }
+                cell_points.push(p);
+                rest = tail;
+            }
+            let (m, error) = integrate_rect(&eval, rect, &cell_points, &tolerance);
             unconverged += usize::from(error > required(m));
+            total_error += error;
             m
         })
         .collect();
@@ -520,6 +706,7 @@ fn integrate_grid<F: Fn(f64, f64) -> f64>(
         mass,
         bad_evaluations: f.bad.get(),
         unconverged,
+        error: total_error,
     }
 }
 
@@ -652,7 +839,7 @@ fn evaluate(
     let observed_fraction = binned as f64 / n;
     let m = mass.clamp(0.0, 1.0);
     let sigma = (m * (1.0 - m)).max(1.0 / n).sqrt() / n.sqrt();
-    let mass_bound = 5.0 * sigma + MASS_SLACK;
+    let mass_bound = 5.0 * sigma + MASS_SLACK + expectation.error;
     if !mass.is_finite() || (observed_fraction - mass).abs() > mass_bound {
         failures.push(format!(
             "pdf integrates to {mass:.6} but a fraction {observed_fraction:.6} of the samples \
@@ -852,7 +1039,7 @@ mod tests {
     const RES_PHI: usize = 128;
     const ALPHA: f64 = 0.01;
     /// Number of chi-square runs in this module that expect a pass.
-    const TEST_COUNT: usize = 13;
+    const TEST_COUNT: usize = 14;
 
     fn sphere(
         sample: impl Fn(Vec2) -> Option<Vec3>,
@@ -1229,23 +1416,56 @@ mod tests {
         assert!(r.passed, "{}", r.message);
     }
 
-    /// A 2D piecewise-constant distribution on a `W` × `H` table, sampled by inverting the
-    /// marginal CDF of rows and then the conditional CDF within the row.
+    /// A 2D piecewise-constant distribution on a `w` × `h` table, sampled by inverting the
+    /// marginal CDF of rows and then the conditional CDF within the row (binary searches).
     struct Table {
         w: usize,
         h: usize,
         weights: Vec<f32>,
         mean: f32,
+        /// Marginal CDF over rows (h + 1 entries) and conditional CDFs per row (w + 1 each).
+        row_cdf: Vec<f64>,
+        col_cdf: Vec<f64>,
+    }
+
+    fn cdf(weights: impl Iterator<Item = f64>) -> Vec<f64> {
+        let mut c = vec![0.0];
+        for w in weights {
+            c.push(c[c.len() - 1] + w);
+        }
+        let total = c[c.len() - 1];
+        c.iter().map(|x| x / total).collect()
+    }
+
+    /// Inverts a CDF: (interval, position within it).
+    fn invert(cdf: &[f64], u: f32) -> (usize, f32) {
+        let u = f64::from(u);
+        let n = cdf.len() - 1;
+        let i = cdf
+            .partition_point(|&c| c <= u)
+            .saturating_sub(1)
+            .min(n - 1);
+        let t = (u - cdf[i]) / (cdf[i + 1] - cdf[i]);
+        (i, (t as f32).clamp(0.0, 1.0 - f32::EPSILON))
     }
 
     impl Table {
         fn new(w: usize, h: usize, weights: Vec<f32>) -> Self {
             let mean = weights.iter().sum::<f32>() / weights.len() as f32;
+            let row_cdf = cdf(weights
+                .chunks(w)
+                .map(|r| r.iter().map(|&x| f64::from(x)).sum()));
+            let col_cdf = weights
+                .chunks(w)
+                .flat_map(|r| cdf(r.iter().map(|&x| f64::from(x))))
+                .collect();
             Table {
                 w,
                 h,
                 weights,
                 mean,
+                row_cdf,
+                col_cdf,
             }
         }
 
@@ -1255,32 +1475,10 @@ mod tests {
             self.weights[row * self.w + col] / self.mean
         }
 
-        fn invert(weights: &[f32], u: f32) -> (usize, f32) {
-            let total: f32 = weights.iter().sum();
-            let mut acc = 0.0;
-            for (i, &w) in weights.iter().enumerate() {
-                let next = acc + w / total;
-                if u < next || i + 1 == weights.len() {
-                    let t = if w > 0.0 {
-                        (u - acc) / (w / total)
-                    } else {
-                        0.0
-                    };
-                    return (i, t.clamp(0.0, 1.0 - f32::EPSILON));
-                }
-                acc = next;
-            }
-            (0, 0.0)
-        }
-
         fn sample(&self, u: Vec2) -> Vec2 {
-            let rows: Vec<f32> = self
-                .weights
-                .chunks(self.w)
-                .map(|r| r.iter().sum())
-                .collect();
-            let (row, ty) = Self::invert(&rows, u.y);
-            let (col, tx) = Self::invert(&self.weights[row * self.w..(row + 1) * self.w], u.x);
+            let (row, ty) = invert(&self.row_cdf, u.y);
+            let cols = &self.col_cdf[row * (self.w + 1)..(row + 1) * (self.w + 1)];
+            let (col, tx) = invert(cols, u.x);
             Vec2::new(
                 (col as f32 + tx) / self.w as f32,
                 (row as f32 + ty) / self.h as f32,
@@ -1308,6 +1506,46 @@ mod tests {
         );
         println!("{}", r.message);
         assert!(r.passed, "{}", r.message);
+    }
+
+    /// 90% uniform, 10% in a cap of radius 1° (a sun in an environment map), centred in a
+    /// 4 × 8 grid's cell (z ∈ [0, 0.5], φ ∈ [π/4, π/2]) at a point that no node of the cell's
+    /// initial cubature comes near: only the sample probes can reveal the cap.
+    fn sun_sampler(cap_weight: f32) -> (impl Fn(Vec2) -> Option<Vec3>, impl Fn(Vec3) -> f32) {
+        let z = 0.173 * 0.5;
+        let phi = std::f32::consts::FRAC_PI_4 * 1.173;
+        let axis = from_cos(z, phi);
+        let cos_max = 1f32.to_radians().cos();
+        let cap_pdf = 1.0 / (2.0 * PI32 * (1.0 - cos_max));
+        let sample = move |u: Vec2| {
+            Some(if u.x >= 0.1 {
+                uniform_sphere(Vec2::new((u.x - 0.1) / 0.9, u.y))
+            } else {
+                let z = 1.0 - u.x / 0.1 * (1.0 - cos_max);
+                rotate_to(axis, from_cos(z, 2.0 * PI32 * u.y))
+            })
+        };
+        let pdf = move |d: Vec3| {
+            let cap = if d.dot(axis) >= cos_max { cap_pdf } else { 0.0 };
+            0.9 / (4.0 * PI32) + cap_weight * cap
+        };
+        (sample, pdf)
+    }
+
+    #[test]
+    fn tiny_bright_cap_between_cubature_nodes_passes() {
+        let (sample, pdf) = sun_sampler(0.1);
+        let r = chi2_test_sphere(sample, pdf, N, 4, 8, 23, ALPHA, TEST_COUNT);
+        println!("{}", r.message);
+        assert!(r.passed, "{}", r.message);
+    }
+
+    #[test]
+    fn tiny_bright_cap_with_wrong_weight_fails() {
+        let (sample, pdf) = sun_sampler(0.105);
+        let r = chi2_test_sphere(sample, pdf, N, 4, 8, 24, ALPHA, TEST_COUNT);
+        println!("{}", r.message);
+        assert!(!r.passed, "{}", r.message);
     }
 
     #[test]

@@ -1,0 +1,335 @@
+//! Per-pixel, variance-driven adaptive sampling: an error estimate per pixel, a stop rule with
+//! a dilated active mask, and the allocation of each pass's samples in proportion to error.
+//!
+//! Error estimators (`adaptive.estimator`):
+//!
+//! - `variance`: the relative standard error of the pixel's luminance estimate,
+//!   e = √( s² / n / (μ² + ε) ), with s² the unbiased sample variance from Welford's running
+//!   update, μ the mean and ε = 10⁻⁴ (so pixels darker than 0.01 are judged by absolute error).
+//! - `two_buffer`: the difference between the estimate from the even-indexed samples (A) and
+//!   from all samples (I), normalised by the square root of the intensity, as Cycles does after
+//!   Dammertz et al. 2010: e = Σ_c |I_c − A_c| / (10⁻⁴ + √(Σ_c I_c)).
+//!
+//! Decisions use the error averaged over a 5×5 box around each pixel (see
+//! [`smoothed_errors`]), which keeps the stopping bias small. A pixel has converged when it has
+//! at least `min_spp` samples and that error is below `threshold`. The
+//! active set (not converged) is dilated by one pixel, so a pixel next to a noisy one keeps
+//! sampling, and it is recomputed from every pixel's current estimate before each pass, so a
+//! pixel whose neighbourhood turns noisy again (a late firefly) becomes active again.
+//!
+//! Allocation (variance-driven): σ̂ᵢ = max(eᵢ, threshold)·√nᵢ estimates the relative standard
+//! deviation of one sample of pixel i. The allocation that minimises the summed relative
+//! variance Σσᵢ²/nᵢ for a fixed total is nᵢ ∝ σᵢ, so a pass of B samples first gives every
+//! active pixel one sample (defensive mixing), then shares the rest in proportion to each
+//! pixel's deficit against its target total (Σn + B)·σ̂ᵢ/Σσ̂, with stochastic rounding by a
+//! deterministic hash, capped at 8 × `step` per pixel and pass. Measured against "error-
+//! proportional increments" and uniform sampling in the closing note of issue 4.
+//!
+//! Bias: stopping a pixel when its *estimated* error is low correlates the stopping time with
+//! the estimate, which biases the pixel slightly (towards values whose samples happened to
+//! agree). With `min_spp` large enough for the variance estimate to be stable the effect is
+//! small; `tests/adaptive.rs` bounds it on a test scene.
+
+use super::{Film, Pixel};
+use serde::{Deserialize, Serialize};
+
+/// The `adaptive.estimator` setting.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ErrorEstimator {
+    Variance,
+    TwoBuffer,
+}
+
+/// ε of the variance estimator's normalisation.
+pub const VARIANCE_EPSILON: f64 = 1e-4;
+
+/// Resolved adaptive settings.
+#[derive(Clone, Copy, Debug)]
+pub struct Adaptive {
+    pub threshold: f32,
+    pub min_spp: u32,
+    pub step: u32,
+    pub estimator: ErrorEstimator,
+}
+
+/// The automatic `min_spp`: enough samples for the error estimate to be trusted, growing as
+/// the threshold shrinks (4/√threshold: 40 at 1%, 126 at 0.1%), within [16, 1024].
+pub fn auto_min_spp(threshold: f32) -> u32 {
+    if !(threshold > 0.0) {
+        return 16;
+    }
+    (4.0 / threshold.sqrt()).round().clamp(16.0, 1024.0) as u32
+}
+
+/// The error estimate of one pixel (∞ while fewer than two samples exist).
+#[inline]
+pub fn pixel_error(p: &Pixel, estimator: ErrorEstimator) -> f32 {
+    if p.count < 2 {
+        return f32::INFINITY;
+    }
+    let n = p.count as f64;
+    let e = match estimator {
+        ErrorEstimator::Variance => {
+            let var = (p.lum_m2 / (n - 1.0)).max(0.0);
+            (var / n / (p.lum_mean * p.lum_mean + VARIANCE_EPSILON)).sqrt()
+        }
+        ErrorEstimator::TwoBuffer => {
+            let i = p.sum / n;
+            let n_even = p.count.div_ceil(2) as f64;
+            let a = p.sum_even / n_even;
+            let d = (i - a).abs();
+            (d.x + d.y + d.z) / (1e-4 + (i.x + i.y + i.z).max(0.0).sqrt())
+        }
+    };
+    if e.is_finite() {
+        e as f32
+    } else {
+        f32::INFINITY
+    }
+}
+
+/// What one adaptive pass will do.
+#[derive(Clone, Debug, Default)]
+pub struct Plan {
+    /// Samples for each pixel in this pass.
+    pub samples: Vec<u32>,
+    pub total: u64,
+    /// Pixels in the (dilated) active set.
+    pub active: usize,
+    /// Share of pixels that have converged (before dilation).
+    pub converged_share: f32,
+    /// Mean error estimate over the pixels with a finite estimate.
+    pub mean_error: f32,
+}
+
+/// Per-pixel error estimates.
+pub fn errors(film: &Film, estimator: ErrorEstimator) -> Vec<f32> {
+    film.pixels
+        .iter()
+        .map(|p| pixel_error(p, estimator))
+        .collect()
+}
+
+/// Radius of the box filter over per-pixel errors.
+pub const SMOOTHING_RADIUS: usize = 2;
+
+/// Per-pixel errors averaged over a (2r+1)² box. Deciding a pixel's samples from its
+/// neighbourhood rather than its own few samples is what keeps the stopping bias small: with
+/// the raw estimate, a pixel that happened to draw a firefly gets many more samples (diluting
+/// it) while its neighbours that did not keep few, and the image darkens (measured: −12% on the
+/// indirect_room scene at 64 spp with the raw two-buffer estimate, −1% after smoothing).
+pub fn smoothed_errors(film: &Film, estimator: ErrorEstimator) -> Vec<f32> {
+    let (w, h) = (film.width as usize, film.height as usize);
+    let raw: Vec<f64> = errors(film, estimator)
+        .iter()
+        .map(|&e| e.min(1e3) as f64)
+        .collect();
+    // Separable box filter with window clipped at the borders.
+    let r = SMOOTHING_RADIUS;
+    let mut tmp = vec![0.0f64; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let (x0, x1) = (x.saturating_sub(r), (x + r + 1).min(w));
+            let s: f64 = raw[y * w + x0..y * w + x1].iter().sum();
+            tmp[y * w + x] = s / (x1 - x0) as f64;
+        }
+    }
+    let mut out = vec![0.0f32; w * h];
+    for y in 0..h {
+        let (y0, y1) = (y.saturating_sub(r), (y + r + 1).min(h));
+        for x in 0..w {
+            let s: f64 = (y0..y1).map(|yy| tmp[yy * w + x]).sum();
+            out[y * w + x] = (s / (y1 - y0) as f64) as f32;
+        }
+    }
+    out
+}
+
+/// Plans the next pass: the active set, then `budget` samples allocated over it.
+pub fn plan(film: &Film, a: &Adaptive, budget: u64, pass: u32, seed: u64) -> Plan {
+    let (w, h) = (film.width as usize, film.height as usize);
+    let err = smoothed_errors(film, a.estimator);
+    let converged: Vec<bool> = film
+        .pixels
+        .iter()
+        .zip(&err)
+        .map(|(p, &e)| a.threshold > 0.0 && p.count >= a.min_spp && e < a.threshold)
+        .collect();
+    // Dilate the active set (the complement of `converged`) by one pixel, 8-neighbourhood.
+    let mut active = vec![false; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            if converged[y * w + x] {
+                continue;
+            }
+            for ny in y.saturating_sub(1)..(y + 2).min(h) {
+                for nx in x.saturating_sub(1)..(x + 2).min(w) {
+                    active[ny * w + nx] = true;
+                }
+            }
+        }
+    }
+    let n_converged = converged.iter().filter(|&&c| c).count();
+    let finite: Vec<f32> = err.iter().copied().filter(|e| e.is_finite()).collect();
+    let mean_error = if finite.is_empty() {
+        f32::INFINITY
+    } else {
+        finite.iter().sum::<f32>() / finite.len() as f32
+    };
+    // σ̂ᵢ = eᵢ·√nᵢ estimates the relative standard deviation of one sample; the allocation
+    // minimising Σσᵢ²/nᵢ is nᵢ ∝ σᵢ, so each active pixel's target total is its share of all
+    // samples after this pass, and the pass fills the deficits.
+    let floor = if a.threshold > 0.0 { a.threshold } else { 1e-6 };
+    let sigma: Vec<f64> = (0..w * h)
+        .map(|i| {
+            if !active[i] {
+                return 0.0;
+            }
+            let n = film.pixels[i].count.max(1) as f64;
+            err[i].clamp(floor, 1e3) as f64 * n.sqrt()
+        })
+        .collect();
+    let n_active = active.iter().filter(|&&a| a).count() as u64;
+    let sum_sigma: f64 = sigma.iter().sum();
+    let active_samples: f64 = (0..w * h)
+        .filter(|&i| active[i])
+        .map(|i| film.pixels[i].count as f64)
+        .sum();
+    // One sample to every active pixel (defensive mixing: an estimate that is wrong by chance
+    // cannot starve a pixel), the rest in proportion to the deficits.
+    let base = if budget >= 2 * n_active { 1u32 } else { 0 };
+    let rest = budget.saturating_sub(base as u64 * n_active) as f64;
+    let deficit: Vec<f64> = (0..w * h)
+        .map(|i| {
+            if sigma[i] == 0.0 || sum_sigma <= 0.0 {
+                return 0.0;
+            }
+            let target = (active_samples + budget as f64) * sigma[i] / sum_sigma;
+            (target - film.pixels[i].count as f64 - base as f64).max(0.0)
+        })
+        .collect();
+    let sum_deficit: f64 = deficit.iter().sum();
+    let cap = 8 * a.step.max(1);
+    let mut samples = vec![0u32; w * h];
+    let mut total = 0u64;
+    for i in 0..w * h {
+        if !active[i] {
+            continue;
+        }
+        // Pixels below min_spp are topped up first.
+        let top_up = a.min_spp.saturating_sub(film.pixels[i].count);
+        let share = if sum_deficit > 0.0 {
+            rest * deficit[i] / sum_deficit
+        } else {
+            rest / n_active.max(1) as f64
+        };
+        let u = crate::sampling::rng::to_unit_f32(crate::sampling::rng::mix64(
+            seed ^ ((i as u64) << 20) ^ (pass as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15),
+        )) as f64;
+        let n = (base + (share + u).floor() as u32).min(cap).max(top_up);
+        samples[i] = n;
+        total += n as u64;
+    }
+    // Rounding and the one-sample base may exceed the budget slightly: trim deterministically
+    // so equal-sample comparisons are exact.
+    while total > budget {
+        let before = total;
+        for n in samples.iter_mut() {
+            if total <= budget {
+                break;
+            }
+            if *n > 1 {
+                *n -= 1;
+                total -= 1;
+            }
+        }
+        if total == before {
+            break;
+        }
+    }
+    Plan {
+        samples,
+        total,
+        active: active.iter().filter(|&&a| a).count(),
+        converged_share: n_converged as f32 / (w * h).max(1) as f32,
+        mean_error,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use glam::Vec3;
+
+    fn pixel(values: &[f32]) -> Pixel {
+        let mut p = Pixel::default();
+        for &v in values {
+            p.add(Vec3::splat(v), Vec3::ZERO, Vec3::ZERO, 0.0);
+        }
+        p
+    }
+
+    #[test]
+    fn estimators() {
+        let constant = pixel(&[0.5; 16]);
+        assert_eq!(pixel_error(&constant, ErrorEstimator::Variance), 0.0);
+        assert_eq!(pixel_error(&constant, ErrorEstimator::TwoBuffer), 0.0);
+        // Alternating 0 / 2: mean 1, sample variance 16/15 · 1, n = 16.
+        let vals: Vec<f32> = (0..16)
+            .map(|i| if i % 2 == 0 { 0.0 } else { 2.0 })
+            .collect();
+        let p = pixel(&vals);
+        let e = pixel_error(&p, ErrorEstimator::Variance) as f64;
+        let expect = ((16.0 / 15.0) / 16.0 / (1.0 + VARIANCE_EPSILON)).sqrt();
+        assert!((e - expect).abs() < 1e-6, "{e} vs {expect}");
+        // Two-buffer: I = 1, A = 0 (even samples are 0): 3 / (1e-4 + √3).
+        let e2 = pixel_error(&p, ErrorEstimator::TwoBuffer) as f64;
+        assert!((e2 - 3.0 / (1e-4 + 3f64.sqrt())).abs() < 1e-5, "{e2}");
+        assert_eq!(
+            pixel_error(&pixel(&[1.0]), ErrorEstimator::Variance),
+            f32::INFINITY
+        );
+        assert!(auto_min_spp(0.001) > auto_min_spp(0.01));
+    }
+
+    #[test]
+    fn converged_pixels_get_nothing_and_dilation_keeps_neighbours() {
+        let mut film = Film::new(12, 1);
+        for (i, p) in film.pixels.iter_mut().enumerate() {
+            *p = if i == 0 {
+                pixel(&[0.0, 2.0].repeat(16))
+            } else {
+                pixel(&[1.0; 32])
+            };
+        }
+        let a = Adaptive {
+            threshold: 0.01,
+            min_spp: 16,
+            step: 4,
+            estimator: ErrorEstimator::Variance,
+        };
+        let plan = plan(&film, &a, 100, 0, 1);
+        // The noisy pixel's error reaches two pixels through the 5×5 smoothing; dilation adds
+        // one more.
+        assert!(plan.samples[0] > 0, "the noisy pixel samples");
+        for i in 1..4 {
+            assert!(
+                plan.samples[i] > 0,
+                "pixel {i} near the noisy one keeps sampling"
+            );
+        }
+        assert!(
+            plan.samples[4..].iter().all(|&n| n == 0),
+            "converged pixels stop: {:?}",
+            plan.samples
+        );
+        assert_eq!(plan.active, 4);
+        assert!(
+            (plan.converged_share - 9.0 / 12.0).abs() < 1e-6,
+            "{}",
+            plan.converged_share
+        );
+        assert!(plan.total <= 100);
+    }
+}
