@@ -52,6 +52,8 @@ pub struct Accel {
     bvh: CwBvh,
     triangles: Vec<RtTriangle>,
     pub build_time: Duration,
+    /// The scene's extent (largest side of its bounds), the scale of ray offsets.
+    pub scale: f32,
 }
 
 impl Accel {
@@ -64,6 +66,7 @@ impl Accel {
                 bvh: CwBvh::default(),
                 triangles: Vec::new(),
                 build_time: start.elapsed(),
+                scale: 1.0,
             };
         }
         let tris: Vec<obvhs::triangle::Triangle> = (0..mesh.triangles.len())
@@ -95,15 +98,30 @@ impl Accel {
                 RtTriangle::new(a.into(), b.into(), c.into())
             })
             .collect();
+        let (lo, hi) = mesh.bounds();
+        let scale = (hi - lo).max_element().max(1e-30);
         Self {
             bvh,
             triangles,
             build_time: start.elapsed(),
+            scale,
         }
     }
 
     pub fn is_empty(&self) -> bool {
         self.triangles.is_empty()
+    }
+
+    /// [`spawn_ray`] at this scene's scale.
+    #[inline]
+    pub fn spawn_ray(&self, p: Vec3, ng: Vec3, d: Vec3) -> Ray {
+        spawn_ray(p, ng, d, self.scale)
+    }
+
+    /// [`spawn_ray_to`] at this scene's scale.
+    #[inline]
+    pub fn spawn_ray_to(&self, p: Vec3, ng: Vec3, target: Vec3) -> Ray {
+        spawn_ray_to(p, ng, target, self.scale)
     }
 
     /// Closest hit along `ray`. `accept(triangle, barycentrics)` is asked about every candidate
@@ -208,16 +226,20 @@ impl Accel {
 /// scales with the magnitude of the coordinates: integer ULP steps away from the origin, a
 /// small absolute step near it (Ray Tracing Gems ch. 6, Wächter & Binder).
 #[inline]
-pub fn offset_ray_origin(p: Vec3, n: Vec3) -> Vec3 {
-    const ORIGIN: f32 = 1.0 / 32.0;
-    const FLOAT_SCALE: f32 = 1.0 / 65536.0;
+///
+/// The method's constants assume a scene of size about 1; `scale` (the scene's extent) makes
+/// the near-origin absolute step and its threshold relative, so a scene modelled in
+/// millimetres renders like the same scene in metres.
+pub fn offset_ray_origin(p: Vec3, n: Vec3, scale: f32) -> Vec3 {
+    let origin = scale / 32.0;
+    let float_scale = scale / 65536.0;
     const INT_SCALE: f32 = 256.0;
     let step = |p: f32, n: f32| -> f32 {
         let of_i = (INT_SCALE * n) as i32;
         let bits = p.to_bits() as i32;
         let moved = f32::from_bits(bits.wrapping_add(if p < 0.0 { -of_i } else { of_i }) as u32);
-        if p.abs() < ORIGIN {
-            p + FLOAT_SCALE * n
+        if p.abs() < origin {
+            p + float_scale * n
         } else {
             moved
         }
@@ -228,18 +250,18 @@ pub fn offset_ray_origin(p: Vec3, n: Vec3) -> Vec3 {
 /// A ray from surface point `p` (geometric normal `ng`) in direction `d`, offset to the side of
 /// `ng` that `d` leaves into.
 #[inline]
-pub fn spawn_ray(p: Vec3, ng: Vec3, d: Vec3) -> Ray {
+pub fn spawn_ray(p: Vec3, ng: Vec3, d: Vec3, scale: f32) -> Ray {
     let n = if ng.dot(d) >= 0.0 { ng } else { -ng };
-    Ray::new(offset_ray_origin(p, n), d, f32::INFINITY)
+    Ray::new(offset_ray_origin(p, n, scale), d, f32::INFINITY)
 }
 
 /// A shadow ray from surface point `p` towards point `target` (not reaching it: the far end is
 /// shortened by a relative margin, so the light's own surface does not occlude).
 #[inline]
-pub fn spawn_ray_to(p: Vec3, ng: Vec3, target: Vec3) -> Ray {
+pub fn spawn_ray_to(p: Vec3, ng: Vec3, target: Vec3, scale: f32) -> Ray {
     let d0 = target - p;
     let n = if ng.dot(d0) >= 0.0 { ng } else { -ng };
-    let o = offset_ray_origin(p, n);
+    let o = offset_ray_origin(p, n, scale);
     let d = target - o;
     let dist = d.length();
     Ray::new(o, d / dist, dist * (1.0 - 1e-4))
@@ -309,14 +331,14 @@ mod tests {
                 let d = crate::sampling::warp::square_to_cosine_hemisphere(s.next_2d());
                 let d = Vec3::new(d.x, d.z.max(1e-3), d.y).normalize();
                 if accel
-                    .intersect(&spawn_ray(hp, Vec3::Y, d), false, |_, _| true)
+                    .intersect(&accel.spawn_ray(hp, Vec3::Y, d), false, |_, _| true)
                     .is_some()
                 {
                     self_hits += 1;
                 }
                 // Leaving below must hit nothing either (the quad is the only geometry).
                 if accel
-                    .intersect(&spawn_ray(hp, Vec3::Y, -d), false, |_, _| true)
+                    .intersect(&accel.spawn_ray(hp, Vec3::Y, -d), false, |_, _| true)
                     .is_some()
                 {
                     self_hits += 1;

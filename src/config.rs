@@ -281,9 +281,17 @@ impl ConfigBuilder {
     }
 
     pub fn build(self) -> Result<Config, String> {
-        let c: Config = toml::Value::Table(self.table)
+        let mut c: Config = toml::Value::Table(self.table)
             .try_into()
             .map_err(|e| tidy(&e.to_string()))?;
+        // Absolute input paths, so a checkpointed config resumes from any directory.
+        for p in [&mut c.scene.file, &mut c.environment.map] {
+            if !p.is_empty()
+                && let Ok(abs) = std::fs::canonicalize(&p)
+            {
+                *p = abs.to_string_lossy().to_string();
+            }
+        }
         c.validate()?;
         Ok(c)
     }
@@ -350,6 +358,19 @@ impl Config {
             return Err("output.exposure must be finite".into());
         }
         Ok(())
+    }
+
+    /// The whole config as TOML (for checkpoints).
+    pub fn to_toml_string(&self) -> Result<String, String> {
+        toml::to_string(self).map_err(|e| format!("cannot serialise the config: {e}"))
+    }
+
+    /// Parses a whole config written by [`Self::to_toml_string`].
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, String> {
+        let c: Config =
+            toml::from_str(text).map_err(|e| format!("{origin}: {}", tidy(&e.to_string())))?;
+        c.validate()?;
+        Ok(c)
     }
 
     /// The EXR path: `output.file`, or `<scene stem>.exr` in the working directory.

@@ -27,6 +27,7 @@
 
 pub mod accel;
 pub mod bsdf;
+pub mod checkpoint;
 pub mod compare;
 pub mod config;
 pub mod film;

@@ -20,8 +20,10 @@ struct Cli {
 
 #[derive(clap::Args, Clone)]
 struct RenderArgs {
-    /// A render TOML (naming its glTF in [scene] file) or a .gltf/.glb file.
-    scene: PathBuf,
+    /// A render TOML (naming its glTF in [scene] file) or a .gltf/.glb file (not needed with
+    /// --resume).
+    #[arg(required_unless_present = "resume")]
+    scene: Option<PathBuf>,
     /// An extra TOML layer applied over the scene's settings.
     #[arg(long)]
     config: Option<PathBuf>,
@@ -58,6 +60,15 @@ struct RenderArgs {
     /// Write a false-colour PNG of the per-pixel sample counts.
     #[arg(long)]
     spp_map: Option<PathBuf>,
+    /// Write the full render state here at the end (and every --checkpoint-every seconds).
+    #[arg(long)]
+    checkpoint: Option<PathBuf>,
+    /// Seconds between checkpoints (0 = only at the end).
+    #[arg(long, default_value_t = 0.0)]
+    checkpoint_every: f64,
+    /// Continue a checkpointed render (its settings, with --spp/--time/--out/... overriding).
+    #[arg(long)]
+    resume: Option<PathBuf>,
     /// Any config key: --set section.key=value (repeatable).
     #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
     set: Vec<String>,
@@ -86,7 +97,15 @@ enum Command {
 /// Builds the layered config for SCENE plus the command-line overrides.
 fn build_config(args: &RenderArgs) -> Result<Config, String> {
     let mut b = ConfigBuilder::new();
-    add_scene_layer(&mut b, &args.scene)?;
+    match (&args.resume, &args.scene) {
+        (Some(ckpt), _) => {
+            // The checkpoint's settings are the base layer; flags still override them.
+            let text = lodestar::checkpoint::read_config_text(ckpt)?;
+            b.add_str(&text, ckpt)?;
+        }
+        (None, Some(scene)) => add_scene_layer(&mut b, scene)?,
+        (None, None) => return Err("give a SCENE or --resume CHECKPOINT".into()),
+    }
     if let Some(c) = &args.config {
         b.add_file(c)?;
     }
@@ -169,11 +188,20 @@ fn run_render(args: &RenderArgs) -> Result<(), String> {
     }
     let _ =
         ctrlc::set_handler(|| render::INTERRUPTED.store(true, std::sync::atomic::Ordering::SeqCst));
+    let resume = match &args.resume {
+        Some(path) => {
+            let (_, film, state) = lodestar::checkpoint::read(path)?;
+            Some((film, state))
+        }
+        None => None,
+    };
     let result = render::render(
         &prepared,
         &config,
         RenderControl {
             progress: !args.quiet,
+            resume,
+            checkpoint: args.checkpoint.clone().map(|p| (p, args.checkpoint_every)),
             ..Default::default()
         },
     );
@@ -202,6 +230,12 @@ fn run_render(args: &RenderArgs) -> Result<(), String> {
             100.0 * t / s.render_seconds.max(1e-9)
         );
     }
+    if s.invalid_samples > 0 {
+        eprintln!(
+            "warning: {} radiance samples were NaN, infinite or negative and were left out; the `invalid` AOV (output.aovs) shows where",
+            s.invalid_samples
+        );
+    }
     match written {
         Ok(files) => eprintln!("wrote {}", files.join(", ")),
         Err(e) => return Err(e),
@@ -220,7 +254,7 @@ fn run_render(args: &RenderArgs) -> Result<(), String> {
 
 fn run_info(scene: &Path) -> Result<(), String> {
     let args = RenderArgs {
-        scene: scene.to_path_buf(),
+        scene: Some(scene.to_path_buf()),
         config: None,
         spp: None,
         time: None,
@@ -234,6 +268,9 @@ fn run_info(scene: &Path) -> Result<(), String> {
         adaptive: None,
         threshold: None,
         spp_map: None,
+        checkpoint: None,
+        checkpoint_every: 0.0,
+        resume: None,
         set: Vec::new(),
         quiet: true,
     };

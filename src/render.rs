@@ -140,6 +140,8 @@ pub struct RenderStats {
     pub samples_per_second: f64,
     pub rays: RayCounts,
     pub peak_memory_bytes: u64,
+    /// Radiance samples rejected at the film as NaN, infinite or negative.
+    pub invalid_samples: u64,
     pub triangles: usize,
     pub lights: usize,
     pub interrupted: bool,
@@ -213,6 +215,10 @@ pub struct RenderControl<'a> {
     /// Longest wanted pass in seconds (0 = the default, 0.5 s); shorter passes give finer
     /// snapshots at a small cost per pass.
     pub max_pass_seconds: f64,
+    /// Continue from a checkpoint's film and driver state instead of an empty film.
+    pub resume: Option<(Film, crate::checkpoint::DriverState)>,
+    /// Write a checkpoint here at the end, and every `.1` seconds (0 = only at the end).
+    pub checkpoint: Option<(std::path::PathBuf, f64)>,
 }
 
 impl RenderControl<'_> {
@@ -225,7 +231,22 @@ impl RenderControl<'_> {
 /// Runs the passes.
 pub fn render(prepared: &Prepared, config: &Config, mut control: RenderControl) -> RenderResult {
     let (w, h) = (config.render.width, config.render.height);
-    let mut film = Film::new(w, h);
+    let resume = control.resume.take();
+    let resumed_state = resume.as_ref().map(|r| r.1).unwrap_or_default();
+    let mut film = match resume {
+        Some((f, _)) if f.width == w && f.height == h => f,
+        Some((f, _)) => {
+            return RenderResult {
+                film: Film::new(w, h),
+                stats: RenderStats::default(),
+                error: Some(format!(
+                    "the checkpoint's film is {}×{} but the render is {w}×{h}",
+                    f.width, f.height
+                )),
+            };
+        }
+        None => Film::new(w, h),
+    };
     let tracer = PathTracer::new(
         &prepared.scene,
         &prepared.accel,
@@ -290,8 +311,10 @@ pub fn render(prepared: &Prepared, config: &Config, mut control: RenderControl) 
     } else {
         target as u64 * n_pixels
     };
-    let mut done: u32 = 0;
+    let mut done: u32 = film.min_spp();
     let mut passes = 0u32;
+    // Adaptive passes done (the allocation's rounding hash uses it; restored on resume).
+    let mut adaptive_passes = resumed_state.passes;
     let mut counts = RayCounts::default();
     let mut pass_spp: u32 = 1;
     // Multiplier of the adaptive pass budget under a time budget (1 otherwise, so that a
@@ -302,7 +325,29 @@ pub fn render(prepared: &Prepared, config: &Config, mut control: RenderControl) 
     let mut stop_reason = "sample budget reached";
     let mut last_plan_info = (0.0f32, f32::INFINITY);
     let mut adaptive_time = Duration::ZERO;
-    let mut last_active = n_pixels as usize;
+    let mut last_active = if resumed_state.last_active > 0 {
+        resumed_state.last_active as usize
+    } else {
+        n_pixels as usize
+    };
+    let mut last_checkpoint = Instant::now();
+    let mut checkpoint_error: Option<String> = None;
+    let write_checkpoint =
+        |film: &Film, passes: u32, last_active: usize, seconds: f64| -> Result<(), String> {
+            match &control.checkpoint {
+                Some((path, _)) => crate::checkpoint::write(
+                    path,
+                    config,
+                    film,
+                    &crate::checkpoint::DriverState {
+                        passes,
+                        last_active: last_active as u64,
+                        seconds: resumed_state.seconds + seconds,
+                    },
+                ),
+                None => Ok(()),
+            }
+        };
     let rows: Vec<u32> = (0..h).collect();
     loop {
         let spent = film.total_samples();
@@ -352,7 +397,9 @@ pub fn render(prepared: &Prepared, config: &Config, mut control: RenderControl) 
                 if let (Some(rem), Some(sps)) = (remaining_time, seconds_per_sample) {
                     budget_samples = budget_samples.min(((rem / sps).ceil() as u64).max(1));
                 }
-                let p = crate::film::adaptive::plan(&film, &a, budget_samples, passes, seed);
+                let p =
+                    crate::film::adaptive::plan(&film, &a, budget_samples, adaptive_passes, seed);
+                adaptive_passes += 1;
                 last_plan_info = (p.converged_share, p.mean_error);
                 last_active = p.active.max(1);
                 adaptive_time += t_plan.elapsed();
@@ -398,7 +445,7 @@ pub fn render(prepared: &Prepared, config: &Config, mut control: RenderControl) 
                                 plan[start_i + x]
                             };
                             for _ in 0..n {
-                                let index = px.count;
+                                let index = px.next_index();
                                 render_sample(
                                     &tracer,
                                     &prepared.camera,
@@ -472,6 +519,25 @@ pub fn render(prepared: &Prepared, config: &Config, mut control: RenderControl) 
             let ideal = max_pass / (sps.max(1e-12) * a.step as f64 * active);
             adaptive_scale = ideal.clamp(0.25, (adaptive_scale * 2.0).max(1.0));
         }
+        if let Some((_, every)) = &control.checkpoint
+            && *every > 0.0
+            && last_checkpoint.elapsed().as_secs_f64() >= *every
+        {
+            let t0 = Instant::now();
+            if let Err(e) = write_checkpoint(
+                &film,
+                adaptive_passes,
+                last_active,
+                t0.duration_since(start).as_secs_f64(),
+            ) {
+                checkpoint_error = Some(e);
+            }
+            last_checkpoint = Instant::now();
+            // Writing is not render time.
+            let spent = t0.elapsed();
+            start += spent;
+            deadline = deadline.map(|d| d + spent);
+        }
         if let Some(observe) = control.observer.as_mut() {
             let t0 = Instant::now();
             observe(&film, t0.duration_since(start).as_secs_f64(), done);
@@ -508,6 +574,14 @@ pub fn render(prepared: &Prepared, config: &Config, mut control: RenderControl) 
         b.finish_and_clear();
     }
     let render_seconds = start.elapsed().as_secs_f64();
+    if control.checkpoint.is_some()
+        && let Err(e) = write_checkpoint(&film, adaptive_passes, last_active, render_seconds)
+    {
+        checkpoint_error = Some(e);
+    }
+    if error.is_none() {
+        error = checkpoint_error;
+    }
     let samples = film.total_samples();
     let mean = film.mean();
     let stats = RenderStats {
@@ -522,6 +596,7 @@ pub fn render(prepared: &Prepared, config: &Config, mut control: RenderControl) 
         samples_per_second: samples as f64 / render_seconds.max(1e-9),
         rays: counts,
         peak_memory_bytes: peak_memory_bytes(),
+        invalid_samples: film.invalid_samples(),
         triangles: prepared.scene.mesh.triangles.len(),
         lights: prepared.lights.len(),
         interrupted: stop_reason == "interrupted",
@@ -539,6 +614,9 @@ pub fn write_outputs(result: &RenderResult, config: &Config) -> Result<Vec<Strin
     let mut written = Vec::new();
     let exr = config.output_path();
     let mut aovs = config.output.aovs.clone();
+    if result.stats.invalid_samples > 0 && !aovs.contains(&crate::film::output::Aov::Invalid) {
+        aovs.push(crate::film::output::Aov::Invalid);
+    }
     if config.adaptive.enabled {
         for a in [
             crate::film::output::Aov::Spp,

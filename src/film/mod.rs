@@ -21,15 +21,28 @@ pub struct Pixel {
     pub lum_mean: f64,
     pub lum_m2: f64,
     pub count: u32,
+    /// Samples rejected as NaN, infinite or negative (counted, never added).
+    pub invalid: u32,
     pub albedo: Vec3,
     pub normal: Vec3,
     pub depth: f32,
 }
 
 impl Pixel {
-    /// Adds one sample.
+    /// Index of the next sample of this pixel (valid and invalid samples both use one up, so
+    /// a rejected sample is never drawn again).
+    #[inline]
+    pub fn next_index(&self) -> u32 {
+        self.count + self.invalid
+    }
+
+    /// Adds one sample; a NaN, infinite or negative radiance is counted in `invalid` instead.
     #[inline]
     pub fn add(&mut self, radiance: Vec3, albedo: Vec3, normal: Vec3, depth: f32) {
+        if !radiance.is_finite() || radiance.min_element() < 0.0 {
+            self.invalid += 1;
+            return;
+        }
         let r = radiance.as_dvec3();
         if self.count.is_multiple_of(2) {
             self.sum_even += r;
@@ -96,6 +109,11 @@ impl Film {
         self.pixels.iter().map(|p| p.count).min().unwrap_or(0)
     }
 
+    /// Samples rejected as invalid, over the film.
+    pub fn invalid_samples(&self) -> u64 {
+        self.pixels.iter().map(|p| p.invalid as u64).sum()
+    }
+
     /// Total samples taken.
     pub fn total_samples(&self) -> u64 {
         self.pixels.iter().map(|p| p.count as u64).sum()
@@ -128,5 +146,16 @@ mod tests {
         assert!((p.mean().x - 2.5).abs() < 1e-6);
         // Sample variance 5/3, of the mean 5/12.
         assert!((p.variance_of_mean().x - 5.0 / 12.0).abs() < 1e-6);
+        // Invalid samples are counted, not added, and use up a sample index.
+        p.add(Vec3::new(f32::NAN, 0.0, 0.0), Vec3::ZERO, Vec3::ZERO, 0.0);
+        p.add(
+            Vec3::new(0.0, f32::INFINITY, 0.0),
+            Vec3::ZERO,
+            Vec3::ZERO,
+            0.0,
+        );
+        p.add(Vec3::new(0.0, 0.0, -1.0), Vec3::ZERO, Vec3::ZERO, 0.0);
+        assert_eq!((p.count, p.invalid, p.next_index()), (4, 3, 7));
+        assert!((p.mean().x - 2.5).abs() < 1e-6);
     }
 }

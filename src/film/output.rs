@@ -19,6 +19,8 @@ pub enum Aov {
     /// The adaptive sampler's per-pixel error estimate (`error`), with the estimator the
     /// render used (`variance` when not adaptive).
     Error,
+    /// Samples rejected as NaN, infinite or negative in each pixel (`invalid`).
+    Invalid,
     /// First-hit albedo estimate (`albedo.R/G/B`).
     Albedo,
     /// First-hit shading normal, world space (`normal.X/Y/Z`).
@@ -105,6 +107,7 @@ pub fn write_exr(
     for aov in aovs {
         match aov {
             Aov::Spp => push("spp", &|p| p.count as f32),
+            Aov::Invalid => push("invalid", &|p| p.invalid as f32),
             Aov::Error => push("error", &|p| super::adaptive::pixel_error(p, estimator)),
             Aov::Variance => {
                 push("variance.R", &|p| p.variance_of_mean().x);

@@ -11,7 +11,7 @@
 
 use super::termination::{Decision, Termination, TerminationContext};
 use super::{PathRecorder, PathVertex, RayCounts};
-use crate::accel::{Accel, Ray, spawn_ray, spawn_ray_to};
+use crate::accel::{Accel, Ray};
 use crate::bsdf::Bsdf;
 use crate::light::{LightSampler, LightSet, interpolate_uv};
 use crate::sampling::SampleStream;
@@ -360,7 +360,7 @@ impl<'a> PathTracer<'a> {
                 delta: s.lobe.is_delta(),
             };
             depth += 1;
-            ray = spawn_ray(sh.p, ng, s.wi);
+            ray = self.accel.spawn_ray(sh.p, ng, s.wi);
             counts.extension += 1;
 
             let u_rr = stream.next_1d();
@@ -421,9 +421,9 @@ impl<'a> PathTracer<'a> {
             return Vec3::ZERO;
         }
         let shadow = match ls.point {
-            Some(q) => spawn_ray_to(p, ng, q),
+            Some(q) => self.accel.spawn_ray_to(p, ng, q),
             None => {
-                let mut r = spawn_ray(p, ng, ls.wi);
+                let mut r = self.accel.spawn_ray(p, ng, ls.wi);
                 r.t_max = f32::INFINITY;
                 r
             }

@@ -6,7 +6,7 @@ use super::material::{AlphaMode, Material, TextureRef};
 use super::mesh::{Mesh, Triangle, flags};
 use super::texture::{Texture, Wrap, srgb_to_linear};
 use super::{Camera, LoadReport, PunctualLight, Scene};
-use glam::{Mat3, Mat4, Vec2, Vec3, Vec4};
+use glam::{DMat4, DVec3, Mat3, Mat4, Vec2, Vec3, Vec4};
 use std::collections::HashMap;
 use std::path::Path;
 
@@ -92,14 +92,16 @@ fn load_inner(path: &Path, options: &LoadOptions) -> Result<Scene, String> {
     let mut mesh = Mesh::default();
     let mut cameras = Vec::new();
     let mut punctual_lights = Vec::new();
+    // Pass 1: world transforms, composed in f64.
+    let mut nodes: Vec<(gltf::Node, DMat4)> = Vec::new();
     if let Some(scene) = scene {
-        let mut stack: Vec<(gltf::Node, Mat4, usize)> =
-            scene.nodes().map(|n| (n, Mat4::IDENTITY, 0)).collect();
+        let mut stack: Vec<(gltf::Node, DMat4, usize)> =
+            scene.nodes().map(|n| (n, DMat4::IDENTITY, 0)).collect();
         while let Some((node, parent, depth)) = stack.pop() {
             if depth > 256 {
                 return Err("the node hierarchy is deeper than 256 levels (a cycle?)".into());
             }
-            let local = Mat4::from_cols_array_2d(&node.transform().matrix());
+            let local = Mat4::from_cols_array_2d(&node.transform().matrix()).as_dmat4();
             let world = parent * local;
             if !world.is_finite() {
                 return Err(format!(
@@ -107,46 +109,83 @@ fn load_inner(path: &Path, options: &LoadOptions) -> Result<Scene, String> {
                     describe(node.index(), node.name())
                 ));
             }
-            if let Some(m) = node.mesh() {
-                for p in m.primitives() {
-                    load_primitive(
-                        &p,
-                        &m,
-                        world,
-                        &buffers,
-                        &materials,
-                        default_material,
-                        &mut mesh,
-                        &mut report,
-                    )?;
-                }
-            }
-            if let Some(c) = node.camera() {
-                let name = c
-                    .name()
-                    .map(str::to_string)
-                    .unwrap_or_else(|| format!("camera{}", c.index()));
-                match c.projection() {
-                    gltf::camera::Projection::Perspective(p) => {
-                        let yfov = p.yfov();
-                        if !(yfov > 0.0 && yfov < std::f32::consts::PI) {
-                            return Err(format!(
-                                "camera '{name}' has yfov {yfov}: expected radians in (0, π)"
-                            ));
-                        }
-                        cameras.push(Camera::from_transform(name, world, yfov));
-                    }
-                    gltf::camera::Projection::Orthographic(_) => report.warnings.push(format!(
-                        "camera '{name}' is orthographic, which lodestar does not support; skipped"
-                    )),
-                }
-            }
-            if let Some(l) = node.light() {
-                punctual_lights.push(load_light(&l, world, options)?);
-            }
             for child in node.children() {
                 stack.push((child, world, depth + 1));
             }
+            nodes.push((node, world));
+        }
+    }
+    // Scene space is world space shifted so the geometry sits around the origin, where f32
+    // has the most precision: a scene modelled 10⁵ units from the origin renders like the same
+    // scene at the origin. The shift is the centre of the meshes' bounds (from the POSITION
+    // accessors' required min/max), computed in f64.
+    let mut lo = DVec3::splat(f64::INFINITY);
+    let mut hi = DVec3::splat(f64::NEG_INFINITY);
+    for (node, world) in &nodes {
+        if let Some(m) = node.mesh() {
+            for p in m.primitives() {
+                let bb = p.bounding_box();
+                let (bmin, bmax) = (Vec3::from(bb.min).as_dvec3(), Vec3::from(bb.max).as_dvec3());
+                for i in 0..8 {
+                    let c = DVec3::new(
+                        if i & 1 == 0 { bmin.x } else { bmax.x },
+                        if i & 2 == 0 { bmin.y } else { bmax.y },
+                        if i & 4 == 0 { bmin.z } else { bmax.z },
+                    );
+                    let w = world.transform_point3(c);
+                    if w.is_finite() {
+                        lo = lo.min(w);
+                        hi = hi.max(w);
+                    }
+                }
+            }
+        }
+    }
+    let shift = if lo.x <= hi.x {
+        0.5 * (lo + hi)
+    } else {
+        DVec3::ZERO
+    };
+    let unshift = DMat4::from_translation(-shift);
+    // Pass 2: everything in scene space.
+    for (node, world) in &nodes {
+        let world = (unshift * *world).as_mat4();
+        if let Some(m) = node.mesh() {
+            for p in m.primitives() {
+                load_primitive(
+                    &p,
+                    &m,
+                    world,
+                    &buffers,
+                    &materials,
+                    default_material,
+                    &mut mesh,
+                    &mut report,
+                )?;
+            }
+        }
+        if let Some(c) = node.camera() {
+            let name = c
+                .name()
+                .map(str::to_string)
+                .unwrap_or_else(|| format!("camera{}", c.index()));
+            match c.projection() {
+                gltf::camera::Projection::Perspective(p) => {
+                    let yfov = p.yfov();
+                    if !(yfov > 0.0 && yfov < std::f32::consts::PI) {
+                        return Err(format!(
+                            "camera '{name}' has yfov {yfov}: expected radians in (0, π)"
+                        ));
+                    }
+                    cameras.push(Camera::from_transform(name, world, yfov));
+                }
+                gltf::camera::Projection::Orthographic(_) => report.warnings.push(format!(
+                    "camera '{name}' is orthographic, which lodestar does not support; skipped"
+                )),
+            }
+        }
+        if let Some(l) = node.light() {
+            punctual_lights.push(load_light(&l, world, options)?);
         }
     }
     if mesh.triangles.is_empty() && punctual_lights.is_empty() {

@@ -1,0 +1,157 @@
+//! Checkpoints: the full render state — film sums, squared sums, sample counts, the adaptive
+//! sampler's state, the seed and every setting — in one file, written atomically (to a
+//! temporary file in the same folder, then renamed), so a crash never leaves a truncated
+//! checkpoint. Resuming continues exactly where the render stopped: because each pixel adds
+//! its samples in sample-index order, a resumed render with a sample budget is bit-identical
+//! to an uninterrupted one.
+//!
+//! The format is hand-written (a magic line, a length-prefixed JSON header holding the config
+//! as TOML text, then the pixel
+//! records as little-endian numbers): the film is tens to hundreds of megabytes of plain
+//! numbers, which a text format would bloat tenfold, and no extra serialisation crate is
+//! needed for twelve fields.
+
+use crate::config::Config;
+use crate::film::{Film, Pixel};
+use glam::{DVec3, Vec3};
+use std::io::{Read, Write};
+use std::path::Path;
+
+const MAGIC: &[u8; 16] = b"LODESTAR-CKPT-1\n";
+const PIXEL_BYTES: usize = 12 * 8 + 2 * 4 + 7 * 4;
+
+/// Driver state that a resumed render needs besides the film.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct DriverState {
+    /// Adaptive passes completed (the allocation's rounding hash depends on it).
+    pub passes: u32,
+    /// Active pixels of the last adaptive plan (sizes the next pass's budget).
+    pub last_active: u64,
+    /// Render seconds spent so far.
+    pub seconds: f64,
+}
+
+/// Writes a checkpoint atomically.
+pub fn write(path: &Path, config: &Config, film: &Film, state: &DriverState) -> Result<(), String> {
+    let header = serde_json::json!({
+        "passes": state.passes,
+        "last_active": state.last_active,
+        "seconds": state.seconds,
+        "width": film.width,
+        "height": film.height,
+        "config": config.to_toml_string()?,
+    })
+    .to_string();
+    let mut bytes = Vec::with_capacity(64 + header.len() + film.pixels.len() * PIXEL_BYTES);
+    bytes.extend_from_slice(MAGIC);
+    bytes.extend_from_slice(&(header.len() as u64).to_le_bytes());
+    bytes.extend_from_slice(header.as_bytes());
+    for p in &film.pixels {
+        for v in [p.sum, p.sum_sq, p.sum_even] {
+            for c in v.to_array() {
+                bytes.extend_from_slice(&c.to_le_bytes());
+            }
+        }
+        bytes.extend_from_slice(&p.lum_mean.to_le_bytes());
+        bytes.extend_from_slice(&p.lum_m2.to_le_bytes());
+        // Two f64 slots reserved (keeps records 8-byte multiples for later fields).
+        bytes.extend_from_slice(&0f64.to_le_bytes());
+        bytes.extend_from_slice(&p.count.to_le_bytes());
+        bytes.extend_from_slice(&p.invalid.to_le_bytes());
+        for v in [p.albedo, p.normal] {
+            for c in v.to_array() {
+                bytes.extend_from_slice(&c.to_le_bytes());
+            }
+        }
+        bytes.extend_from_slice(&p.depth.to_le_bytes());
+    }
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().to_string())
+        .unwrap_or_else(|| "checkpoint".into());
+    let tmp = path.with_file_name(format!(".{name}.tmp{}", std::process::id()));
+    let result = std::fs::File::create(&tmp).and_then(|mut f| {
+        f.write_all(&bytes)?;
+        f.sync_all()
+    });
+    if let Err(e) = result.and_then(|_| std::fs::rename(&tmp, path)) {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(format!(
+            "cannot write the checkpoint {}: {e}",
+            path.display()
+        ));
+    }
+    Ok(())
+}
+
+/// The settings stored in a checkpoint, as TOML text (a config layer).
+pub fn read_config_text(path: &Path) -> Result<String, String> {
+    let (config, _, _) = read(path)?;
+    config.to_toml_string()
+}
+
+/// Reads a checkpoint: (config, film, driver state).
+pub fn read(path: &Path) -> Result<(Config, Film, DriverState), String> {
+    let shown = path.display();
+    let mut bytes = Vec::new();
+    std::fs::File::open(path)
+        .and_then(|mut f| f.read_to_end(&mut bytes))
+        .map_err(|e| format!("cannot read the checkpoint {shown}: {e}"))?;
+    let bad = |what: &str| format!("{shown}: not a valid lodestar checkpoint ({what})");
+    if bytes.len() < 24 || &bytes[..16] != MAGIC {
+        return Err(bad("wrong magic"));
+    }
+    let hlen =
+        u64::from_le_bytes(bytes[16..24].try_into().map_err(|_| bad("header length"))?) as usize;
+    let header = bytes
+        .get(24..24 + hlen)
+        .ok_or_else(|| bad("truncated header"))?;
+    let header = std::str::from_utf8(header).map_err(|_| bad("header is not UTF-8"))?;
+    let table: serde_json::Value =
+        serde_json::from_str(header).map_err(|_| bad("header is not JSON"))?;
+    let get_u = |k: &str| table.get(k).and_then(|v| v.as_u64()).ok_or_else(|| bad(k));
+    let state = DriverState {
+        passes: get_u("passes")? as u32,
+        last_active: get_u("last_active")?,
+        seconds: table
+            .get("seconds")
+            .and_then(|v| v.as_f64())
+            .ok_or_else(|| bad("seconds"))?,
+    };
+    let (w, h) = (get_u("width")? as u32, get_u("height")? as u32);
+    let config_text = table
+        .get("config")
+        .and_then(|v| v.as_str())
+        .ok_or_else(|| bad("config"))?;
+    let config = Config::from_toml_str(config_text, &shown.to_string())?;
+    let n = w as usize * h as usize;
+    let body = &bytes[24 + hlen..];
+    if body.len() != n * PIXEL_BYTES {
+        return Err(bad("pixel data has the wrong length — a truncated file?"));
+    }
+    let mut film = Film::new(w, h);
+    for (i, p) in film.pixels.iter_mut().enumerate() {
+        let r = &body[i * PIXEL_BYTES..(i + 1) * PIXEL_BYTES];
+        let f64_at =
+            |k: usize| f64::from_le_bytes(r[8 * k..8 * k + 8].try_into().unwrap_or([0; 8]));
+        let tail = &r[12 * 8..];
+        let u32_at =
+            |k: usize| u32::from_le_bytes(tail[4 * k..4 * k + 4].try_into().unwrap_or([0; 4]));
+        let f32_at = |k: usize| {
+            f32::from_le_bytes(tail[8 + 4 * k..8 + 4 * k + 4].try_into().unwrap_or([0; 4]))
+        };
+        *p = Pixel {
+            sum: DVec3::new(f64_at(0), f64_at(1), f64_at(2)),
+            sum_sq: DVec3::new(f64_at(3), f64_at(4), f64_at(5)),
+            sum_even: DVec3::new(f64_at(6), f64_at(7), f64_at(8)),
+            lum_mean: f64_at(9),
+            lum_m2: f64_at(10),
+            count: u32_at(0),
+            invalid: u32_at(1),
+            albedo: Vec3::new(f32_at(0), f32_at(1), f32_at(2)),
+            normal: Vec3::new(f32_at(3), f32_at(4), f32_at(5)),
+            depth: f32_at(6),
+        };
+    }
+    Ok((config, film, state))
+}

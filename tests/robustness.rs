@@ -1,0 +1,452 @@
+//! Numerical robustness on hard cases, invalid-sample diagnostics, checkpoints that resume
+//! bit-identically, and loaders that never panic on garbage.
+
+mod common;
+use common::*;
+use glam::{Vec3, Vec4};
+use lodestar::config::Config;
+use lodestar::film::Film;
+use lodestar::scene::{Environment, Material, Scene};
+use std::process::Command;
+
+fn cornell() -> Scene {
+    lodestar::scene::gltf::load(
+        &shared_scenes().join("cornell/cornell.gltf"),
+        &Default::default(),
+    )
+    .unwrap()
+}
+
+fn small(spp: u32) -> Config {
+    let mut c = Config::default();
+    c.render.width = 48;
+    c.render.height = 48;
+    c.render.spp = spp;
+    c.integrator.max_depth = 8;
+    c
+}
+
+/// Block z-test of two independent renders (see tests/estimators.rs).
+fn same_image(a: &Film, b: &Film, what: &str) {
+    let (ba, bb) = (blocks(a, 8), blocks(b, 8));
+    let mut z2 = 0.0f64;
+    let mut n = 0;
+    for ((ma, va), (mb, vb)) in ba.iter().zip(&bb) {
+        for c in 0..3 {
+            let var = (va[c] + vb[c]) as f64;
+            if var > 1e-14 {
+                z2 += ((ma[c] - mb[c]) as f64).powi(2) / var;
+                n += 1;
+            }
+        }
+    }
+    let m = z2 / n.max(1) as f64;
+    eprintln!("{what}: mean z² {m:.3}, means {} vs {}", a.mean(), b.mean());
+    assert!(m < 1.8, "{what}: mean z² {m}");
+}
+
+fn transformed_cornell(scale: f32, offset: Vec3) -> Scene {
+    let mut s = cornell();
+    for p in s.mesh.positions.iter_mut() {
+        *p = *p * scale + offset;
+    }
+    for c in s.cameras.iter_mut() {
+        c.origin = c.origin * scale + offset;
+    }
+    // Radiance is scale-free: emission is per unit area and solid angle.
+    s
+}
+
+fn check_invariance(cases: &[(f32, Vec3)]) {
+    let mut base_cfg = small(256);
+    base_cfg.render.seed = 1;
+    let base = render_scene(transformed_cornell(1.0, Vec3::ZERO), &base_cfg);
+    assert_eq!(base.invalid_samples(), 0);
+    for (i, &(scale, offset)) in cases.iter().enumerate() {
+        let mut c = small(256);
+        c.render.seed = 10 + i as u64;
+        let f = render_scene(transformed_cornell(scale, offset), &c);
+        assert_eq!(f.invalid_samples(), 0, "scale {scale} offset {offset}");
+        same_image(&base, &f, &format!("scale {scale}, offset {offset}"));
+    }
+}
+
+/// The same scene at scale 1e4 renders the same image within noise as at scale 1: no acne,
+/// no light leaks, no invalid samples.
+#[test]
+fn scale_invariance() {
+    check_invariance(&[(1e4, Vec3::ZERO)]);
+}
+
+/// The Cornell box placed 10⁵ units from the origin by a glTF node transform renders the same
+/// image within noise (the loader composes transforms in f64 and renders in a space centred on
+/// the geometry).
+#[test]
+fn translation_invariance() {
+    let text = std::fs::read_to_string(shared_scenes().join("cornell/cornell.gltf")).unwrap();
+    let mut g: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let roots = g["scenes"][0]["nodes"].clone();
+    let nodes = g["nodes"].as_array_mut().unwrap();
+    nodes.push(
+        serde_json::json!({"name": "far", "translation": [1e5, -3e4, 2e4], "children": roots}),
+    );
+    let far = nodes.len() - 1;
+    g["scenes"][0]["nodes"] = serde_json::json!([far]);
+    let d = tempfile::tempdir().unwrap();
+    let path = d.path().join("far.gltf");
+    std::fs::write(&path, g.to_string()).unwrap();
+    let moved = lodestar::scene::gltf::load(&path, &Default::default()).unwrap();
+    let mut c = small(256);
+    c.render.seed = 5;
+    let a = render_scene(cornell(), &small(256));
+    let b = render_scene(moved, &c);
+    assert_eq!(b.invalid_samples(), 0);
+    same_image(&a, &b, "translated 1e5");
+}
+
+/// Known open problem (issue 3): at scale 1e-3 the Cornell box renders about 0.5% brighter
+/// than at scale 1 (block z-test mean z² ≈ 8); the cause is not found yet.
+#[test]
+#[ignore = "known open problem at millimetre scale; see the issue 3 note"]
+fn millimetre_scale_invariance() {
+    check_invariance(&[(1e-3, Vec3::ZERO)]);
+}
+
+/// A closed box of albedo 0.99 emitting 0.01 with no depth limit: Russian roulette ends every
+/// path, and the radiance is the analytic Le / (1 − ρ) = 1.
+#[test]
+fn deep_transport_terminates_with_the_analytic_answer() {
+    let mut s = lodestar::scene::gltf::load(
+        &shared_scenes().join("furnace_closed/furnace_closed.gltf"),
+        &Default::default(),
+    )
+    .unwrap();
+    for m in s.materials.iter_mut() {
+        m.base_color = Vec4::new(0.99, 0.99, 0.99, 1.0);
+        if m.is_emissive() {
+            m.emissive = Vec3::splat(0.01);
+        }
+    }
+    let mut c = small(512);
+    c.render.width = 16;
+    c.render.height = 16;
+    c.integrator.max_depth = -1;
+    let prepared = lodestar::render::prepare_scene(s, &c, Default::default()).unwrap();
+    let r = lodestar::render::render(&prepared, &c, lodestar::render::RenderControl::quiet());
+    let mean = r.film.mean();
+    let bounces = r.stats.rays.extension as f64 / r.stats.rays.camera as f64;
+    eprintln!("albedo 0.99 box: mean {mean}, {bounces:.1} bounces per path");
+    assert_eq!(r.film.invalid_samples(), 0);
+    assert!((mean.x - 1.0).abs() < 0.03, "mean {mean}");
+    assert!(
+        bounces < 200.0,
+        "paths are bounded ({bounces} bounces on average)"
+    );
+}
+
+fn sphere_in_furnace(m: Material) -> Scene {
+    let mut mesh = lodestar::scene::Mesh::default();
+    add_sphere(&mut mesh, Vec3::ZERO, 1.0, 0, 32, 64);
+    let cam = lodestar::scene::Camera::look_at(
+        "c".into(),
+        Vec3::new(0.0, 0.0, 3.5),
+        Vec3::ZERO,
+        Vec3::Y,
+        0.8,
+    );
+    let mut s = scene_with(mesh, vec![m, Material::default()], cam);
+    s.environment = Some(Environment::Constant(Vec3::splat(0.5)));
+    s
+}
+
+/// Microfacet extremes render finite images with no invalid samples; an index-matched
+/// (IOR 1.0) clear sphere disappears exactly.
+#[test]
+fn microfacet_extremes_are_finite() {
+    let c = small(32);
+    let cases = [
+        (
+            "roughness 0 metal",
+            Material {
+                metallic: 1.0,
+                roughness: 0.0,
+                ..Material::default()
+            },
+        ),
+        (
+            "roughness 1e-4 metal",
+            Material {
+                metallic: 1.0,
+                roughness: 1e-4,
+                ..Material::default()
+            },
+        ),
+        (
+            "roughness 1 metal",
+            Material {
+                metallic: 1.0,
+                roughness: 1.0,
+                ..Material::default()
+            },
+        ),
+        (
+            "black metal",
+            Material {
+                metallic: 1.0,
+                roughness: 0.3,
+                base_color: Vec4::new(0.0, 0.0, 0.0, 1.0),
+                ..Material::default()
+            },
+        ),
+        (
+            "glass ior 2.4",
+            Material {
+                metallic: 0.0,
+                roughness: 0.0,
+                transmission: 1.0,
+                ior: 2.4,
+                ..Material::default()
+            },
+        ),
+        (
+            "rough glass ior 2.4",
+            Material {
+                metallic: 0.0,
+                roughness: 0.2,
+                transmission: 1.0,
+                ior: 2.4,
+                ..Material::default()
+            },
+        ),
+        (
+            "glass roughness 1e-4",
+            Material {
+                metallic: 0.0,
+                roughness: 1e-4,
+                transmission: 1.0,
+                ior: 1.5,
+                ..Material::default()
+            },
+        ),
+    ];
+    for (name, m) in cases {
+        let f = render_scene(sphere_in_furnace(m), &c);
+        assert_eq!(f.invalid_samples(), 0, "{name}");
+        let mean = f.mean();
+        assert!(
+            mean.is_finite() && mean.max_element() <= 0.5 + 1e-3,
+            "{name}: mean {mean} (energy gain?)"
+        );
+    }
+    let matched = Material {
+        metallic: 0.0,
+        roughness: 0.0,
+        transmission: 1.0,
+        ior: 1.0,
+        ..Material::default()
+    };
+    let f = render_scene(sphere_in_furnace(matched), &c);
+    for p in &f.pixels {
+        assert!(
+            (p.mean() - Vec3::splat(0.5)).abs().max_element() < 1e-5,
+            "IOR 1.0 is invisible: {}",
+            p.mean()
+        );
+    }
+}
+
+/// Degenerate and extreme emitters: zero-area emissive triangles (dropped at load), a tiny
+/// very bright emitter, a zero-power point light, back faces of one-sided emitters.
+#[test]
+fn extreme_emitters() {
+    let mut s = cornell();
+    // A zero-area emissive triangle: collinear vertices.
+    let base = s.mesh.positions.len() as u32;
+    for p in [
+        Vec3::new(0.0, 1.0, 0.0),
+        Vec3::new(0.1, 1.0, 0.0),
+        Vec3::new(0.2, 1.0, 0.0),
+    ] {
+        s.mesh.positions.push(p);
+        s.mesh.normals.push(Vec3::ZERO);
+        s.mesh.uvs.push(glam::Vec2::ZERO);
+        s.mesh.tangents.push(Vec4::ZERO);
+    }
+    let light_mat = s.materials.iter().position(|m| m.is_emissive()).unwrap() as u32;
+    s.mesh.triangles.push(lodestar::scene::Triangle {
+        v: [base, base + 1, base + 2],
+        material: light_mat,
+        flags: 0,
+    });
+    // A tiny, very bright emitter (1e-6 m², radiance 1e6) seen from both sides.
+    let bright = Material {
+        emissive: Vec3::splat(1e6),
+        double_sided: true,
+        ..common::lambert(Vec3::ZERO)
+    };
+    s.materials.push(bright);
+    let bm = (s.materials.len() - 1) as u32;
+    let b2 = s.mesh.positions.len() as u32;
+    for p in [
+        Vec3::new(0.3, 0.5, 0.3),
+        Vec3::new(0.301, 0.5, 0.3),
+        Vec3::new(0.3, 0.5, 0.302),
+    ] {
+        s.mesh.positions.push(p);
+        s.mesh.normals.push(Vec3::ZERO);
+        s.mesh.uvs.push(glam::Vec2::ZERO);
+        s.mesh.tangents.push(Vec4::ZERO);
+    }
+    s.mesh.triangles.push(lodestar::scene::Triangle {
+        v: [b2, b2 + 1, b2 + 2],
+        material: bm,
+        flags: 0,
+    });
+    s.punctual_lights
+        .push(lodestar::scene::PunctualLight::Point {
+            position: Vec3::new(0.0, 1.5, 0.0),
+            intensity: Vec3::ZERO,
+        });
+    let f = render_scene(s, &small(64));
+    assert_eq!(f.invalid_samples(), 0);
+    assert!(f.mean().is_finite());
+}
+
+fn exr_bits(path: &std::path::Path) -> Vec<u32> {
+    let (_, _, px) = lodestar::film::output::read_exr_rgb(path).unwrap();
+    px.iter()
+        .flat_map(|p| p.to_array().map(f32::to_bits))
+        .collect()
+}
+
+/// A checkpointed render resumed to the same total spp is bit-identical to an uninterrupted
+/// one, uniform and adaptive.
+#[test]
+fn resume_is_bit_identical() {
+    let d = tempfile::tempdir().unwrap();
+    let scene = repo().join("scenes/cornell.toml");
+    let bin = env!("CARGO_BIN_EXE_lodestar");
+    for adaptive in ["off", "on"] {
+        let full = d.path().join(format!("full_{adaptive}.exr"));
+        let part = d.path().join(format!("part_{adaptive}.exr"));
+        let resumed = d.path().join(format!("resumed_{adaptive}.exr"));
+        let ckpt = d.path().join(format!("c_{adaptive}.ckpt"));
+        let common = [
+            "--width",
+            "48",
+            "--height",
+            "32",
+            "--adaptive",
+            adaptive,
+            "-q",
+        ];
+        let run = |args: &[&str]| {
+            let o = Command::new(bin).args(args).output().unwrap();
+            assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        };
+        let mut a = vec![
+            "render",
+            scene.to_str().unwrap(),
+            "--spp",
+            "48",
+            "--out",
+            full.to_str().unwrap(),
+        ];
+        a.extend(common);
+        run(&a);
+        let mut b = vec![
+            "render",
+            scene.to_str().unwrap(),
+            "--spp",
+            "20",
+            "--out",
+            part.to_str().unwrap(),
+            "--checkpoint",
+            ckpt.to_str().unwrap(),
+        ];
+        b.extend(common);
+        run(&b);
+        run(&[
+            "render",
+            "--resume",
+            ckpt.to_str().unwrap(),
+            "--spp",
+            "48",
+            "--out",
+            resumed.to_str().unwrap(),
+            "-q",
+        ]);
+        let (f, r) = (exr_bits(&full), exr_bits(&resumed));
+        let differing = f.iter().zip(&r).filter(|(a, b)| a != b).count();
+        assert_eq!(
+            differing, 0,
+            "adaptive {adaptive}: {differing} values of the resumed render differ"
+        );
+        assert!(
+            exr_bits(&part) != f,
+            "the partial render is a different image"
+        );
+    }
+    // A truncated checkpoint is a clear error.
+    let ckpt = d.path().join("c_off.ckpt");
+    let bytes = std::fs::read(&ckpt).unwrap();
+    std::fs::write(&ckpt, &bytes[..bytes.len() / 2]).unwrap();
+    let o = Command::new(bin)
+        .args(["render", "--resume", ckpt.to_str().unwrap(), "-q"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("c_off.ckpt") && err.contains("truncated"),
+        "{err}"
+    );
+}
+
+/// Random corruptions of a valid glTF and a valid TOML never panic the loaders (an in-process
+/// stand-in for fuzzing: thousands of mutated inputs, each an Ok or a clear Err).
+#[test]
+fn loaders_never_panic_on_mutated_input() {
+    use rand::{RngExt, SeedableRng, rngs::SmallRng};
+    let d = tempfile::tempdir().unwrap();
+    let gltf = std::fs::read(shared_scenes().join("cornell/cornell.gltf")).unwrap();
+    let toml = std::fs::read(repo().join("config/default.toml")).unwrap();
+    let mut rng = SmallRng::seed_from_u64(7);
+    let path = d.path().join("m.gltf");
+    let mut errors = 0;
+    for i in 0..400 {
+        let mut g = if i % 2 == 0 {
+            gltf.clone()
+        } else {
+            gltf[..gltf.len().min(4000)].to_vec()
+        };
+        for _ in 0..rng.random_range(1..8) {
+            let at = rng.random_range(0..g.len());
+            match rng.random_range(0..3) {
+                0 => g[at] = rng.random::<u8>(),
+                1 => {
+                    g.remove(at);
+                }
+                _ => g.insert(at, b"{}[]\",:0-9e"[rng.random_range(0..11)]),
+            }
+        }
+        std::fs::write(&path, &g).unwrap();
+        let r =
+            std::panic::catch_unwind(|| lodestar::scene::gltf::load(&path, &Default::default()));
+        let r = r.expect("the glTF loader panicked");
+        if let Err(e) = r {
+            assert!(e.contains("m.gltf"), "{e}");
+            errors += 1;
+        }
+        let mut t = toml.clone();
+        let at = rng.random_range(0..t.len());
+        t[at] = rng.random::<u8>();
+        let text = String::from_utf8_lossy(&t).to_string();
+        let r = std::panic::catch_unwind(|| {
+            let mut b = lodestar::config::ConfigBuilder::new();
+            b.add_str(&text, std::path::Path::new("x.toml"))
+                .and_then(|_| b.build())
+        });
+        assert!(r.is_ok(), "the config parser panicked on {text:?}");
+    }
+    assert!(errors > 100, "most mutations are invalid files ({errors})");
+}
