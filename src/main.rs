@@ -66,12 +66,122 @@ enum Command {
         /// A render TOML or a .gltf/.glb file.
         scene: PathBuf,
     },
-    /// Error metrics of an EXR against a reference EXR (relMSE, MSE, MAPE, mean ratio).
+    /// Error metrics of an EXR against a reference EXR (same as `metrics IMAGE REF`).
     Error {
         image: PathBuf,
         #[arg(long)]
         reference: PathBuf,
     },
+    /// Error metrics between two EXRs: relMSE, MSE, MAPE, mean ratio, bias.
+    Metrics(MetricsArgs),
+    /// Render a ground-truth reference (MIS, fixed spp, no time budget) and its own error.
+    Reference(ReferenceArgs),
+    /// Render variants with equal time (or spp) and compare their error against a reference.
+    Compare(CompareArgs),
+}
+
+#[derive(clap::Args)]
+struct MetricsArgs {
+    test: PathBuf,
+    reference: PathBuf,
+    /// Print one JSON object.
+    #[arg(long)]
+    json: bool,
+    /// Fraction of largest per-pixel errors the trimmed relMSE discards.
+    #[arg(long, default_value_t = lodestar::compare::metrics::DEFAULT_DISCARD)]
+    discard: f64,
+}
+
+/// Settings shared by `reference` and `compare`, turned into `--set` overrides.
+#[derive(clap::Args)]
+struct CommonArgs {
+    /// An extra TOML layer applied over the scene's settings.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    #[arg(long)]
+    width: Option<u32>,
+    #[arg(long)]
+    height: Option<u32>,
+    /// Worker threads (0 = one per core).
+    #[arg(long)]
+    threads: Option<usize>,
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Any config key: --set section.key=value (repeatable).
+    #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
+    set: Vec<String>,
+    /// No progress output.
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+impl CommonArgs {
+    fn sets(&self) -> Vec<String> {
+        let mut v = Vec::new();
+        if let Some(x) = self.width {
+            v.push(format!("render.width={x}"));
+        }
+        if let Some(x) = self.height {
+            v.push(format!("render.height={x}"));
+        }
+        if let Some(x) = self.threads {
+            v.push(format!("render.threads={x}"));
+        }
+        if let Some(x) = self.seed {
+            v.push(format!("render.seed={x}"));
+        }
+        v.extend(self.set.iter().cloned());
+        v
+    }
+}
+
+#[derive(clap::Args)]
+struct ReferenceArgs {
+    /// A render TOML or a .gltf/.glb file.
+    scene: PathBuf,
+    /// Samples per pixel.
+    #[arg(long)]
+    spp: u32,
+    /// Output EXR (the PNG and the .error.json go beside it).
+    #[arg(long, default_value = "reference.exr")]
+    out: PathBuf,
+    #[command(flatten)]
+    common: CommonArgs,
+}
+
+#[derive(clap::Args)]
+struct CompareArgs {
+    /// A render TOML or a .gltf/.glb file.
+    scene: PathBuf,
+    /// The reference EXR; renders take its resolution.
+    #[arg(long)]
+    reference: PathBuf,
+    /// Output folder.
+    #[arg(long)]
+    out: PathBuf,
+    /// Render seconds per variant (equal time; default 30).
+    #[arg(long)]
+    time: Option<f64>,
+    /// What every variant gets alike: time or spp.
+    #[arg(long, default_value = "time", value_parser = ["time", "spp"])]
+    equal: String,
+    /// Samples per pixel per variant, with --equal spp.
+    #[arg(long)]
+    spp: Option<u32>,
+    /// A variant after bsdf and mis: NAME=key=value,key=value (repeatable).
+    #[arg(long = "variant", value_name = "NAME=KEY=VALUE,...")]
+    variant: Vec<String>,
+    /// A TOML of [[variant]] tables (name, set = [...]), run after --variant ones.
+    #[arg(long)]
+    variants: Option<PathBuf>,
+    /// The error speed-ups are judged on: relmse, relmse_trimmed, mse or mape.
+    #[arg(long, default_value = "relmse")]
+    metric: String,
+    /// Fraction of largest per-pixel errors the trimmed relMSE discards.
+    #[arg(long, default_value_t = lodestar::compare::metrics::DEFAULT_DISCARD)]
+    discard: f64,
+    #[command(flatten)]
+    common: CommonArgs,
 }
 
 /// Builds the layered config for SCENE plus the command-line overrides.
@@ -282,20 +392,126 @@ fn run_info(scene: &Path) -> Result<(), String> {
 }
 
 fn run_error(image: &Path, reference: &Path) -> Result<(), String> {
-    let (w, h, img) = lodestar::film::output::read_exr_rgb(image)?;
-    let (rw, rh, r) = lodestar::film::output::read_exr_rgb(reference)?;
-    if (w, h) != (rw, rh) {
-        return Err(format!(
-            "{} is {w}×{h} but the reference {} is {rw}×{rh}",
-            image.display(),
-            reference.display()
-        ));
+    run_metrics(&MetricsArgs {
+        test: image.to_path_buf(),
+        reference: reference.to_path_buf(),
+        json: false,
+        discard: lodestar::compare::metrics::DEFAULT_DISCARD,
+    })
+}
+
+fn run_metrics(a: &MetricsArgs) -> Result<(), String> {
+    use lodestar::compare;
+    let (w, h, e) = compare::metrics_of_files(&a.test, &a.reference, a.discard)?;
+    if a.json {
+        println!("{}", compare::metrics_json(w, h, &e));
+    } else {
+        println!("{}", compare::metrics_line(&e));
     }
-    let e = lodestar::compare::metrics::compare(&img, &r)?;
-    println!(
-        "relMSE {:.6}  MSE {:.6e}  MAPE {:.4}  mean ratio {:.5}",
-        e.rel_mse, e.mse, e.mape, e.mean_ratio
+    Ok(())
+}
+
+fn set_interrupt_handler() {
+    let _ =
+        ctrlc::set_handler(|| render::INTERRUPTED.store(true, std::sync::atomic::Ordering::SeqCst));
+}
+
+fn run_reference(a: &ReferenceArgs) -> Result<(), String> {
+    use lodestar::compare::reference::{ReferenceOptions, render_reference};
+    set_interrupt_handler();
+    let s = render_reference(&ReferenceOptions {
+        scene: a.scene.clone(),
+        config_file: a.common.config.clone(),
+        sets: a.common.sets(),
+        spp: a.spp,
+        out: a.out.clone(),
+        progress: !a.common.quiet,
+    })?;
+    for o in &s.overridden {
+        eprintln!("note: reference settings override {o}");
+    }
+    eprintln!(
+        "{}×{} · {} spp · {:.2} s · estimated relMSE of the reference itself {:.3e} · wrote {}, {}, {}",
+        s.stats.width,
+        s.stats.height,
+        s.stats.spp,
+        s.stats.render_seconds,
+        s.estimated_rel_mse,
+        s.exr.display(),
+        s.png.display(),
+        s.json.display()
     );
+    Ok(())
+}
+
+fn run_compare(a: &CompareArgs) -> Result<(), String> {
+    use lodestar::compare::{self, report, report::Metric, runs};
+    let budget = match a.equal.as_str() {
+        "spp" => {
+            if a.time.is_some() {
+                return Err("--equal spp takes --spp, not --time".into());
+            }
+            match a.spp {
+                Some(n) if n > 0 => runs::Budget::Spp(n),
+                _ => return Err("--equal spp needs --spp N (N ≥ 1)".into()),
+            }
+        }
+        _ => {
+            if a.spp.is_some() {
+                return Err("--spp belongs to --equal spp; equal time takes --time".into());
+            }
+            let t = a.time.unwrap_or(30.0);
+            if !(t > 0.0 && t.is_finite()) {
+                return Err(format!(
+                    "--time must be a positive number of seconds (got {t})"
+                ));
+            }
+            runs::Budget::Time(t)
+        }
+    };
+    let mut variants = a
+        .variant
+        .iter()
+        .map(|v| runs::Variant::parse(v))
+        .collect::<Result<Vec<_>, _>>()?;
+    if let Some(f) = &a.variants {
+        variants.extend(runs::load_variants_file(f)?);
+    }
+    set_interrupt_handler();
+    let outcome = compare::run(&compare::CompareOptions {
+        scene: a.scene.clone(),
+        config_file: a.common.config.clone(),
+        sets: a.common.sets(),
+        reference: a.reference.clone(),
+        budget,
+        out_dir: a.out.clone(),
+        variants,
+        metric: Metric::parse(&a.metric)?,
+        discard: a.discard,
+        quiet: a.common.quiet,
+    })?;
+    if !a.common.quiet {
+        for v in outcome.verdicts.iter().skip(1) {
+            eprintln!(
+                "{:<12} time to {}'s final {}: {}",
+                v.name,
+                outcome.verdicts[0].name,
+                a.metric,
+                match (v.reach, v.speedup) {
+                    (report::Reach::ByFirst(t), Some(x)) => {
+                        format!("≤ {t:.2} s (≥ {x:.2}× faster: already at the first snapshot)")
+                    }
+                    (report::Reach::At(t), Some(x)) => format!("{t:.2} s ({x:.2}× faster)"),
+                    _ => "not reached".into(),
+                }
+            );
+        }
+        eprintln!(
+            "wrote {} files; report: {}",
+            outcome.files.len(),
+            outcome.report.display()
+        );
+    }
     Ok(())
 }
 
@@ -305,6 +521,9 @@ fn main() -> ExitCode {
         Command::Render(a) => run_render(a),
         Command::Info { scene } => run_info(scene),
         Command::Error { image, reference } => run_error(image, reference),
+        Command::Metrics(a) => run_metrics(a),
+        Command::Reference(a) => run_reference(a),
+        Command::Compare(a) => run_compare(a),
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,
