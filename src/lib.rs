@@ -20,6 +20,7 @@
 //! | [`integrator`] | the path tracer (`bsdf`, `nee`, `mis`), termination policies, path recording |
 //! | [`film`] | per-pixel statistics and AOVs; EXR/PNG output |
 //! | [`render`] | the driver: passes, budgets, threads, progress, interruption, stats |
+//! | [`compare`] | error metrics, reference renders, equal-time comparisons, plots, reports |
 
 // `!(x > 0.0)` is deliberate throughout: unlike `x <= 0.0` it also rejects NaN, which is how
 // invalid values are stopped at their source.
