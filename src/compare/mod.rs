@@ -189,7 +189,7 @@ pub fn run(opts: &CompareOptions) -> Result<Outcome, String> {
             );
         }
         let exr = dir.join(format!("{}.exr", v.name));
-        crate::film::output::write_exr(&run.film, &[], &exr)?;
+        crate::film::output::write_exr(&run.film, &[], run.config.adaptive.estimator, &exr)?;
         let png = dir.join(format!("{}.png", v.name));
         crate::film::output::write_png(
             &run.film,

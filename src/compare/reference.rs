@@ -3,8 +3,8 @@
 //!
 //! Settings are the plain, robust ones whatever the layers say: the `mis` integrator, a fixed
 //! sample count with no time budget (so nothing stops it early), no clamping (lodestar has
-//! none) and no adaptive sampling (this branch has none; when an `[adaptive]` section lands it
-//! must be switched off here too). Russian roulette stays as configured: it is unbiased.
+//! none) and no adaptive sampling (`adaptive.enabled` is forced off). Russian roulette stays as
+//! configured: it is unbiased.
 //!
 //! Beside `ref.exr` (linear RGB plus the `spp` and `variance.R/G/B` channels — the per-pixel
 //! variance of the mean) go `ref.png` and `ref.error.json`, whose `estimated_rel_mse` is the
@@ -74,6 +74,7 @@ pub fn reference_config(opts: &ReferenceOptions) -> Result<(Config, Vec<String>)
     b.set("integrator.kind=\"mis\"")?;
     b.set(&format!("render.spp={}", opts.spp))?;
     b.set("render.time=0.0")?;
+    b.set("adaptive.enabled=false")?;
     b.set("output.aovs=[\"spp\", \"variance\"]")?;
     b.set("output.png=true")?;
     b.set(&format!(

@@ -300,6 +300,7 @@ pub fn variant_config(setup: &Setup, variant: &Variant) -> Result<Config, String
 /// What `render::prepare` reads from a config: variants with equal keys share one prepared
 /// scene. (Keep in step with `render::prepare`.)
 pub fn prepare_key(c: &Config) -> String {
+    // Everything `render::prepare` reads: the scene, the environment and the light sampler.
     serde_json::to_string(&(&c.scene, &c.environment, &c.integrator.light_sampler))
         .unwrap_or_default()
 }
@@ -423,6 +424,7 @@ pub fn run_variant(
                 progress: false,
                 observer: Some(&mut observe),
                 max_pass_seconds,
+                ..Default::default()
             },
         )
     };
