@@ -69,6 +69,10 @@ struct RenderArgs {
     /// Continue a checkpointed render (its settings, with --spp/--time/--out/... overriding).
     #[arg(long)]
     resume: Option<PathBuf>,
+    /// Instead of rendering, re-trace pixel X,Y's samples (the first --spp of them) and print
+    /// every path vertex: position, lobe, pdfs, throughput, MIS weights, light samples.
+    #[arg(long, value_name = "X,Y")]
+    debug_pixel: Option<String>,
     /// Any config key: --set section.key=value (repeatable).
     #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
     set: Vec<String>,
@@ -288,7 +292,93 @@ fn add_scene_layer(b: &mut ConfigBuilder, scene: &Path) -> Result<(), String> {
     }
 }
 
+/// Prints each vertex of the paths it is handed.
+struct TracePrinter {
+    vertex: u32,
+}
+
+impl lodestar::integrator::PathRecorder for TracePrinter {
+    const ENABLED: bool = true;
+    fn record_vertex(&mut self, v: &lodestar::integrator::PathVertex) {
+        let f = |a: glam::Vec3| format!("({:.4}, {:.4}, {:.4})", a.x, a.y, a.z);
+        println!(
+            "  vertex {}: p {} n {} throughput {} radiance so far {}",
+            self.vertex,
+            f(v.position),
+            f(v.normal),
+            f(v.throughput),
+            f(v.radiance_before)
+        );
+        if v.emission.max_element() > 0.0 {
+            println!(
+                "    emission {} × MIS weight {:.4}",
+                f(v.emission),
+                v.emission_weight
+            );
+        }
+        match v.nee.light {
+            Some(l) => println!(
+                "    light sample: light {l}, light pdf {:.4e}, bsdf pdf {:.4e}, MIS weight {:.4}, {}contribution {}",
+                v.nee.light_pdf,
+                v.nee.bsdf_pdf,
+                v.nee.mis_weight,
+                if v.nee.occluded { "occluded, " } else { "" },
+                f(v.nee.contribution)
+            ),
+            None => println!("    no light sample"),
+        }
+        println!(
+            "    bsdf sample: lobe {:?}, wi {}, pdf {:.4e}, weight {}",
+            v.lobe,
+            f(v.wi),
+            v.pdf,
+            f(v.weight)
+        );
+        self.vertex += 1;
+    }
+    fn end_path(&mut self, radiance: glam::Vec3) {
+        println!(
+            "  path radiance ({:.5}, {:.5}, {:.5})",
+            radiance.x, radiance.y, radiance.z
+        );
+    }
+}
+
+fn run_debug_pixel(args: &RenderArgs, spec: &str) -> Result<(), String> {
+    let config = build_config(args)?;
+    let parse = || -> Option<(u32, u32)> {
+        let (x, y) = spec.split_once(',')?;
+        Some((x.trim().parse().ok()?, y.trim().parse().ok()?))
+    };
+    let (x, y) =
+        parse().ok_or_else(|| format!("--debug-pixel {spec}: expected X,Y (e.g. 120,64)"))?;
+    if x >= config.render.width || y >= config.render.height {
+        return Err(format!(
+            "--debug-pixel {x},{y} is outside the {}×{} image",
+            config.render.width, config.render.height
+        ));
+    }
+    let prepared = render::prepare(&config)?;
+    let n = if config.render.spp == 0 {
+        16
+    } else {
+        config.render.spp
+    };
+    let mut sum = glam::Vec3::ZERO;
+    for s in 0..n {
+        println!("sample {s} of pixel ({x}, {y}):");
+        let mut p = TracePrinter { vertex: 0 };
+        let r = render::trace_pixel(&prepared, &config, x, y, s, &mut p);
+        sum += r;
+    }
+    println!("mean of {n} samples: {:?}", (sum / n as f32).to_array());
+    Ok(())
+}
+
 fn run_render(args: &RenderArgs) -> Result<(), String> {
+    if let Some(spec) = &args.debug_pixel {
+        return run_debug_pixel(args, spec);
+    }
     let config = build_config(args)?;
     let out = config.output_path();
     lodestar::film::output::check_writable(&out)?;
@@ -381,6 +471,7 @@ fn run_info(scene: &Path) -> Result<(), String> {
         checkpoint: None,
         checkpoint_every: 0.0,
         resume: None,
+        debug_pixel: None,
         set: Vec::new(),
         quiet: true,
     };

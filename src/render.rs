@@ -200,6 +200,43 @@ fn render_sample(
     px.add(r.radiance, r.albedo, r.normal, r.depth);
 }
 
+/// Re-traces sample `index` of pixel (x, y) exactly as the render does, handing every vertex
+/// to `recorder` (for `--debug-pixel`). Returns the sample's radiance.
+pub fn trace_pixel<R: crate::integrator::PathRecorder>(
+    prepared: &Prepared,
+    config: &Config,
+    x: u32,
+    y: u32,
+    index: u32,
+    recorder: &mut R,
+) -> glam::Vec3 {
+    let (w, h) = (config.render.width, config.render.height);
+    let tracer = PathTracer::new(
+        &prepared.scene,
+        &prepared.accel,
+        &prepared.lights,
+        &prepared.light_sampler,
+        config.integrator.kind,
+        config.integrator.max_depth,
+        Termination::new(config.integrator.rr, config.integrator.rr_depth),
+    );
+    let mut stream = SampleStream::new(config.render.seed, y * w + x, index);
+    let jitter = stream.next_2d();
+    let (o, d) =
+        prepared
+            .camera
+            .generate_ray(Vec2::new(x as f32 + jitter.x, y as f32 + jitter.y), w, h);
+    let mut counts = RayCounts::default();
+    tracer
+        .li(
+            crate::accel::Ray::new(o, d, f32::INFINITY),
+            &mut stream,
+            &mut counts,
+            recorder,
+        )
+        .radiance
+}
+
 /// Options of a render that are not part of the scene's config.
 /// A callback after each completed pass: (film, render seconds so far, spp done).
 pub type PassObserver<'a> = dyn FnMut(&Film, f64, u32) + 'a;

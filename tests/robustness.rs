@@ -450,3 +450,89 @@ fn loaders_never_panic_on_mutated_input() {
     }
     assert!(errors > 100, "most mutations are invalid files ({errors})");
 }
+
+/// `--debug-pixel` re-traces exactly the render's samples: the traced radiances of a pixel sum
+/// to the film's sum for that pixel, bit for bit; and the CLI prints every vertex.
+#[test]
+fn debug_pixel_retraces_the_render() {
+    struct Count(u32);
+    impl lodestar::integrator::PathRecorder for Count {
+        const ENABLED: bool = true;
+        fn record_vertex(&mut self, _: &lodestar::integrator::PathVertex) {
+            self.0 += 1;
+        }
+        fn end_path(&mut self, _: Vec3) {}
+    }
+    let mut c = small(6);
+    c.scene.file = shared_scenes()
+        .join("cornell/cornell.gltf")
+        .to_string_lossy()
+        .to_string();
+    let prepared = lodestar::render::prepare(&c).unwrap();
+    let film =
+        lodestar::render::render(&prepared, &c, lodestar::render::RenderControl::quiet()).film;
+    let (x, y) = (20u32, 30u32);
+    let mut sum = glam::DVec3::ZERO;
+    let mut rec = Count(0);
+    for s in 0..6 {
+        sum += lodestar::render::trace_pixel(&prepared, &c, x, y, s, &mut rec).as_dvec3();
+    }
+    assert_eq!(sum, film.pixels[(y * c.render.width + x) as usize].sum);
+    assert!(rec.0 >= 6, "vertices were recorded");
+    let o = Command::new(env!("CARGO_BIN_EXE_lodestar"))
+        .args([
+            "render",
+            repo().join("scenes/cornell.toml").to_str().unwrap(),
+            "--debug-pixel",
+            "128,100",
+            "--spp",
+            "2",
+        ])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success()
+            && text.contains("vertex 0")
+            && text.contains("light sample")
+            && text.contains("path radiance"),
+        "{text}"
+    );
+    let o = Command::new(env!("CARGO_BIN_EXE_lodestar"))
+        .args([
+            "render",
+            repo().join("scenes/cornell.toml").to_str().unwrap(),
+            "--debug-pixel",
+            "999,1",
+        ])
+        .output()
+        .unwrap();
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("outside"));
+}
+
+/// Interrupting a render (here: a time budget far shorter than one pass) still writes an image
+/// and a checkpoint, and a worker panic would be an error, not an abort (see render.rs).
+#[test]
+fn a_render_stopped_early_still_writes_its_outputs() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("o.exr");
+    let ck = d.path().join("o.ckpt");
+    let o = Command::new(env!("CARGO_BIN_EXE_lodestar"))
+        .args([
+            "render",
+            repo().join("scenes/cornell.toml").to_str().unwrap(),
+            "--time",
+            "0.3",
+            "--out",
+            out.to_str().unwrap(),
+            "--checkpoint",
+            ck.to_str().unwrap(),
+            "-q",
+        ])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(out.exists() && ck.exists());
+    let (_, film, _) = lodestar::checkpoint::read(&ck).unwrap();
+    assert!(film.total_samples() > 0);
+}

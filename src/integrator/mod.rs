@@ -29,6 +29,28 @@ pub struct PathVertex {
     pub throughput: Vec3,
     /// Radiance the path had gathered before this vertex scattered.
     pub radiance_before: Vec3,
+    /// The BSDF lobe that produced `wi` and its weight f·cos/pdf.
+    pub lobe: crate::bsdf::Lobe,
+    pub weight: Vec3,
+    /// Emission found at this vertex (unweighted) and its MIS weight.
+    pub emission: Vec3,
+    pub emission_weight: f32,
+    /// The light sample taken at this vertex.
+    pub nee: NeeRecord,
+}
+
+/// What next-event estimation did at a vertex (for traces).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct NeeRecord {
+    pub light: Option<u32>,
+    /// Selection probability × solid-angle pdf of the light sample.
+    pub light_pdf: f32,
+    /// The BSDF's pdf for the same direction.
+    pub bsdf_pdf: f32,
+    pub mis_weight: f32,
+    pub occluded: bool,
+    /// The sample's contribution before the path throughput.
+    pub contribution: Vec3,
 }
 
 /// Receives the vertices of every path (per thread, so no locks), then the path's final

@@ -10,7 +10,7 @@
 //! illumination, and so on; −1 is unlimited (bounded by Russian roulette).
 
 use super::termination::{Decision, Termination, TerminationContext};
-use super::{PathRecorder, PathVertex, RayCounts};
+use super::{NeeRecord, PathRecorder, PathVertex, RayCounts};
 use crate::accel::{Accel, Ray};
 use crate::bsdf::Bsdf;
 use crate::light::{LightSampler, LightSet, interpolate_uv};
@@ -261,6 +261,7 @@ impl<'a> PathTracer<'a> {
             let material = &scene.materials[sh.material as usize];
 
             // Emission found by this ray.
+            let mut emission = (Vec3::ZERO, 0.0f32);
             if material.is_emissive() && (sh.front || material.double_sided) {
                 let le = material.emission(sh.uv, &scene.textures);
                 let w = self.emission_weight(
@@ -280,6 +281,7 @@ impl<'a> PathTracer<'a> {
                     depth,
                 );
                 radiance += beta * le * w;
+                emission = (le, w);
             }
             if depth == 0 {
                 out.depth = hit.t;
@@ -312,8 +314,11 @@ impl<'a> PathTracer<'a> {
             }
 
             // Next-event estimation.
+            let radiance_before = radiance;
+            let mut nee = NeeRecord::default();
             if self.kind != IntegratorKind::Bsdf && !bsdf.is_delta_only() {
-                radiance += beta * self.sample_direct(&bsdf, sh.p, ng, wo, stream, counts);
+                nee = self.sample_direct(&bsdf, sh.p, ng, wo, stream, counts);
+                radiance += beta * nee.contribution;
             } else {
                 // Keep the dimension layout identical whatever the integrator.
                 stream.next_1d();
@@ -335,7 +340,12 @@ impl<'a> PathTracer<'a> {
                     pdf: s.pdf,
                     delta: s.lobe.is_delta(),
                     throughput: beta,
-                    radiance_before: radiance,
+                    radiance_before,
+                    lobe: s.lobe,
+                    weight: s.weight,
+                    emission: emission.0,
+                    emission_weight: emission.1,
+                    nee,
                 });
             }
             beta *= s.weight;
@@ -403,22 +413,26 @@ impl<'a> PathTracer<'a> {
         wo: Vec3,
         stream: &mut SampleStream,
         counts: &mut RayCounts,
-    ) -> Vec3 {
+    ) -> NeeRecord {
         let u_sel = stream.next_1d();
         let u = stream.next_2d();
+        let mut rec = NeeRecord::default();
         let Some((li_index, sel_pdf)) = self.light_sampler.sample(u_sel, p, ng) else {
-            return Vec3::ZERO;
+            return rec;
         };
+        rec.light = Some(li_index);
         let light = &self.lights.lights[li_index as usize];
         let Some(ls) = self.lights.sample_li(light, self.scene, p, u) else {
-            return Vec3::ZERO;
+            return rec;
         };
+        rec.light_pdf = sel_pdf * ls.pdf;
         if !(ls.pdf > 0.0) || ls.li.max_element() <= 0.0 {
-            return Vec3::ZERO;
+            return rec;
         }
         let (f, bsdf_pdf) = bsdf.eval_pdf(wo, ls.wi);
+        rec.bsdf_pdf = bsdf_pdf;
         if f.max_element() <= 0.0 {
-            return Vec3::ZERO;
+            return rec;
         }
         let shadow = match ls.point {
             Some(q) => self.accel.spawn_ray_to(p, ng, q),
@@ -430,7 +444,8 @@ impl<'a> PathTracer<'a> {
         };
         counts.shadow += 1;
         if self.occluded(&shadow) {
-            return Vec3::ZERO;
+            rec.occluded = true;
+            return rec;
         }
         let light_pdf = sel_pdf * ls.pdf;
         let w = if ls.delta || self.kind == IntegratorKind::Nee {
@@ -439,10 +454,10 @@ impl<'a> PathTracer<'a> {
             power_heuristic(light_pdf, bsdf_pdf)
         };
         let contrib = f * ls.li * (w / light_pdf);
-        if contrib.is_finite() {
-            contrib
-        } else {
-            Vec3::ZERO
-        }
+        rec.mis_weight = w;
+        // A non-finite contribution is kept: the film counts it as invalid and reports it,
+        // rather than the integrator hiding it.
+        rec.contribution = contrib;
+        rec
     }
 }
