@@ -57,6 +57,8 @@ pub struct IntegratorConfig {
     pub rr: RouletteKind,
     /// Bounces before Russian roulette may terminate a path.
     pub rr_depth: u32,
+    /// `uniform`, `power`, `bvh`, or `auto` (= `bvh` above
+    /// [`crate::light::sampler::AUTO_BVH_MIN_LIGHTS`] lights, else `power`).
     pub light_sampler: LightSamplerKind,
 }
 
@@ -117,7 +119,7 @@ impl Default for IntegratorConfig {
             max_depth: -1,
             rr: RouletteKind::Throughput,
             rr_depth: 5,
-            light_sampler: LightSamplerKind::Power,
+            light_sampler: LightSamplerKind::Auto,
         }
     }
 }

@@ -161,7 +161,7 @@ fn run_render(args: &RenderArgs) -> Result<(), String> {
     let written = render::write_outputs(&result, &config);
     let s = &result.stats;
     eprintln!(
-        "{}×{} · {} spp in {} passes · {:.2} s ({}) · {:.2} Msamples/s · rays: {} camera, {} extension, {} shadow · load {:.3} s, BVH {:.3} s · peak memory {:.1} MiB",
+        "{}×{} · {} spp in {} passes · {:.2} s ({}) · {:.2} Msamples/s · rays: {} camera, {} extension, {} shadow · load {:.3} s, BVH {:.3} s, light sampler {}{} · peak memory {:.1} MiB",
         s.width,
         s.height,
         s.spp,
@@ -174,6 +174,12 @@ fn run_render(args: &RenderArgs) -> Result<(), String> {
         s.rays.shadow,
         s.load_seconds,
         s.bvh_build_seconds,
+        s.light_sampler,
+        if s.light_sampler == "bvh" {
+            format!(" (built in {:.3} s)", s.light_bvh_build_seconds)
+        } else {
+            String::new()
+        },
         s.peak_memory_bytes as f64 / (1024.0 * 1024.0)
     );
     match written {
@@ -269,6 +275,38 @@ fn run_info(scene: &Path) -> Result<(), String> {
     println!("bounds       {:?} – {:?}", lo.to_array(), hi.to_array());
     println!("load time    {:.3} s", p.load_time.as_secs_f64());
     println!("BVH build    {:.3} s", p.accel.build_time.as_secs_f64());
+    let kind = config.integrator.light_sampler;
+    println!(
+        "light select {}{}",
+        p.light_sampler.name(),
+        if kind == lodestar::light::LightSamplerKind::Auto {
+            format!(
+                " (auto: bvh above {} lights)",
+                lodestar::light::sampler::AUTO_BVH_MIN_LIGHTS
+            )
+        } else {
+            String::new()
+        }
+    );
+    // The light hierarchy is reported whatever the sampler in use, so its cost is visible.
+    let bvh = match p.light_sampler.bvh() {
+        Some(b) => b.hierarchy().clone(),
+        None => lodestar::light::sampler::bvh::LightBvh::build(&p.lights, s),
+    };
+    if bvh.is_empty() {
+        println!("light BVH    none (no lights with a position)");
+    } else {
+        let build = bvh.build_time().as_secs_f64();
+        println!(
+            "light BVH    {:.3} s ({:.1}% of the BVH build), {:.2} MiB, {} lights, {} nodes, depth {}",
+            build,
+            100.0 * build / p.accel.build_time.as_secs_f64().max(1e-9),
+            bvh.memory_bytes() as f64 / 1048576.0,
+            bvh.light_count(),
+            bvh.node_count(),
+            bvh.depth()
+        );
+    }
     println!(
         "memory       {:.1} MiB geometry + {:.1} MiB BVH",
         s.mesh.memory_bytes() as f64 / 1048576.0,

@@ -137,6 +137,11 @@ pub struct RenderStats {
     pub render_seconds: f64,
     pub load_seconds: f64,
     pub bvh_build_seconds: f64,
+    /// The light selection strategy in use (`auto` resolved).
+    pub light_sampler: String,
+    /// Build time and heap memory of the light hierarchy (0 unless `bvh` is in use).
+    pub light_bvh_build_seconds: f64,
+    pub light_bvh_bytes: usize,
     pub samples_per_second: f64,
     pub rays: RayCounts,
     pub peak_memory_bytes: u64,
@@ -391,6 +396,12 @@ pub fn render(prepared: &Prepared, config: &Config, control: &RenderControl) -> 
         render_seconds,
         load_seconds: prepared.load_time.as_secs_f64(),
         bvh_build_seconds: prepared.accel.build_time.as_secs_f64(),
+        light_sampler: prepared.light_sampler.name().to_string(),
+        light_bvh_build_seconds: prepared
+            .light_sampler
+            .bvh()
+            .map_or(0.0, |b| b.build_time().as_secs_f64()),
+        light_bvh_bytes: prepared.light_sampler.bvh().map_or(0, |b| b.memory_bytes()),
         samples_per_second: samples as f64 / render_seconds.max(1e-9),
         rays: counts,
         peak_memory_bytes: peak_memory_bytes(),

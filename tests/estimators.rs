@@ -8,47 +8,6 @@ use glam::Vec3;
 use lodestar::integrator::IntegratorKind;
 use lodestar::scene::{Camera, Environment, Material, Mesh};
 
-/// Compares two films block by block (8×8 pixels: block means are close to Gaussian even
-/// where single pixels are heavy-tailed) with the variance both films measured themselves.
-/// Asserts that the normalised differences look like a standard normal: mean of z² near 1 and
-/// no block beyond 5σ.
-fn assert_same_image(a: &lodestar::film::Film, b: &lodestar::film::Film, what: &str) {
-    let ba = blocks(a, 8);
-    let bb = blocks(b, 8);
-    let mut z2_sum = 0.0f64;
-    let mut n = 0usize;
-    let mut worst = 0.0f64;
-    for ((ma, va), (mb, vb)) in ba.iter().zip(&bb) {
-        for c in 0..3 {
-            let var = (va[c] + vb[c]) as f64;
-            if var <= 1e-14 {
-                assert!(
-                    (ma[c] - mb[c]).abs() < 1e-5,
-                    "{what}: noiseless blocks differ: {} vs {}",
-                    ma[c],
-                    mb[c]
-                );
-                continue;
-            }
-            let z = (ma[c] - mb[c]) as f64 / var.sqrt();
-            z2_sum += z * z;
-            worst = worst.max(z.abs());
-            n += 1;
-        }
-    }
-    let mean_z2 = z2_sum / n as f64;
-    eprintln!("{what}: {n} block-channels, mean z² {mean_z2:.3}, worst |z| {worst:.2}");
-    // Variance estimates from finite samples make z slightly heavier-tailed than normal; a
-    // biased estimator shifts mean z² far above 1.
-    assert!(mean_z2 < 1.6, "{what}: mean z² = {mean_z2}");
-    assert!(worst < 6.0, "{what}: a block differs by {worst} σ");
-    let (ma, mb) = (a.mean(), b.mean());
-    assert!(
-        (ma - mb).abs().max_element() < 0.01 * ma.max_element().max(1e-3),
-        "{what}: means {ma} vs {mb}"
-    );
-}
-
 /// Renders with each estimator, each with its own seed so the three images are independent.
 fn three_ways(
     config: &lodestar::config::Config,

@@ -78,6 +78,7 @@ struct Shading {
 #[derive(Clone, Copy)]
 struct Previous {
     p: Vec3,
+    /// The normal its light sample was chosen with (so `pmf` sees what `sample` saw).
     n: Vec3,
     pdf: f32,
     delta: bool,
@@ -311,9 +312,13 @@ impl<'a> PathTracer<'a> {
                 break;
             }
 
+            // The normal the light sampler bounds the receiver's cosine with: the side that
+            // receives light, or none for a surface that also transmits.
+            let n_sel = if m.transmission > 0.0 { Vec3::ZERO } else { ng };
+
             // Next-event estimation.
             if self.kind != IntegratorKind::Bsdf && !bsdf.is_delta_only() {
-                radiance += beta * self.sample_direct(&bsdf, sh.p, ng, wo, stream, counts);
+                radiance += beta * self.sample_direct(&bsdf, sh.p, ng, n_sel, wo, stream, counts);
             } else {
                 // Keep the dimension layout identical whatever the integrator.
                 stream.next_1d();
@@ -355,7 +360,7 @@ impl<'a> PathTracer<'a> {
             }
             prev = Previous {
                 p: sh.p,
-                n: ng,
+                n: n_sel,
                 pdf: s.pdf,
                 delta: s.lobe.is_delta(),
             };
@@ -394,19 +399,22 @@ impl<'a> PathTracer<'a> {
         }
     }
 
-    /// One light sample at a non-delta vertex, MIS-weighted for `mis`.
+    /// One light sample at a non-delta vertex, MIS-weighted for `mis`. `n_sel` is the normal
+    /// the light sampler is given (see [`LightSampler`]).
+    #[allow(clippy::too_many_arguments)]
     fn sample_direct(
         &self,
         bsdf: &Bsdf,
         p: Vec3,
         ng: Vec3,
+        n_sel: Vec3,
         wo: Vec3,
         stream: &mut SampleStream,
         counts: &mut RayCounts,
     ) -> Vec3 {
         let u_sel = stream.next_1d();
         let u = stream.next_2d();
-        let Some((li_index, sel_pdf)) = self.light_sampler.sample(u_sel, p, ng) else {
+        let Some((li_index, sel_pdf)) = self.light_sampler.sample(u_sel, p, n_sel) else {
             return Vec3::ZERO;
         };
         let light = &self.lights.lights[li_index as usize];

@@ -161,6 +161,56 @@ pub fn chi2_test_square(
     evaluate(tally, expectation, n_samples, alpha, test_count, "points")
 }
 
+/// The same test for a discrete distribution: `observed[i]` picks of outcome `i` in
+/// `n_samples` draws against its claimed probability `probability[i]` (draws that picked
+/// nothing are the missing mass). Outcomes expecting fewer than 5 picks are pooled as for the
+/// continuous tests; the mass check, the statistic and the Šidák-corrected significance are
+/// the same. Negative or non-finite probabilities fail the test.
+pub fn chi2_test_discrete(
+    probability: &[f64],
+    observed: &[u64],
+    n_samples: usize,
+    alpha: f64,
+    test_count: usize,
+) -> Chi2Result {
+    if let Some(bad) = check_arguments(n_samples, probability.len().max(1), 1, alpha) {
+        return bad;
+    }
+    if probability.len() != observed.len() || probability.is_empty() {
+        return Chi2Result {
+            statistic: f64::NAN,
+            dof: 0,
+            p_value: 0.0,
+            merged_bins: 0,
+            passed: false,
+            message: format!(
+                "chi2 test FAILED: {} probabilities but {} counts",
+                probability.len(),
+                observed.len()
+            ),
+        };
+    }
+    let binned: u64 = observed.iter().sum();
+    let tally = Tally {
+        counts: observed.to_vec(),
+        absorbed: n_samples as u64 - binned.min(n_samples as u64),
+        invalid: 0,
+    };
+    let bad_evaluations = probability
+        .iter()
+        .filter(|p| !p.is_finite() || **p < 0.0)
+        .count();
+    let expectation = Expectation {
+        mass: probability
+            .iter()
+            .map(|&p| if p.is_finite() { p.max(0.0) } else { 0.0 })
+            .collect(),
+        bad_evaluations,
+        unconverged: 0,
+    };
+    evaluate(tally, expectation, n_samples, alpha, test_count, "outcomes")
+}
+
 /// Numerically integrates a function of direction (typically a solid-angle pdf) over the whole
 /// sphere and returns the total, using the same `res_theta` × `res_phi` (cos θ, φ) grid and
 /// adaptive cubature as [`chi2_test_sphere`] (target relative accuracy about 1e-5 per cell;

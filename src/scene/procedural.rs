@@ -3,7 +3,7 @@
 //! scene, bit for bit.
 
 use super::mesh::flags;
-use super::{Camera, LoadReport, Material, Mesh, Scene, Triangle};
+use super::{Camera, LoadReport, Material, Mesh, PunctualLight, Scene, Triangle};
 use glam::{Vec2, Vec3, Vec4};
 use rand::{RngExt, SeedableRng, rngs::SmallRng};
 
@@ -376,6 +376,259 @@ pub fn many_lights_scene(n_emitters: usize, seed: u64) -> Scene {
     scene_of(mesh, materials, camera)
 }
 
+/// Appends a flat quad with corners `o`, `o + u`, `o + u + v`, `o + v` (two triangles, front
+/// face along u × v).
+fn push_quad(mesh: &mut Mesh, o: Vec3, u: Vec3, v: Vec3, material: u32) {
+    let base = mesh.positions.len() as u32;
+    mesh.positions.extend([o, o + u, o + u + v, o + v]);
+    for tri in [[base, base + 1, base + 2], [base, base + 2, base + 3]] {
+        mesh.triangles.push(Triangle {
+            v: tri,
+            material,
+            flags: 0,
+        });
+    }
+}
+
+/// Appends an axis-aligned box from `lo` to `hi` with outward-facing quads.
+fn push_box(mesh: &mut Mesh, lo: Vec3, hi: Vec3, material: u32) {
+    let d = hi - lo;
+    let (x, y, z) = (Vec3::X * d.x, Vec3::Y * d.y, Vec3::Z * d.z);
+    push_quad(mesh, lo, z, y, material); // −x
+    push_quad(mesh, lo + x, y, z, material); // +x
+    push_quad(mesh, lo, x, z, material); // −y
+    push_quad(mesh, lo + y, z, x, material); // +y
+    push_quad(mesh, lo, y, x, material); // −z
+    push_quad(mesh, lo + z, x, y, material); // +z
+}
+
+/// A colour of random hue with maximum component 1.
+fn random_hue(rng: &mut SmallRng) -> Vec3 {
+    let hue = Vec3::new(rng.random(), rng.random(), rng.random()) + Vec3::splat(0.15);
+    hue / hue.max_element()
+}
+
+/// Every kind of light the hierarchy holds, together: a floor, a back wall and a box under
+/// 48 small emissive quads (random orientations, a third of them two-sided; 96 triangles),
+/// 24 point lights and 24 spot lights (aimed roughly downwards, cones of 15°–60°), with one
+/// camera. Light strengths are spread so that every kind matters.
+pub fn mixed_lights_scene(seed: u64) -> Scene {
+    let mut rng = SmallRng::seed_from_u64(seed);
+    let mut materials = vec![
+        lambertian("floor", Vec3::splat(0.6)),
+        lambertian("wall", Vec3::new(0.5, 0.55, 0.6)),
+        lambertian("box", Vec3::new(0.7, 0.45, 0.3)),
+    ];
+    let mut mesh = Mesh::default();
+    push_quad(
+        &mut mesh,
+        Vec3::new(-6.0, 0.0, -6.0),
+        Vec3::new(0.0, 0.0, 12.0),
+        Vec3::new(12.0, 0.0, 0.0),
+        0,
+    );
+    push_quad(
+        &mut mesh,
+        Vec3::new(-6.0, 0.0, -6.0),
+        Vec3::new(12.0, 0.0, 0.0),
+        Vec3::new(0.0, 6.0, 0.0),
+        1,
+    );
+    push_box(
+        &mut mesh,
+        Vec3::new(-1.0, 0.0, -1.5),
+        Vec3::new(1.0, 1.5, 0.5),
+        2,
+    );
+    let first_emitter = materials.len() as u32;
+    for i in 0..8 {
+        let strength = 10f32.powf(1.0 + rng.random::<f32>());
+        materials.push(emitter(
+            &format!("emitter {i}"),
+            random_hue(&mut rng) * strength,
+            i % 3 == 0,
+        ));
+    }
+    for _ in 0..48 {
+        let c = Vec3::new(
+            (2.0 * rng.random::<f32>() - 1.0) * 5.0,
+            0.5 + 3.5 * rng.random::<f32>(),
+            (2.0 * rng.random::<f32>() - 1.0) * 5.0,
+        );
+        let n = random_unit(&mut rng);
+        let (u, v) = frame(n);
+        let size = 0.2 + 0.3 * rng.random::<f32>();
+        let m = first_emitter + rng.random_range(0..8u32);
+        push_quad(&mut mesh, c - 0.5 * size * (u + v), u * size, v * size, m);
+    }
+    finish_attributes(&mut mesh);
+    shrink(&mut mesh);
+    let camera = Camera::look_at(
+        "procedural".into(),
+        Vec3::new(0.0, 3.0, 9.0),
+        Vec3::new(0.0, 1.0, 0.0),
+        Vec3::Y,
+        55f32.to_radians(),
+    );
+    let mut scene = scene_of(mesh, materials, camera);
+    for _ in 0..24 {
+        let position = Vec3::new(
+            (2.0 * rng.random::<f32>() - 1.0) * 5.0,
+            0.5 + 3.5 * rng.random::<f32>(),
+            (2.0 * rng.random::<f32>() - 1.0) * 5.0,
+        );
+        let intensity = random_hue(&mut rng) * 10f32.powf(rng.random::<f32>() * 1.3 - 0.3);
+        scene.punctual_lights.push(PunctualLight::Point {
+            position,
+            intensity,
+        });
+    }
+    for _ in 0..24 {
+        let position = Vec3::new(
+            (2.0 * rng.random::<f32>() - 1.0) * 5.0,
+            2.0 + 2.5 * rng.random::<f32>(),
+            (2.0 * rng.random::<f32>() - 1.0) * 5.0,
+        );
+        // Within 60° of straight down.
+        let tilt = random_unit(&mut rng) * 0.9;
+        let direction = (Vec3::NEG_Y + tilt).normalize();
+        let outer = (15.0 + 45.0 * rng.random::<f32>()).to_radians();
+        let inner = outer * 0.8 * rng.random::<f32>();
+        let intensity = random_hue(&mut rng) * 10f32.powf(0.5 + rng.random::<f32>());
+        scene.punctual_lights.push(PunctualLight::Spot {
+            position,
+            direction,
+            intensity,
+            cos_inner: inner.cos(),
+            cos_outer: outer.cos(),
+        });
+    }
+    scene
+}
+
+/// A city block grid at night: Lambertian buildings (boxes 12 m square, 8–60 m tall, on a
+/// 20 m grid) whose four façades carry lit windows — one-sided emissive quads 1.2 × 1.5 m
+/// facing the street, warm or cool, about half of the window slots lit — plus a down-facing
+/// street lamp at every block corner, on a dark ground. Exactly `n_emitters` emissive
+/// triangles (rounded up to even: two per window or lamp); the grid grows until they fit,
+/// filled from the centre out. The camera stands 6 m up in a central street, looking along it.
+pub fn city_lights_scene(n_emitters: usize, seed: u64) -> Scene {
+    let target = n_emitters.div_ceil(2) * 2;
+    // About 4 × 4 × 8 lit windows of two triangles per building.
+    let mut grid = ((target as f32 / 260.0).sqrt().ceil() as i32).max(2);
+    loop {
+        if let Some(scene) = city_of(grid, target, seed) {
+            return scene;
+        }
+        grid += 1;
+    }
+}
+
+/// The city on a `grid` × `grid` block grid, or `None` if fewer than `target` emissive
+/// triangles fit.
+fn city_of(grid: i32, target: usize, seed: u64) -> Option<Scene> {
+    const PITCH: f32 = 20.0;
+    const SIZE: f32 = 12.0;
+    let mut rng = SmallRng::seed_from_u64(seed);
+    let mut materials = vec![
+        lambertian("ground", Vec3::splat(0.25)),
+        lambertian("facade", Vec3::new(0.55, 0.52, 0.5)),
+        emitter("lamp", Vec3::new(1.0, 0.75, 0.45) * 60.0, false),
+    ];
+    let first_window = materials.len() as u32;
+    for i in 0..16 {
+        let warm = Vec3::new(
+            1.0,
+            0.7 + 0.2 * rng.random::<f32>(),
+            0.35 + 0.3 * rng.random::<f32>(),
+        );
+        let cool = Vec3::new(0.6 + 0.2 * rng.random::<f32>(), 0.8, 1.0);
+        let colour = if i % 3 == 0 { cool } else { warm };
+        let strength = 1.0 + 5.0 * rng.random::<f32>();
+        materials.push(emitter(&format!("window {i}"), colour * strength, false));
+    }
+    let half = 0.5 * grid as f32 * PITCH;
+    let mut mesh = Mesh::default();
+    push_quad(
+        &mut mesh,
+        Vec3::new(-half - PITCH, 0.0, -half - PITCH),
+        Vec3::new(0.0, 0.0, 2.0 * half + 2.0 * PITCH),
+        Vec3::new(2.0 * half + 2.0 * PITCH, 0.0, 0.0),
+        0,
+    );
+    // Blocks from the centre out, so the camera's street is always built up.
+    let mut blocks: Vec<(i32, i32)> = (0..grid * grid).map(|i| (i % grid, i / grid)).collect();
+    let mid = (grid - 1) as f32 * 0.5;
+    let ring = |b: &(i32, i32)| (b.0 as f32 - mid).abs().max((b.1 as f32 - mid).abs());
+    blocks.sort_by(|a, b| ring(a).total_cmp(&ring(b)).then(a.cmp(b)));
+    let mut emitted = 0usize;
+    for &(gx, gz) in &blocks {
+        let lo = Vec3::new(
+            -half + gx as f32 * PITCH + 0.5 * (PITCH - SIZE),
+            0.0,
+            -half + gz as f32 * PITCH + 0.5 * (PITCH - SIZE),
+        );
+        let height = 8.0 + 52.0 * rng.random::<f32>().powf(1.5);
+        push_box(&mut mesh, lo, lo + Vec3::new(SIZE, height, SIZE), 1);
+        if emitted < target {
+            // The lamp at the block's corner: 6 m up, facing down (X × Z = −Y).
+            let c = Vec3::new(
+                lo.x - 0.5 * (PITCH - SIZE),
+                6.0,
+                lo.z - 0.5 * (PITCH - SIZE),
+            );
+            push_quad(&mut mesh, c, Vec3::X * 0.6, Vec3::Z * 0.6, 2);
+            emitted += 2;
+        }
+        // Façades: (corner, direction along the façade, outward normal).
+        let facades = [
+            (lo, Vec3::X, Vec3::NEG_Z),
+            (lo + Vec3::new(SIZE, 0.0, SIZE), Vec3::NEG_X, Vec3::Z),
+            (lo + Vec3::new(SIZE, 0.0, 0.0), Vec3::Z, Vec3::X),
+            (lo + Vec3::new(0.0, 0.0, SIZE), Vec3::NEG_Z, Vec3::NEG_X),
+        ];
+        let floors = ((height - 2.0) / 3.5) as i32;
+        for (o, along, out) in facades {
+            for f in 0..floors {
+                for c in 0..4 {
+                    if rng.random::<f32>() < 0.5 || emitted >= target {
+                        continue;
+                    }
+                    let corner = o
+                        + along * (1.2 + 3.0 * c as f32)
+                        + Vec3::Y * (2.0 + 3.5 * f as f32)
+                        + out * 0.02;
+                    // The front face (u × v) must point out of the building.
+                    let (u, v) = (along * 1.2, Vec3::Y * 1.5);
+                    let (u, v) = if u.cross(v).dot(out) > 0.0 {
+                        (u, v)
+                    } else {
+                        (v, u)
+                    };
+                    let m = first_window + rng.random_range(0..16u32);
+                    push_quad(&mut mesh, corner, u, v, m);
+                    emitted += 2;
+                }
+            }
+        }
+    }
+    if emitted < target {
+        return None;
+    }
+    finish_attributes(&mut mesh);
+    shrink(&mut mesh);
+    // The street west of the central block column, looking north along it.
+    let street = -half + PITCH * (grid / 2) as f32;
+    let camera = Camera::look_at(
+        "procedural".into(),
+        Vec3::new(street, 6.0, half - 2.0),
+        Vec3::new(street + 0.1 * half, 12.0, -half),
+        Vec3::Y,
+        60f32.to_radians(),
+    );
+    Some(scene_of(mesh, materials, camera))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -464,6 +717,68 @@ mod tests {
             assert_eq!(crate::light::LightSet::build(&scene).len(), n);
             assert!(camera_sees_bounds(&scene));
         }
+    }
+
+    #[test]
+    fn city_has_the_requested_emitters_facing_out_of_their_buildings() {
+        for &n in &[10usize, 1001, 10_000] {
+            let scene = city_lights_scene(n, 4);
+            let mesh = &scene.mesh;
+            let emissive: Vec<usize> = (0..mesh.triangles.len())
+                .filter(|&i| scene.materials[mesh.triangles[i].material as usize].is_emissive())
+                .collect();
+            assert_eq!(emissive.len(), n.div_ceil(2) * 2, "n = {n}");
+            for &i in &emissive {
+                assert!(mesh.area(i) > 0.0);
+                let nrm = normal(mesh, i).normalize();
+                let [a, b, c] = mesh.vertices(i);
+                let centre = (a + b + c) / 3.0;
+                if (centre.y - 6.0).abs() < 1e-4 && nrm.y < -0.99 {
+                    continue; // a street lamp, facing down
+                }
+                assert!(nrm.y.abs() < 1e-4, "windows are vertical");
+                // The building behind a window lies on the side opposite its normal.
+                let behind = centre - nrm * 0.5;
+                // The ground's first corner is (−half − 20, 0, −half − 20); blocks start at
+                // −half on a 20 m pitch and the building fills 4..16 m of each.
+                let origin = mesh.positions[0].x + 20.0;
+                let block = |v: f32| (v - origin).rem_euclid(20.0);
+                let (bx, bz) = (block(behind.x), block(behind.z));
+                assert!(
+                    (4.0..=16.0).contains(&bx) && (4.0..=16.0).contains(&bz),
+                    "window {i} at {centre} faces into its building ({nrm})"
+                );
+            }
+            assert!(camera_sees_bounds(&scene));
+        }
+        let (a, b) = (city_lights_scene(500, 2), city_lights_scene(500, 2));
+        assert_eq!(a.mesh.positions, b.mesh.positions);
+    }
+
+    #[test]
+    fn mixed_lights_has_every_kind() {
+        let scene = mixed_lights_scene(1);
+        let emissive = scene
+            .mesh
+            .triangles
+            .iter()
+            .filter(|t| scene.materials[t.material as usize].is_emissive())
+            .count();
+        assert_eq!(emissive, 96);
+        let spots = scene
+            .punctual_lights
+            .iter()
+            .filter(|l| matches!(l, PunctualLight::Spot { .. }))
+            .count();
+        assert_eq!((scene.punctual_lights.len(), spots), (48, 24));
+        assert!(
+            scene
+                .materials
+                .iter()
+                .any(|m| m.is_emissive() && m.double_sided)
+        );
+        assert_eq!(crate::light::LightSet::build(&scene).len(), 144);
+        assert!(camera_sees_bounds(&scene));
     }
 
     /// Is the centre of the bounds in front of the first camera?

@@ -1,0 +1,1959 @@
+//! The light hierarchy behind `light_sampler = "bvh"`: a binary bounding-volume hierarchy over
+//! every emitter with a position (emissive triangles, point and spot lights) that picks a light
+//! with a probability that follows an upper bound on its contribution to the shading point.
+//!
+//! # Model
+//!
+//! Conty Estevez & Kulla, "Importance Sampling of Many Lights with Adaptive Tree Splitting"
+//! (Proc. ACM Comput. Graph. Interact. Tech. 1(2), 2018), as refined by pbrt-v4 (§12.6.3,
+//! `BVHLightSampler`). Every node bounds the emitters below it by [`LightBounds`]:
+//!
+//! - a box that holds every emitting point;
+//! - Φ, the total emitted power (luminance-weighted watts, [`LightSet::power`]; a spot light
+//!   counts as the point light of the same intensity, 4π·I, because its cone is carried by the
+//!   orientation bounds and would otherwise be counted twice);
+//! - an orientation cone: every surface normal (or spot axis) lies within θo of `axis`, and no
+//!   light leaves an emitter at more than θe from its normal (π/2 for Lambertian emitters; the
+//!   penumbra θ_outer − θ_inner for spots). Two-sided emitters and point lights have θo = π.
+//!
+//! # Importance (the weight of a node at a receiver)
+//!
+//! With the node's bounding sphere (centre c, radius r), d = |p − c| and θb the half-angle the
+//! sphere subtends at p, the angle between `axis` and the direction c → p is reduced by θo and
+//! θb (the most favourable orientation of any emitter towards any point of the sphere) to θ';
+//! beyond θe nothing reaches p. The receiver's cosine is bounded the same way, with the angle
+//! between its normal and p → c reduced by θb:
+//!
+//! ```text
+//! importance = Φ · cos θ' · max(0, cos θ'_i) / max(d², r²)          (0 if θ' > θe)
+//! ```
+//!
+//! The squared distance is clamped against the *squared* radius (pbrt-v4 compares d² with the
+//! unsquared half-diagonal, which depends on the scene's units). A receiver inside a node's
+//! sphere gets Φ / r² with no angular factors: nothing can be bounded there. A receiver normal
+//! of zero (a surface that transmits, lit from both sides) drops the receiver term. The bounds
+//! are conservative, so an importance of zero means that no emitter below the node can light
+//! the receiver.
+//!
+//! # Sampling
+//!
+//! From the root, a child is chosen in proportion to its importance with one uniform number
+//! that is rescaled to [0, 1) after every choice; a leaf holds up to 8 lights, chosen among in
+//! proportion to their own importances. The probability of the light reached is the product of
+//! the choices. [`LightBvh::pmf`] retraces the same path from a light's *bit trail* (bit k =
+//! the side taken at depth k, stored per light, terminated by a 1 bit) and multiplies the same
+//! numbers in the same order, so it returns exactly the probability `sample` returned.
+//!
+//! A zero root importance means no light can reach the receiver: `sample` gives `None` and
+//! `pmf` 0. If deeper down both children of a node (or all lights of a leaf) have zero
+//! importance — the parent's looser bound let the receiver in — the choice falls back to
+//! power, so that the probabilities of all lights still sum to one; such lights cannot
+//! contribute, so this costs a wasted sample but no bias.
+//!
+//! # Build
+//!
+//! In the manner of HLBVH (Pantaleoni & Luebke 2010): the lights are sorted along a 63-bit
+//! Morton curve of their centroids (radix sort) and cut at the highest differing code bit
+//! into cells of at most 64 lights. The top of the tree arranges these clusters top-down by
+//! the surface-area-orientation heuristic (SAOH) of Conty Estevez & Kulla §4.4, choosing the
+//! lowest cost among 12 buckets per axis of the cluster centroids: cost = Σ over both sides
+//! of Φ · M_Ω · area · K_r, with the orientation measure M_Ω (the cosine-weighted solid angle
+//! of the cone θo widened by θe) and the regulariser K_r = (longest extent / extent along the
+//! split axis) against thin slabs. Nodes of more than 1024 clusters estimate the buckets from
+//! a regular subsample. Inside a cluster the tree follows the Morton splits down to leaves of
+//! at most 8 lights. Bucket and leaf cones are conservative cones about the power-weighted
+//! mean normal, computed without trigonometry; the cones of interior nodes are exact unions
+//! of their children's. Coincident lights are split by count; the depth is capped at 63 (bit
+//! trails fit a `u64`) by switching to balanced splits when a subtree would go deeper. The two
+//! halves of the top levels are built in parallel.
+
+use crate::light::{Light, LightSet};
+use crate::scene::Scene;
+use crate::scene::environment::luminance;
+use glam::{Vec3, Vec3A};
+use std::f32::consts::{FRAC_PI_2, PI};
+use std::time::{Duration, Instant};
+
+/// Buckets per axis for the SAOH split search.
+const BUCKETS: usize = 12;
+/// Importances are clamped here so that the sum of two siblings stays finite.
+const MAX_IMPORTANCE: f32 = 1e30;
+/// Floor of the clamped squared distance (only reached when a receiver sits on a point light).
+const MIN_DIST2: f32 = 1e-20;
+/// Largest f32 below one.
+const ONE_MINUS_EPSILON: f32 = 1.0 - f32::EPSILON / 2.0;
+/// Marks a leaf in [`Node::child`]: `LEAF | (count − 1) << COUNT_SHIFT | first light`.
+const LEAF: u32 = 1 << 31;
+const COUNT_SHIFT: u32 = 28;
+const FIRST_MASK: u32 = (1 << COUNT_SHIFT) - 1;
+/// Most lights in one leaf; within a leaf each light is weighted by its own importance.
+const LEAF_SIZE: usize = 8;
+/// The most lights a hierarchy holds (leaf indices have 28 bits).
+pub const MAX_LIGHTS: usize = 1 << COUNT_SHIFT;
+/// The SAOH arranges Morton cells of at most this many lights (split further by Morton code
+/// inside); see the module docs.
+const CLUSTER_SIZE: usize = 64;
+/// Deepest SAOH leaf: leaves the depth a cluster's Morton splits may need.
+const SAOH_MAX_DEPTH: u32 = MAX_DEPTH - CLUSTER_SIZE.ilog2() - 1;
+/// Nodes with more lights estimate the split heuristic from a regular subsample of about this
+/// many (the partition itself is exact).
+const BIN_SAMPLES: usize = 1024;
+/// Deepest leaf depth: the bit trail (depth bits plus a terminating 1) must fit a `u64`.
+const MAX_DEPTH: u32 = 63;
+
+/// Bounds of one emitter or of a group of emitters (see the module docs).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct LightBounds {
+    pub lo: Vec3,
+    pub hi: Vec3,
+    /// Total power Φ (luminance-weighted watts).
+    pub phi: f32,
+    /// Mean emission direction (unit).
+    pub axis: Vec3,
+    /// Every normal lies within this angle of `axis` (radians, 0..=π).
+    pub theta_o: f32,
+    /// Emission reaches at most this far beyond a normal (radians, 0..=π/2).
+    pub theta_e: f32,
+}
+
+impl LightBounds {
+    /// Bounds that accept a possibly degenerate description and make it safe: a non-finite or
+    /// zero axis becomes an omnidirectional cone, angles are clamped, a non-finite or negative
+    /// power becomes 0. θe beyond π/2 is folded into an omnidirectional cone, so that θe ≤ π/2
+    /// holds everywhere (the importance relies on cos θe ≥ 0).
+    pub fn new(lo: Vec3, hi: Vec3, phi: f32, axis: Vec3, theta_o: f32, theta_e: f32) -> Self {
+        let a = axis.normalize_or_zero();
+        let (axis, mut theta_o) = if a == Vec3::ZERO || !a.is_finite() {
+            (Vec3::Z, PI)
+        } else {
+            (a, theta_o.clamp(0.0, PI))
+        };
+        let mut theta_e = if theta_e.is_finite() {
+            theta_e.clamp(0.0, PI)
+        } else {
+            FRAC_PI_2
+        };
+        if theta_e > FRAC_PI_2 {
+            theta_o = PI;
+            theta_e = FRAC_PI_2;
+        }
+        if theta_o.is_nan() {
+            theta_o = PI;
+        }
+        let phi = if phi.is_finite() && phi > 0.0 {
+            phi
+        } else {
+            0.0
+        };
+        Self {
+            lo: lo.min(hi),
+            hi: hi.max(lo),
+            phi,
+            axis,
+            theta_o,
+            theta_e,
+        }
+    }
+
+    /// The bounds of `light`, or `None` for lights at infinity (directional, environment),
+    /// which the hierarchy does not hold.
+    pub fn of_light(set: &LightSet, light: &Light, scene: &Scene) -> Option<Self> {
+        let phi = set.power(light, scene);
+        match *light {
+            Light::Triangle {
+                triangle,
+                two_sided,
+                ..
+            } => {
+                let [a, b, c] = scene.mesh.vertices(triangle as usize);
+                // The emitting side, as `LightSet::sample_li` defines it.
+                let n = (b - a).cross(c - a);
+                let theta_o = if two_sided { PI } else { 0.0 };
+                Some(Self::new(
+                    a.min(b).min(c),
+                    a.max(b).max(c),
+                    phi,
+                    n,
+                    theta_o,
+                    FRAC_PI_2,
+                ))
+            }
+            Light::Point { position, .. } => {
+                Some(Self::new(position, position, phi, Vec3::Z, PI, FRAC_PI_2))
+            }
+            Light::Spot {
+                position,
+                direction,
+                intensity,
+                cos_inner,
+                cos_outer,
+            } => {
+                // Emission is zero from θ_outer on and full inside θ_inner (see
+                // `spot_falloff`); an inner cone wider than the outer one collapses onto it.
+                let outer = cos_outer.clamp(-1.0, 1.0).acos();
+                let inner = cos_inner.clamp(-1.0, 1.0).acos().min(outer);
+                let phi = 4.0 * PI * luminance(intensity);
+                Some(Self::new(
+                    position,
+                    position,
+                    phi,
+                    direction,
+                    inner,
+                    outer - inner,
+                ))
+            }
+            Light::Directional { .. } | Light::Environment => None,
+        }
+    }
+
+    /// The union of two bounds. A side without power is ignored entirely: it can light
+    /// nothing, so the union need not contain it.
+    pub fn union(&self, other: &Self) -> Self {
+        if !(other.phi > 0.0) {
+            return *self;
+        }
+        if !(self.phi > 0.0) {
+            return *other;
+        }
+        let (axis, theta_o) = cone_union(self.axis, self.theta_o, other.axis, other.theta_o);
+        Self {
+            lo: self.lo.min(other.lo),
+            hi: self.hi.max(other.hi),
+            phi: self.phi + other.phi,
+            axis,
+            theta_o,
+            theta_e: self.theta_e.max(other.theta_e),
+        }
+    }
+
+    /// The importance of these bounds for a receiver at `p` with normal `n` (see the module
+    /// docs). Mostly for tests; the hierarchy evaluates its compact nodes.
+    pub fn importance(&self, p: Vec3, n: Vec3) -> f32 {
+        Node::interior(self, 0).importance(p, n)
+    }
+}
+
+/// The smallest cone holding both cones (axis, half-angle); the axes are unit vectors.
+fn cone_union(a: Vec3, theta_a: f32, b: Vec3, theta_b: f32) -> (Vec3, f32) {
+    if theta_a >= PI || theta_b >= PI {
+        return (a, PI);
+    }
+    let d = angle_between(a, b);
+    if d + theta_b <= theta_a {
+        return (a, theta_a);
+    }
+    if d + theta_a <= theta_b {
+        return (b, theta_b);
+    }
+    // The union spans from a's far edge to b's far edge: half of that is the new half-angle,
+    // and the axis turns from a towards b until it sits in the middle.
+    let theta = 0.5 * (theta_a + d + theta_b);
+    if theta >= PI {
+        return (a, PI);
+    }
+    let turn = theta - theta_a;
+    let perp = b - a * a.dot(b);
+    let v = if perp.length_squared() > 1e-12 {
+        perp.normalize()
+    } else {
+        // Opposite axes: any perpendicular turns a towards b.
+        a.any_orthonormal_vector()
+    };
+    let (s, c) = turn.sin_cos();
+    let axis = (a * c + v * s).normalize_or_zero();
+    if axis == Vec3::ZERO || !axis.is_finite() {
+        return (a, PI);
+    }
+    // A little slack against rounding in the rotated axis keeps the union conservative.
+    (axis, (theta + 1e-5).min(PI))
+}
+
+/// The angle between two unit vectors, accurate near 0 and π (unlike `acos` of the dot).
+fn angle_between(a: Vec3, b: Vec3) -> f32 {
+    if a.dot(b) < 0.0 {
+        PI - 2.0 * ((a + b).length() * 0.5).min(1.0).asin()
+    } else {
+        2.0 * ((a - b).length() * 0.5).min(1.0).asin()
+    }
+}
+
+/// One node of the hierarchy as traversal reads it: one 64-byte cache line.
+#[derive(Clone, Copy, Debug, PartialEq)]
+#[repr(C, align(64))]
+struct Node {
+    centre: [f32; 3],
+    /// Radius of the bounding sphere, |half|.
+    radius: f32,
+    /// Half the box's extent.
+    half: [f32; 3],
+    phi: f32,
+    axis: [f32; 3],
+    cos_o: f32,
+    sin_o: f32,
+    cos_e: f32,
+    /// Interior: index of the first of the two children (the second follows it). Leaf:
+    /// `LEAF | (count − 1) << COUNT_SHIFT | first` (its lights are `emitters[first..]`). A
+    /// light's own bounds in `emitters`: its index.
+    child: u32,
+}
+
+impl Node {
+    /// A node from a box, a power and a cone given by its cosines.
+    fn new(lo: Vec3, hi: Vec3, phi: f32, axis: Vec3, cos_o: f32, cos_e: f32, child: u32) -> Self {
+        let half = (0.5 * (hi - lo)).max(Vec3::ZERO);
+        Self {
+            centre: (0.5 * (lo + hi)).to_array(),
+            radius: half.length(),
+            half: half.to_array(),
+            phi,
+            axis: axis.to_array(),
+            cos_o,
+            sin_o: if cos_o <= -1.0 {
+                0.0
+            } else {
+                (1.0 - cos_o * cos_o).max(0.0).sqrt()
+            },
+            cos_e: cos_e.max(0.0),
+            child,
+        }
+    }
+
+    fn interior(b: &LightBounds, child: u32) -> Self {
+        Self::new(
+            b.lo,
+            b.hi,
+            b.phi,
+            b.axis,
+            cos_of(b.theta_o),
+            cos_of(b.theta_e),
+            child,
+        )
+    }
+
+    #[inline]
+    fn is_leaf(&self) -> bool {
+        self.child & LEAF != 0
+    }
+
+    /// A leaf's lights: (first index in `emitters`, count).
+    #[inline]
+    fn range(&self) -> (usize, usize) {
+        (
+            (self.child & FIRST_MASK) as usize,
+            (((self.child & !LEAF) >> COUNT_SHIFT) + 1) as usize,
+        )
+    }
+
+    /// The importance of the node for a receiver at `p` with normal `n` (zero: no receiver
+    /// term). See the module docs.
+    #[inline]
+    fn importance(&self, p: Vec3, n: Vec3) -> f32 {
+        if !(self.phi > 0.0) {
+            return 0.0;
+        }
+        let centre = Vec3::from(self.centre);
+        let half = Vec3::from(self.half);
+        let axis = Vec3::from(self.axis);
+        let d = p - centre;
+        let dist2 = d.length_squared();
+        if !dist2.is_finite() {
+            return 0.0;
+        }
+        // The whole box behind the receiver's tangent plane?
+        if n != Vec3::ZERO && (-d).dot(n) + half.dot(n.abs()) <= 0.0 {
+            return 0.0;
+        }
+        let dist = dist2.sqrt();
+        // The receiver behind every emitter's front half-space? With every normal within θo
+        // < π/2 of the axis and D = max over the box of (p − q)·axis ≤ 0, (p − q)·normal is
+        // at most D cos θo + |p − q| sin θo; emission needs it positive (θe ≤ π/2).
+        if self.cos_o > 0.0 {
+            let front = d.dot(axis) + half.dot(axis.abs());
+            if front <= 0.0 && front * self.cos_o + (dist + self.radius) * self.sin_o <= 0.0 {
+                return 0.0;
+            }
+        }
+        let r2 = self.radius * self.radius;
+        if !(dist2 > r2) {
+            // Inside the bounding sphere: no angle can be bounded.
+            return (self.phi / r2.max(MIN_DIST2)).min(MAX_IMPORTANCE);
+        }
+        let wi = d / dist; // from the node towards the receiver
+        let sin_b = (self.radius / dist).min(1.0);
+        let cos_b = (1.0 - sin_b * sin_b).max(0.0).sqrt();
+
+        // Emitter orientation: θ' = max(0, θw − θo − θb), zero beyond θe.
+        let cos_w = axis.dot(wi).clamp(-1.0, 1.0);
+        let sin_w = (1.0 - cos_w * cos_w).max(0.0).sqrt();
+        let (cos_x, sin_x) = if cos_w >= self.cos_o {
+            (1.0, 0.0)
+        } else {
+            (
+                cos_w * self.cos_o + sin_w * self.sin_o,
+                sin_w * self.cos_o - cos_w * self.sin_o,
+            )
+        };
+        let cos_p = if cos_x >= cos_b {
+            1.0
+        } else {
+            cos_x * cos_b + sin_x * sin_b
+        };
+        if cos_p < self.cos_e {
+            return 0.0;
+        }
+        let mut importance = self.phi * cos_p.max(0.0) / dist2.max(MIN_DIST2);
+
+        // Receiver: θ'_i = max(0, θi − θb), nothing from behind the tangent plane.
+        if n != Vec3::ZERO {
+            let cos_i = -n.dot(wi).clamp(-1.0, 1.0);
+            let sin_i = (1.0 - cos_i * cos_i).max(0.0).sqrt();
+            let cos_ip = if cos_i >= cos_b {
+                1.0
+            } else {
+                cos_i * cos_b + sin_i * sin_b
+            };
+            if !(cos_ip > 0.0) {
+                return 0.0;
+            }
+            importance *= cos_ip;
+        }
+        if importance > 0.0 {
+            importance.min(MAX_IMPORTANCE)
+        } else {
+            0.0
+        }
+    }
+}
+
+/// The light hierarchy. Built once per scene, read-only while rendering.
+#[derive(Clone, Debug, Default)]
+pub struct LightBvh {
+    /// Interior nodes and leaves; the root is `nodes[0]`, siblings are adjacent.
+    nodes: Vec<Node>,
+    /// The bounds of every light, in leaf order (`child` = light index).
+    emitters: Vec<Node>,
+    /// Per light index: the path from the root to its leaf (bit k = 1: second child at depth
+    /// k), terminated by a 1 bit; 0 for lights the hierarchy does not hold.
+    trails: Vec<u64>,
+    depth: u32,
+    build_time: Duration,
+}
+
+impl LightBvh {
+    /// Builds the hierarchy over the lights of `set` that have a position.
+    pub fn build(set: &LightSet, scene: &Scene) -> Self {
+        let start = Instant::now();
+        // Emitted radiance → power per unit area, once per material.
+        let material_power: Vec<f32> = scene
+            .materials
+            .iter()
+            .map(|m| PI * luminance(m.average_emission(&scene.textures)))
+            .collect();
+        let mesh = &scene.mesh;
+        let lights: Vec<Prim> = set
+            .lights
+            .iter()
+            .enumerate()
+            .filter_map(|(i, l)| match *l {
+                // The common case, without the detour through `LightBounds`.
+                Light::Triangle {
+                    triangle,
+                    area,
+                    two_sided,
+                } => {
+                    let t = triangle as usize;
+                    let [a, b, c] = mesh.vertices(t);
+                    let (a, b, c) = (Vec3A::from(a), Vec3A::from(b), Vec3A::from(c));
+                    let n = (b - a).cross(c - a);
+                    let len = n.length();
+                    let sides = if two_sided { 2.0 } else { 1.0 };
+                    let phi = material_power[mesh.triangles[t].material as usize] * area * sides;
+                    let oriented = len > 0.0 && len.is_finite();
+                    Some(Prim {
+                        lo: a.min(b).min(c),
+                        hi: a.max(b).max(c),
+                        axis: if oriented { n / len } else { Vec3A::Z },
+                        phi: if phi.is_finite() && phi > 0.0 {
+                            phi
+                        } else {
+                            0.0
+                        },
+                        cos_o: if two_sided || !oriented { -1.0 } else { 1.0 },
+                        cos_e: 0.0,
+                        light: i as u32,
+                    })
+                }
+                _ => LightBounds::of_light(set, l, scene).map(|b| Prim::new(&b, i as u32)),
+            })
+            .collect();
+        let mut bvh = Self::from_prims(lights, set.lights.len());
+        bvh.build_time = start.elapsed();
+        bvh
+    }
+
+    /// Builds the hierarchy over `bounds[i]` for light index `i`; `None` entries are left out,
+    /// and so is everything past the first [`MAX_LIGHTS`] lights.
+    pub fn from_bounds(bounds: &[Option<LightBounds>]) -> Self {
+        let start = Instant::now();
+        let lights: Vec<Prim> = bounds
+            .iter()
+            .enumerate()
+            .filter_map(|(i, b)| b.as_ref().map(|b| Prim::new(b, i as u32)))
+            .collect();
+        let mut bvh = Self::from_prims(lights, bounds.len());
+        bvh.build_time = start.elapsed();
+        bvh
+    }
+
+    /// Builds the hierarchy over `lights` (light indices below `count`).
+    fn from_prims(mut lights: Vec<Prim>, count: usize) -> Self {
+        let count = count.min(MAX_LIGHTS);
+        lights.retain(|p| (p.light as usize) < count);
+        let tree = if lights.is_empty() {
+            Subtree::default()
+        } else {
+            let codes = morton_order(&mut lights);
+            let ranges = clusters(&codes, CLUSTER_SIZE);
+            let mut prims: Vec<Prim> = ranges
+                .iter()
+                .enumerate()
+                .map(|(i, &(s, n))| Prim::union_of(&lights[s as usize..(s + n) as usize], i as u32))
+                .collect();
+            let ctx = Context {
+                lights: &lights,
+                codes: &codes,
+                ranges: &ranges,
+            };
+            build(&mut prims, &ctx, 0)
+        };
+        let mut bvh = Self {
+            nodes: tree.nodes,
+            emitters: tree.emitters,
+            trails: vec![0; count],
+            depth: tree.depth,
+            build_time: Duration::ZERO,
+        };
+        bvh.set_trails();
+        bvh
+    }
+
+    /// Records every light's path from the root.
+    fn set_trails(&mut self) {
+        if self.nodes.is_empty() {
+            return;
+        }
+        let mut stack = vec![(0usize, 0u32, 0u64)];
+        while let Some((i, depth, trail)) = stack.pop() {
+            let node = &self.nodes[i];
+            if node.is_leaf() {
+                let (first, count) = node.range();
+                for e in &self.emitters[first..first + count] {
+                    self.trails[e.child as usize] = trail | (1u64 << depth);
+                }
+            } else {
+                let k = node.child as usize;
+                stack.push((k, depth + 1, trail));
+                stack.push((k + 1, depth + 1, trail | (1u64 << depth)));
+            }
+        }
+    }
+
+    /// Does the hierarchy hold any light?
+    pub fn is_empty(&self) -> bool {
+        self.nodes.is_empty()
+    }
+
+    /// Number of nodes, interior and leaves.
+    pub fn node_count(&self) -> usize {
+        self.nodes.len()
+    }
+
+    /// Number of lights held.
+    pub fn light_count(&self) -> usize {
+        self.emitters.len()
+    }
+
+    /// Depth of the deepest leaf (the root is depth 0).
+    pub fn depth(&self) -> u32 {
+        self.depth
+    }
+
+    pub fn build_time(&self) -> Duration {
+        self.build_time
+    }
+
+    /// Heap memory of the hierarchy: nodes, per-light bounds and bit trails.
+    pub fn memory_bytes(&self) -> usize {
+        (self.nodes.capacity() + self.emitters.capacity()) * std::mem::size_of::<Node>()
+            + self.trails.capacity() * std::mem::size_of::<u64>()
+    }
+
+    /// Does the hierarchy hold `light`?
+    #[inline]
+    pub fn contains(&self, light: u32) -> bool {
+        self.trails.get(light as usize).is_some_and(|&t| t != 0)
+    }
+
+    /// Can any light of the hierarchy reach a receiver at `p` with normal `n`? (The root's
+    /// importance is positive.)
+    #[inline]
+    pub fn reaches(&self, p: Vec3, n: Vec3) -> bool {
+        self.nodes
+            .first()
+            .is_some_and(|root| root.importance(p, n) > 0.0)
+    }
+
+    /// Probability of taking the first child of the pair at `k`.
+    #[inline]
+    fn first_child_probability(&self, k: usize, p: Vec3, n: Vec3) -> f32 {
+        let (a, b) = (&self.nodes[k], &self.nodes[k + 1]);
+        let (ia, ib) = (a.importance(p, n), b.importance(p, n));
+        let sum = ia + ib;
+        if sum > 0.0 {
+            ia / sum
+        } else {
+            // Neither child can light p though the parent's bound let it in: fall back to
+            // power, so the probabilities still sum to one (these picks contribute nothing).
+            let s = a.phi + b.phi;
+            if s > 0.0 { a.phi / s } else { 0.5 }
+        }
+    }
+
+    /// The lights of leaf `leaf` with their weights (importance; power if none has any; 1 if
+    /// none has power either) and the weights' sum.
+    #[inline]
+    fn leaf_weights(&self, leaf: &Node, p: Vec3, n: Vec3) -> (&[Node], [f32; LEAF_SIZE], f32) {
+        let (first, count) = leaf.range();
+        let lights = &self.emitters[first..first + count];
+        let mut w = [0.0f32; LEAF_SIZE];
+        let mut sum = 0.0;
+        for (wj, e) in w.iter_mut().zip(lights) {
+            *wj = e.importance(p, n);
+            sum += *wj;
+        }
+        if !(sum > 0.0) {
+            sum = 0.0;
+            for (wj, e) in w.iter_mut().zip(lights) {
+                *wj = e.phi;
+                sum += *wj;
+            }
+        }
+        if !(sum > 0.0) {
+            w = [1.0; LEAF_SIZE];
+            sum = count as f32;
+        }
+        (lights, w, sum)
+    }
+
+    /// Picks a light for a receiver at `p` with normal `n` (zero: no receiver term) with one
+    /// uniform number `u` in [0, 1): (light index, its probability). `None` when no light can
+    /// reach the receiver.
+    #[inline]
+    pub fn sample(&self, u: f32, p: Vec3, n: Vec3) -> Option<(u32, f32)> {
+        if !self.reaches(p, n) {
+            return None;
+        }
+        self.sample_reaching(u, p, n)
+    }
+
+    /// [`Self::sample`] once [`Self::reaches`] said yes.
+    #[inline]
+    pub fn sample_reaching(&self, u: f32, p: Vec3, n: Vec3) -> Option<(u32, f32)> {
+        let mut u = u.clamp(0.0, ONE_MINUS_EPSILON);
+        let mut prob = 1.0f32;
+        let mut node = self.nodes.first()?;
+        while !node.is_leaf() {
+            let k = node.child as usize;
+            let q = self.first_child_probability(k, p, n);
+            if u < q {
+                u = (u / q).min(ONE_MINUS_EPSILON);
+                prob *= q;
+                node = &self.nodes[k];
+            } else {
+                u = ((u - q) / (1.0 - q)).clamp(0.0, ONE_MINUS_EPSILON);
+                prob *= 1.0 - q;
+                node = &self.nodes[k + 1];
+            }
+        }
+        let (lights, w, sum) = self.leaf_weights(node, p, n);
+        let target = u * sum;
+        // The last light with weight, in case rounding carries `target` past the total.
+        let mut pick = (0..lights.len()).rev().find(|&j| w[j] > 0.0)?;
+        let mut acc = 0.0;
+        for (j, &wj) in w.iter().enumerate().take(lights.len()) {
+            acc += wj;
+            if target < acc && wj > 0.0 {
+                pick = j;
+                break;
+            }
+        }
+        prob *= w[pick] / sum;
+        (prob > 0.0).then_some((lights[pick].child, prob))
+    }
+
+    /// The probability that [`Self::sample`] picks `light` for a receiver at `p` with normal
+    /// `n`: exactly the number `sample` returns with it.
+    #[inline]
+    pub fn pmf(&self, light: u32, p: Vec3, n: Vec3) -> f32 {
+        if !self.contains(light) || !self.reaches(p, n) {
+            return 0.0;
+        }
+        self.pmf_reaching(light, p, n)
+    }
+
+    /// [`Self::pmf`] once [`Self::reaches`] said yes.
+    #[inline]
+    pub fn pmf_reaching(&self, light: u32, p: Vec3, n: Vec3) -> f32 {
+        let Some(&trail) = self.trails.get(light as usize) else {
+            return 0.0;
+        };
+        if trail == 0 {
+            return 0.0;
+        }
+        let mut bits = trail;
+        let mut prob = 1.0f32;
+        let mut node = &self.nodes[0];
+        while !node.is_leaf() {
+            if bits <= 1 {
+                return 0.0; // the trail ended early: not this tree's light
+            }
+            let k = node.child as usize;
+            let q = self.first_child_probability(k, p, n);
+            if bits & 1 == 0 {
+                prob *= q;
+                node = &self.nodes[k];
+            } else {
+                prob *= 1.0 - q;
+                node = &self.nodes[k + 1];
+            }
+            bits >>= 1;
+        }
+        if bits != 1 {
+            return 0.0;
+        }
+        let (lights, w, sum) = self.leaf_weights(node, p, n);
+        match lights.iter().position(|e| e.child == light) {
+            Some(j) => prob * (w[j] / sum),
+            None => 0.0,
+        }
+    }
+}
+
+/// An emitter (or a cluster of emitters) during the build, in 64 bytes: everything a node
+/// needs, with the cone as cosines.
+#[derive(Clone, Copy, Debug)]
+struct Prim {
+    lo: Vec3A,
+    hi: Vec3A,
+    axis: Vec3A,
+    phi: f32,
+    cos_o: f32,
+    cos_e: f32,
+    /// The light index (a cluster: its index).
+    light: u32,
+}
+
+/// cos θ, exact for the angles emitters usually have.
+#[inline]
+fn cos_of(theta: f32) -> f32 {
+    if theta == 0.0 {
+        1.0
+    } else if theta >= PI {
+        -1.0
+    } else if theta == FRAC_PI_2 {
+        0.0
+    } else {
+        theta.cos()
+    }
+}
+
+/// cos(a + b) from the cosines of two angles in [0, π]; −1 once a + b reaches π.
+#[inline]
+fn cos_sum(cos_a: f32, cos_b: f32) -> f32 {
+    if cos_a + cos_b <= 0.0 {
+        return -1.0;
+    }
+    let sin_a = (1.0 - cos_a * cos_a).max(0.0).sqrt();
+    let sin_b = (1.0 - cos_b * cos_b).max(0.0).sqrt();
+    (cos_a * cos_b - sin_a * sin_b).max(-1.0)
+}
+
+impl Prim {
+    fn new(b: &LightBounds, light: u32) -> Self {
+        Self {
+            lo: b.lo.into(),
+            hi: b.hi.into(),
+            axis: b.axis.into(),
+            phi: b.phi,
+            cos_o: cos_of(b.theta_o),
+            cos_e: cos_of(b.theta_e).max(0.0),
+            light,
+        }
+    }
+
+    /// Twice the centroid (the factor ½ does not change any split).
+    #[inline]
+    fn centroid2(&self) -> Vec3A {
+        self.lo + self.hi
+    }
+
+    /// A conservative union of `ps` without trigonometry: the cone about the power-weighted
+    /// mean axis A with cos θo = min over the members of cos(∠(A, axis) + θo). Members
+    /// without power are ignored (as by [`LightBounds::union`]) unless all lack it.
+    fn union_of(ps: &[Prim], id: u32) -> Prim {
+        let powered = ps.iter().filter(|p| p.phi > 0.0);
+        let mut u = Prim {
+            lo: Vec3A::splat(f32::INFINITY),
+            hi: Vec3A::splat(f32::NEG_INFINITY),
+            axis: Vec3A::ZERO,
+            phi: 0.0,
+            cos_o: 1.0,
+            cos_e: 1.0,
+            light: id,
+        };
+        let mut axis_sum = Vec3A::ZERO;
+        for p in powered.clone() {
+            u.lo = u.lo.min(p.lo);
+            u.hi = u.hi.max(p.hi);
+            u.phi += p.phi;
+            axis_sum += p.axis * p.phi;
+            u.cos_e = u.cos_e.min(p.cos_e);
+        }
+        if !(u.phi > 0.0) {
+            return Prim { light: id, ..ps[0] };
+        }
+        let len = axis_sum.length();
+        if len > 1e-6 * u.phi && len.is_finite() {
+            u.axis = axis_sum / len;
+            for p in powered {
+                u.cos_o = u
+                    .cos_o
+                    .min(cos_sum(u.axis.dot(p.axis).clamp(-1.0, 1.0), p.cos_o));
+            }
+            // Slack against rounding keeps the cone conservative.
+            u.cos_o = if u.cos_o > -1.0 {
+                (u.cos_o - 4e-6).max(-1.0)
+            } else {
+                -1.0
+            };
+        } else {
+            u.axis = Vec3A::Z;
+            u.cos_o = -1.0;
+        }
+        u
+    }
+
+    /// The traversal node of these bounds.
+    fn node(&self, child: u32) -> Node {
+        Node::new(
+            self.lo.into(),
+            self.hi.into(),
+            self.phi,
+            self.axis.into(),
+            self.cos_o,
+            self.cos_e,
+            child,
+        )
+    }
+
+    /// The same bounds with the angles spelled out.
+    fn bounds(&self) -> LightBounds {
+        LightBounds {
+            lo: self.lo.into(),
+            hi: self.hi.into(),
+            phi: self.phi,
+            axis: self.axis.into(),
+            theta_o: if self.cos_o <= -1.0 {
+                PI
+            } else {
+                self.cos_o.clamp(-1.0, 1.0).acos()
+            },
+            theta_e: self.cos_e.clamp(0.0, 1.0).acos(),
+        }
+    }
+}
+
+/// The 63-bit Morton code of a point quantised to 2²¹ steps per axis.
+#[inline]
+fn morton(q: [u32; 3]) -> u64 {
+    #[inline]
+    fn spread(v: u32) -> u64 {
+        let mut x = (v & 0x1f_ffff) as u64;
+        x = (x | x << 32) & 0x001f_0000_0000_ffff;
+        x = (x | x << 16) & 0x001f_0000_ff00_00ff;
+        x = (x | x << 8) & 0x100f_00f0_0f00_f00f;
+        x = (x | x << 4) & 0x10c3_0c30_c30c_30c3;
+        x = (x | x << 2) & 0x1249_2492_4924_9249;
+        x
+    }
+    spread(q[0]) << 2 | spread(q[1]) << 1 | spread(q[2])
+}
+
+/// Sorts `lights` along the Morton curve of their centroids and returns their codes.
+fn morton_order(lights: &mut [Prim]) -> Vec<u64> {
+    let (mut lo, mut hi) = (Vec3A::splat(f32::INFINITY), Vec3A::splat(f32::NEG_INFINITY));
+    for p in lights.iter() {
+        lo = lo.min(p.centroid2());
+        hi = hi.max(p.centroid2());
+    }
+    let extent = hi - lo;
+    let steps = ((1u32 << 21) - 1) as f32;
+    let scale = Vec3A::select(
+        extent.cmpgt(Vec3A::ZERO),
+        Vec3A::splat(steps) / extent,
+        Vec3A::ZERO,
+    );
+    let mut keys: Vec<(u64, u32)> = lights
+        .iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let q = ((p.centroid2() - lo) * scale).clamp(Vec3A::ZERO, Vec3A::splat(steps));
+            (morton([q.x as u32, q.y as u32, q.z as u32]), i as u32)
+        })
+        .collect();
+    radix_sort(&mut keys);
+    // Apply the permutation in place, cycle by cycle (no second copy of the lights).
+    let mut done = vec![false; lights.len()];
+    for start in 0..lights.len() {
+        if done[start] {
+            continue;
+        }
+        let first = lights[start];
+        let mut at = start;
+        loop {
+            done[at] = true;
+            let from = keys[at].1 as usize;
+            if from == start {
+                lights[at] = first;
+                break;
+            }
+            lights[at] = lights[from];
+            at = from;
+        }
+    }
+    keys.into_iter().map(|(k, _)| k).collect()
+}
+
+/// Sorts (63-bit key, index) pairs by key, ties in index order (LSD radix, 11-bit digits).
+fn radix_sort(keys: &mut Vec<(u64, u32)>) {
+    let n = keys.len();
+    if n < 512 {
+        keys.sort_unstable();
+        return;
+    }
+    let mut tmp = vec![(0u64, 0u32); n];
+    for pass in 0..6 {
+        let shift = 11 * pass;
+        let mut count = [0usize; 2048];
+        for k in keys.iter() {
+            count[(k.0 >> shift) as usize & 2047] += 1;
+        }
+        if count.contains(&n) {
+            continue; // every key has the same digit here
+        }
+        let mut sum = 0;
+        for c in count.iter_mut() {
+            let v = *c;
+            *c = sum;
+            sum += v;
+        }
+        for &k in keys.iter() {
+            let d = (k.0 >> shift) as usize & 2047;
+            tmp[count[d]] = k;
+            count[d] += 1;
+        }
+        std::mem::swap(keys, &mut tmp);
+    }
+}
+
+/// Where a Morton-sorted range splits: at the highest bit in which its codes differ (so both
+/// halves are cells of the implicit octree), or in the middle if they are all equal.
+#[inline]
+fn morton_split(codes: &[u64]) -> usize {
+    let (a, b) = (codes[0], codes[codes.len() - 1]);
+    if a == b {
+        return codes.len() / 2;
+    }
+    let bit = 63 - (a ^ b).leading_zeros();
+    codes.partition_point(|&c| (c >> bit) & 1 == 0)
+}
+
+/// Cuts the Morton-sorted lights into cells of at most `max` lights: (first, count) ranges,
+/// in order.
+fn clusters(codes: &[u64], max: usize) -> Vec<(u32, u32)> {
+    let mut out = Vec::with_capacity(2 * codes.len() / max + 1);
+    let mut stack = vec![(0usize, codes.len())];
+    while let Some((s, n)) = stack.pop() {
+        if n <= max {
+            out.push((s as u32, n as u32));
+        } else {
+            let m = morton_split(&codes[s..s + n]);
+            stack.push((s + m, n - m));
+            stack.push((s, m));
+        }
+    }
+    out
+}
+
+/// What the SAOH needs of a group of emitters, accumulated without trigonometry.
+#[derive(Clone, Copy, Debug)]
+struct Bucket {
+    count: u32,
+    lo: Vec3A,
+    hi: Vec3A,
+    phi: f32,
+    /// Σ Φ·axis: the mean emission direction.
+    axis_sum: Vec3A,
+    /// The box of the axes of the powered emitters.
+    axis_lo: Vec3A,
+    axis_hi: Vec3A,
+    /// The widest θo and θe of the powered emitters, as cosines and (after
+    /// [`Bucket::finish`]) sines, and θe itself.
+    cos_o: f32,
+    sin_o: f32,
+    cos_e: f32,
+    sin_e: f32,
+    theta_e: f32,
+}
+
+impl Bucket {
+    const EMPTY: Bucket = Bucket {
+        count: 0,
+        lo: Vec3A::splat(f32::INFINITY),
+        hi: Vec3A::splat(f32::NEG_INFINITY),
+        phi: 0.0,
+        axis_sum: Vec3A::ZERO,
+        axis_lo: Vec3A::splat(f32::INFINITY),
+        axis_hi: Vec3A::splat(f32::NEG_INFINITY),
+        cos_o: 1.0,
+        sin_o: 0.0,
+        cos_e: 1.0,
+        sin_e: 0.0,
+        theta_e: 0.0,
+    };
+
+    #[inline]
+    fn add(&mut self, p: &Prim) {
+        self.count += 1;
+        self.lo = self.lo.min(p.lo);
+        self.hi = self.hi.max(p.hi);
+        if p.phi > 0.0 {
+            self.phi += p.phi;
+            self.axis_sum += p.axis * p.phi;
+            self.axis_lo = self.axis_lo.min(p.axis);
+            self.axis_hi = self.axis_hi.max(p.axis);
+            self.cos_o = self.cos_o.min(p.cos_o);
+            self.cos_e = self.cos_e.min(p.cos_e);
+        }
+    }
+
+    /// Derives the sines and θe once all emitters are added.
+    #[inline]
+    fn finish(&mut self) {
+        self.sin_o = (1.0 - self.cos_o * self.cos_o).max(0.0).sqrt();
+        self.sin_e = (1.0 - self.cos_e * self.cos_e).max(0.0).sqrt();
+        self.theta_e = fast_acos(self.cos_e);
+    }
+
+    #[inline]
+    fn merge(&mut self, b: &Bucket) {
+        self.count += b.count;
+        self.lo = self.lo.min(b.lo);
+        self.hi = self.hi.max(b.hi);
+        self.phi += b.phi;
+        self.axis_sum += b.axis_sum;
+        self.axis_lo = self.axis_lo.min(b.axis_lo);
+        self.axis_hi = self.axis_hi.max(b.axis_hi);
+        if b.cos_o < self.cos_o {
+            self.cos_o = b.cos_o;
+            self.sin_o = b.sin_o;
+        }
+        if b.cos_e < self.cos_e {
+            self.cos_e = b.cos_e;
+            self.sin_e = b.sin_e;
+            self.theta_e = b.theta_e;
+        }
+    }
+
+    /// The SAOH cost of the group: Φ · M_Ω · area (of the box widened by `pad`) · `k_r`.
+    #[inline]
+    fn cost(&self, pad: f32, k_r: f32) -> f32 {
+        if !(self.phi > 0.0) {
+            return 0.0;
+        }
+        let e = (self.hi - self.lo).max(Vec3A::ZERO) + Vec3A::splat(pad);
+        let area = 2.0 * (e.x * e.y + e.y * e.z + e.z * e.x);
+        // A cone about the mean axis: every axis in the box is within θs of it, so the cone
+        // of half-angle θs + max θo holds every member's cone.
+        let len2 = self.axis_sum.length_squared();
+        let cos_o = if len2 > 1e-12 * self.phi * self.phi && self.cos_o > -1.0 {
+            let a = self.axis_sum * len2.sqrt().recip();
+            let cos_s = (a * self.axis_lo)
+                .min(a * self.axis_hi)
+                .element_sum()
+                .clamp(-1.0, 1.0);
+            if cos_s + self.cos_o <= 0.0 {
+                -1.0
+            } else {
+                let sin_s = (1.0 - cos_s * cos_s).max(0.0).sqrt();
+                cos_s * self.cos_o - sin_s * self.sin_o
+            }
+        } else {
+            -1.0
+        };
+        self.phi * orientation_measure(cos_o, self.cos_e, self.sin_e, self.theta_e) * area * k_r
+    }
+}
+
+/// M_Ω of Conty Estevez & Kulla (eq. 1): the solid angle of the cone θo plus the solid angle of
+/// the band from θo to θw = min(θo + θe, π) weighted by cos(θ − θo),
+///
+/// ```text
+/// M_Ω = 2π (1 − cos θo) + π/2 · (2 (θw − θo) sin θo + cos θo − cos(2θw − θo)),
+/// ```
+///
+/// from cos θo, cos θe, sin θe and θe without trigonometric calls (a polynomial arccos where the band
+/// wraps around the sphere).
+#[inline]
+fn orientation_measure(cos_o: f32, cos_e: f32, sin_e: f32, theta_e: f32) -> f32 {
+    let sin_o = (1.0 - cos_o * cos_o).max(0.0).sqrt();
+    let cap = 2.0 * PI * (1.0 - cos_o);
+    if cos_o + cos_e > 0.0 {
+        // θo + θe < π: θw − θo = θe and cos(2θw − θo) = cos(θo + 2θe).
+        let (cos_2e, sin_2e) = (2.0 * cos_e * cos_e - 1.0, 2.0 * sin_e * cos_e);
+        let cos_far = cos_o * cos_2e - sin_o * sin_2e;
+        cap + FRAC_PI_2 * (2.0 * theta_e * sin_o + cos_o - cos_far)
+    } else {
+        // θw = π: cos(2π − θo) = cos θo.
+        cap + PI * (PI - fast_acos(cos_o)) * sin_o
+    }
+}
+
+/// arccos to about 1e-4 radians (Abramowitz & Stegun 4.4.45), for the build heuristic only.
+#[inline]
+fn fast_acos(x: f32) -> f32 {
+    let a = x.abs().min(1.0);
+    let r =
+        (1.0 - a).sqrt() * (1.570_728_8 + a * (-0.212_114_4 + a * (0.074_261 - a * 0.018_729_3)));
+    if x < 0.0 { PI - r } else { r }
+}
+
+/// ⌈log₂ n⌉ for n ≥ 1.
+fn ceil_log2(n: usize) -> u32 {
+    usize::BITS - (n.max(1) - 1).leading_zeros()
+}
+
+/// A hierarchy under construction: its root is `nodes[0]`.
+#[derive(Default)]
+struct Subtree {
+    nodes: Vec<Node>,
+    emitters: Vec<Node>,
+    bounds: LightBounds,
+    depth: u32,
+}
+
+/// The lights in Morton order and the clusters the SAOH arranges.
+struct Context<'a> {
+    lights: &'a [Prim],
+    codes: &'a [u64],
+    ranges: &'a [(u32, u32)],
+}
+
+/// Subtrees over more clusters than this build their two halves in parallel.
+const PARALLEL_CLUSTERS: usize = 512;
+
+/// Builds the hierarchy of the clusters `prims` (non-empty), whose root sits at `depth`.
+fn build(prims: &mut [Prim], ctx: &Context, depth: u32) -> Subtree {
+    // Enough halves to keep every thread busy, no more: each level of halves costs a copy.
+    let parallel_depth = ceil_log2(rayon::current_num_threads());
+    if prims.len() <= PARALLEL_CLUSTERS || depth >= parallel_depth {
+        let lights: usize = prims
+            .iter()
+            .map(|p| ctx.ranges[p.light as usize].1 as usize)
+            .sum();
+        let mut t = Subtree {
+            nodes: Vec::with_capacity(lights / 3 + 1),
+            emitters: Vec::with_capacity(lights),
+            ..Subtree::default()
+        };
+        t.nodes.push(Node::interior(&LightBounds::default(), 0));
+        t.bounds = build_serial(&mut t, prims, ctx, 0, depth);
+        return t;
+    }
+    let mid = split(prims, depth, SAOH_MAX_DEPTH);
+    let (left, right) = prims.split_at_mut(mid);
+    let (a, b) = rayon::join(
+        || build(left, ctx, depth + 1),
+        || build(right, ctx, depth + 1),
+    );
+    // Root, the two subtree roots, then the rest of each subtree: a child index j ≥ 1 of the
+    // first subtree moves to j + 2, of the second to j + 1 + |first|.
+    let union = a.bounds.union(&b.bounds);
+    let (na, ne) = (a.nodes.len(), a.emitters.len());
+    let mut nodes = Vec::with_capacity(1 + na + b.nodes.len());
+    nodes.push(Node::interior(&union, 1));
+    let relocate = |n: &Node, shift: usize, emitter_shift: usize| {
+        let mut n = *n;
+        n.child = if n.is_leaf() {
+            n.child + emitter_shift as u32
+        } else {
+            n.child + shift as u32
+        };
+        n
+    };
+    nodes.push(relocate(&a.nodes[0], 2, 0));
+    nodes.push(relocate(&b.nodes[0], na + 1, ne));
+    nodes.extend(a.nodes[1..].iter().map(|n| relocate(n, 2, 0)));
+    nodes.extend(b.nodes[1..].iter().map(|n| relocate(n, na + 1, ne)));
+    let mut emitters = a.emitters;
+    emitters.extend(b.emitters);
+    Subtree {
+        nodes,
+        emitters,
+        bounds: union,
+        depth: a.depth.max(b.depth),
+    }
+}
+
+/// Builds the SAOH subtree of the clusters `prims` into `t.nodes[index]` (already
+/// allocated) and returns its bounds.
+fn build_serial(
+    t: &mut Subtree,
+    prims: &mut [Prim],
+    ctx: &Context,
+    index: usize,
+    depth: u32,
+) -> LightBounds {
+    if prims.len() == 1 {
+        let (s, n) = ctx.ranges[prims[0].light as usize];
+        let (s, n) = (s as usize, n as usize);
+        return build_cluster(t, &ctx.lights[s..s + n], &ctx.codes[s..s + n], index, depth);
+    }
+    let mid = split(prims, depth, SAOH_MAX_DEPTH);
+    let k = t.nodes.len();
+    let placeholder = t.nodes[index];
+    t.nodes.push(placeholder);
+    t.nodes.push(placeholder);
+    let (left, right) = prims.split_at_mut(mid);
+    let a = build_serial(t, left, ctx, k, depth + 1);
+    let b = build_serial(t, right, ctx, k + 1, depth + 1);
+    let union = a.union(&b);
+    t.nodes[index] = Node::interior(&union, k as u32);
+    union
+}
+
+/// Builds the subtree of one cluster (Morton-sorted `lights` with their `codes`) into
+/// `t.nodes[index]` by Morton splits, down to leaves of at most `LEAF_SIZE` lights.
+fn build_cluster(
+    t: &mut Subtree,
+    lights: &[Prim],
+    codes: &[u64],
+    index: usize,
+    depth: u32,
+) -> LightBounds {
+    let n = lights.len();
+    if n <= LEAF_SIZE {
+        let first = t.emitters.len();
+        t.emitters.extend(lights.iter().map(|p| p.node(p.light)));
+        let union = Prim::union_of(lights, 0);
+        let child = LEAF | (((n - 1) as u32) << COUNT_SHIFT) | first as u32;
+        t.nodes[index] = union.node(child);
+        t.depth = t.depth.max(depth);
+        return union.bounds();
+    }
+    // Balanced halves once the depth budget runs short (see `split`).
+    let m = if depth + 1 + ceil_log2(n - 1) > MAX_DEPTH {
+        n / 2
+    } else {
+        morton_split(codes)
+    };
+    let k = t.nodes.len();
+    let placeholder = t.nodes[index];
+    t.nodes.push(placeholder);
+    t.nodes.push(placeholder);
+    let a = build_cluster(t, &lights[..m], &codes[..m], k, depth + 1);
+    let b = build_cluster(t, &lights[m..], &codes[m..], k + 1, depth + 1);
+    let union = a.union(&b);
+    t.nodes[index] = Node::interior(&union, k as u32);
+    union
+}
+
+/// Reorders `prims` into two non-empty groups and returns the size of the first. Leaves of
+/// the result must sit no deeper than `max_depth`.
+fn split(prims: &mut [Prim], depth: u32, max_depth: u32) -> usize {
+    let n = prims.len();
+    // Large nodes estimate the heuristic from a regular subsample; the partition is exact.
+    let stride = n.div_ceil(BIN_SAMPLES);
+    let (mut clo, mut chi) = (Vec3A::splat(f32::INFINITY), Vec3A::splat(f32::NEG_INFINITY));
+    let (mut lo, mut hi) = (clo, chi);
+    for p in prims.iter().step_by(stride) {
+        let c = p.centroid2();
+        clo = clo.min(c);
+        chi = chi.max(c);
+        lo = lo.min(p.lo);
+        hi = hi.max(p.hi);
+    }
+    let extent = chi - clo;
+    // Would an SAOH split (children of up to n − 1 lights) risk leaves deeper than the trails
+    // can hold? Then split in half, which keeps every leaf within ⌈log₂ n⌉ more levels.
+    let balanced = depth + 1 + ceil_log2(n - 1) > max_depth;
+    if !balanced
+        && extent.max_element() > 0.0
+        && let Some(mid) = saoh_split(prims, stride, clo, extent, lo, hi)
+    {
+        return mid;
+    }
+    // Median along the widest centroid axis (any order if they all coincide).
+    let axis = if extent.x >= extent.y && extent.x >= extent.z {
+        0
+    } else if extent.y >= extent.z {
+        1
+    } else {
+        2
+    };
+    let mid = n / 2;
+    if extent.max_element() > 0.0 {
+        prims.select_nth_unstable_by(mid, |a, b| {
+            a.centroid2()[axis].total_cmp(&b.centroid2()[axis])
+        });
+    }
+    mid
+}
+
+/// The SAOH split over `BUCKETS` buckets per axis (the statistics from every `stride`-th
+/// light), or `None` if no bucket boundary separates them.
+fn saoh_split(
+    prims: &mut [Prim],
+    stride: usize,
+    clo: Vec3A,
+    extent: Vec3A,
+    lo: Vec3A,
+    hi: Vec3A,
+) -> Option<usize> {
+    // Small nodes get fewer buckets: the per-node cost of the sweep dominates down there.
+    let nb = (prims.len().div_ceil(stride) / 2).clamp(2, BUCKETS);
+    let nbf = nb as f32;
+    let scale = Vec3A::select(
+        extent.cmpgt(Vec3A::ZERO),
+        Vec3A::splat(nbf) / extent,
+        Vec3A::ZERO,
+    );
+    let top = Vec3A::splat(nbf - 1.0);
+    let mut buckets = [[Bucket::EMPTY; BUCKETS]; 3];
+    for p in prims.iter().step_by(stride) {
+        let b = ((p.centroid2() - clo) * scale).max(Vec3A::ZERO).min(top);
+        buckets[0][b.x as usize].add(p);
+        buckets[1][b.y as usize].add(p);
+        buckets[2][b.z as usize].add(p);
+    }
+    for b in buckets.iter_mut().flat_map(|a| a[..nb].iter_mut()) {
+        b.finish();
+    }
+    let node_extent = (hi - lo).max(Vec3A::ZERO);
+    let max_extent = node_extent.max_element();
+    // Widening every box a little keeps the areas of flat or collinear groups informative.
+    let pad = 1e-3 * max_extent.max(f32::MIN_POSITIVE);
+    let mut best: Option<(f32, usize, usize)> = None;
+    for axis in 0..3 {
+        if !(extent[axis] > 0.0) {
+            continue;
+        }
+        let k_r = if node_extent[axis] > 0.0 {
+            max_extent / node_extent[axis]
+        } else {
+            1.0
+        };
+        let b = &buckets[axis][..nb];
+        // Cost of everything right of each boundary, swept from the right.
+        let mut right_cost = [0.0f32; BUCKETS];
+        let mut right_count = [0u32; BUCKETS];
+        let mut acc = Bucket::EMPTY;
+        for i in (1..nb).rev() {
+            acc.merge(&b[i]);
+            right_cost[i] = acc.cost(pad, k_r);
+            right_count[i] = acc.count;
+        }
+        let mut acc = Bucket::EMPTY;
+        for i in 0..nb - 1 {
+            acc.merge(&b[i]);
+            if acc.count == 0 || right_count[i + 1] == 0 {
+                continue;
+            }
+            let cost = acc.cost(pad, k_r) + right_cost[i + 1];
+            if best.is_none_or(|(c, _, _)| cost < c) {
+                best = Some((cost, axis, i));
+            }
+        }
+    }
+    let (_, axis, boundary) = best?;
+    // Partition: buckets ≤ boundary first.
+    let (c0, s, t) = (clo[axis], scale[axis], top[axis]);
+    let left = |p: &Prim| ((p.centroid2()[axis] - c0) * s).max(0.0).min(t) as usize <= boundary;
+    let mut i = 0;
+    let mut j = prims.len();
+    while i < j {
+        if left(&prims[i]) {
+            i += 1;
+        } else {
+            j -= 1;
+            prims.swap(i, j);
+        }
+    }
+    (i > 0 && i < prims.len()).then_some(i)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::light::{LightSampler, LightSamplerKind};
+    use crate::sampling::chi2::chi2_test_discrete;
+    use crate::sampling::rng::{mix64, to_unit_f32};
+    use crate::scene::procedural::many_lights_scene;
+    use crate::scene::{Environment, PunctualLight};
+
+    /// χ² tests in this module, for the Šidák correction.
+    const TESTS: usize = 40;
+
+    /// Draws `draws` picks with hashed uniform numbers and checks that (1) every returned
+    /// probability equals `pmf` of the light, (2) the pick frequencies match the probabilities
+    /// (χ²), (3) the probabilities of all `count` lights sum to the fraction of draws that
+    /// picked something — 1 unless no light can reach the receiver. Returns that sum.
+    fn check_picks(
+        sample: impl Fn(f32) -> Option<(u32, f32)>,
+        pmf: impl Fn(u32) -> f32,
+        count: usize,
+        draws: usize,
+        seed: u64,
+        what: &str,
+    ) -> f64 {
+        let mut counts = vec![0u64; count];
+        let mut worst = 0.0f64;
+        for i in 0..draws {
+            let u = to_unit_f32(mix64(seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ i as u64));
+            if let Some((l, q)) = sample(u) {
+                assert!((l as usize) < count, "{what}: light {l} out of range");
+                assert!(
+                    q > 0.0 && q <= 1.0 && q.is_finite(),
+                    "{what}: probability {q}"
+                );
+                let r = pmf(l);
+                worst = worst.max(((q - r) / q).abs() as f64);
+                counts[l as usize] += 1;
+            }
+        }
+        assert!(
+            worst <= 1e-6,
+            "{what}: pmf differs from the returned probability by {worst}"
+        );
+        let probs: Vec<f64> = (0..count as u32).map(|l| pmf(l) as f64).collect();
+        assert!(
+            probs.iter().all(|p| p.is_finite() && *p >= 0.0),
+            "{what}: {probs:?}"
+        );
+        let sum: f64 = probs.iter().sum();
+        let picked: u64 = counts.iter().sum();
+        if sum == 0.0 {
+            assert_eq!(picked, 0, "{what}: picks with all probabilities zero");
+            return 0.0;
+        }
+        assert!(
+            (sum - 1.0).abs() < 1e-4,
+            "{what}: probabilities sum to {sum}"
+        );
+        for (l, (&c, &p)) in counts.iter().zip(&probs).enumerate() {
+            assert!(
+                c == 0 || p > 0.0,
+                "{what}: light {l} picked {c}× with probability 0"
+            );
+        }
+        // A χ² needs two outcomes that expect a few picks.
+        if probs.iter().filter(|&&p| p * draws as f64 >= 5.0).count() >= 2 {
+            let r = chi2_test_discrete(&probs, &counts, draws, 0.01, TESTS);
+            assert!(r.passed, "{what}: {}", r.message);
+        }
+        sum
+    }
+
+    /// 200 down-facing emissive triangles over a floor plus 10 point and 10 spot lights.
+    fn mixed_scene() -> Scene {
+        let mut scene = many_lights_scene(200, 3);
+        for i in 0..10 {
+            let t = i as f32;
+            scene.punctual_lights.push(PunctualLight::Point {
+                position: Vec3::new(5.0 * (t * 1.7).sin(), 0.2 + 0.13 * t, 5.0 * (t * 2.3).cos()),
+                intensity: Vec3::new(1.0, 0.8, 0.5) * (0.5 + t),
+            });
+            scene.punctual_lights.push(PunctualLight::Spot {
+                position: Vec3::new(4.0 * (t * 0.9).cos(), 1.2 + 0.08 * t, 4.0 * (t * 1.3).sin()),
+                direction: Vec3::new(0.3 * (t - 4.5) / 4.5, -1.0, 0.1).normalize(),
+                intensity: Vec3::splat(2.0 + t),
+                cos_inner: (0.1 + 0.03 * t).cos(),
+                cos_outer: (0.3 + 0.1 * t).cos(),
+            });
+        }
+        scene
+    }
+
+    fn bvh_sampler(scene: &Scene) -> (LightSet, LightSampler) {
+        let set = LightSet::build(scene);
+        let s = LightSampler::build(LightSamplerKind::Bvh, &set, scene);
+        assert!(s.bvh().is_some());
+        (set, s)
+    }
+
+    #[test]
+    fn pick_frequencies_match_probabilities() {
+        let scene = mixed_scene();
+        let (set, sampler) = bvh_sampler(&scene);
+        assert_eq!(set.len(), 220);
+        let tilted = Vec3::new(0.4, 0.5, -0.77).normalize();
+        let points = [
+            (Vec3::ZERO, Vec3::Y, "floor centre"),
+            (Vec3::new(3.0, 0.0, -2.0), Vec3::Y, "floor"),
+            (Vec3::new(0.0, 0.5, 0.0), tilted, "among the lights, tilted"),
+            (
+                Vec3::new(1.0, 0.6, 1.0),
+                Vec3::ZERO,
+                "among the lights, no normal",
+            ),
+            (Vec3::new(-5.0, 2.0, 5.0), Vec3::NEG_Y, "above, facing down"),
+            (Vec3::new(20.0, 0.5, 0.0), Vec3::NEG_X, "far outside"),
+        ];
+        for (i, (p, n, what)) in points.into_iter().enumerate() {
+            let sum = check_picks(
+                |u| sampler.sample(u, p, n),
+                |l| sampler.pmf(l, p, n),
+                set.len(),
+                200_000,
+                i as u64,
+                what,
+            );
+            assert!(
+                sum > 0.0,
+                "{what}: some light reaches every one of these points"
+            );
+        }
+    }
+
+    #[test]
+    fn lights_at_infinity_share_the_choice() {
+        let mut scene = many_lights_scene(50, 5);
+        scene.punctual_lights.push(PunctualLight::Directional {
+            direction: Vec3::new(0.2, -1.0, 0.1).normalize(),
+            irradiance: Vec3::splat(0.5),
+        });
+        scene.environment = Some(Environment::Constant(Vec3::splat(0.05)));
+        let (set, sampler) = bvh_sampler(&scene);
+        let b = sampler.bvh().unwrap();
+        let p_inf = b.infinite_probability();
+        assert!((0.1..=0.9).contains(&p_inf), "{p_inf}");
+        for (i, (p, n)) in [
+            (Vec3::ZERO, Vec3::Y),
+            (Vec3::new(1.0, 0.5, 2.0), Vec3::ZERO),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            check_picks(
+                |u| sampler.sample(u, p, n),
+                |l| sampler.pmf(l, p, n),
+                set.len(),
+                100_000,
+                10 + i as u64,
+                "with lights at infinity",
+            );
+        }
+        // Where no emitter of the hierarchy can reach (above them, facing up, behind their
+        // backs), the lights at infinity get everything.
+        let (p, n) = (Vec3::new(0.0, 3.0, 0.0), Vec3::Y);
+        let sum = check_picks(
+            |u| sampler.sample(u, p, n),
+            |l| sampler.pmf(l, p, n),
+            set.len(),
+            20_000,
+            12,
+            "only infinite lights reach",
+        );
+        assert!((sum - 1.0).abs() < 1e-6);
+        let env = set.environment.unwrap();
+        let dir = (0..set.len() as u32)
+            .find(|&l| matches!(set.lights[l as usize], Light::Directional { .. }))
+            .unwrap();
+        assert!((sampler.pmf(env, p, n) + sampler.pmf(dir, p, n) - 1.0).abs() < 1e-6);
+    }
+
+    fn point(position: Vec3, phi: f32) -> Option<LightBounds> {
+        Some(LightBounds::new(
+            position,
+            position,
+            phi,
+            Vec3::Z,
+            PI,
+            FRAC_PI_2,
+        ))
+    }
+
+    fn facing(lo: Vec3, hi: Vec3, phi: f32, normal: Vec3) -> Option<LightBounds> {
+        Some(LightBounds::new(lo, hi, phi, normal, 0.0, FRAC_PI_2))
+    }
+
+    #[test]
+    fn a_single_light() {
+        let bvh = LightBvh::from_bounds(&[facing(
+            Vec3::splat(-0.5),
+            Vec3::new(0.5, 0.5, 0.0),
+            2.0,
+            Vec3::Z,
+        )]);
+        assert_eq!(bvh.light_count(), 1);
+        let front = Vec3::new(0.3, 0.0, 2.0);
+        assert_eq!(bvh.sample(0.7, front, Vec3::NEG_Z), Some((0, 1.0)));
+        assert_eq!(bvh.pmf(0, front, Vec3::NEG_Z), 1.0);
+        // Behind a one-sided emitter, or facing away from it: nothing to pick.
+        for (p, n) in [(Vec3::new(0.0, 0.0, -2.0), Vec3::Z), (front, Vec3::Z)] {
+            assert_eq!(bvh.sample(0.7, p, n), None);
+            assert_eq!(bvh.pmf(0, p, n), 0.0);
+        }
+    }
+
+    #[test]
+    fn coincident_lights_are_picked_by_power() {
+        let c = Vec3::new(1.0, 2.0, 3.0);
+        let bounds: Vec<_> = (1..=40).map(|i| point(c, i as f32)).collect();
+        let bvh = LightBvh::from_bounds(&bounds);
+        assert!(bvh.depth() <= MAX_DEPTH);
+        let total: f32 = (1..=40).map(|i| i as f32).sum();
+        let p = Vec3::ZERO;
+        for l in 0..40u32 {
+            let expected = (l + 1) as f32 / total;
+            assert!((bvh.pmf(l, p, Vec3::Y) - expected).abs() < 1e-5 * expected.max(1e-3));
+        }
+        check_picks(
+            |u| bvh.sample(u, p, Vec3::Y),
+            |l| bvh.pmf(l, p, Vec3::Y),
+            40,
+            100_000,
+            20,
+            "coincident points",
+        );
+        // Identical triangles too, seen from in front, from inside their box and from behind.
+        let tris: Vec<_> = (0..30)
+            .map(|i| {
+                facing(
+                    Vec3::ZERO,
+                    Vec3::new(1.0, 1.0, 0.0),
+                    1.0 + (i % 3) as f32,
+                    Vec3::Z,
+                )
+            })
+            .collect();
+        let bvh = LightBvh::from_bounds(&tris);
+        for (i, (p, n)) in [
+            (Vec3::new(0.5, 0.5, 1.0), Vec3::NEG_Z),
+            (Vec3::new(0.5, 0.5, 0.0), Vec3::ZERO),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            check_picks(
+                |u| bvh.sample(u, p, n),
+                |l| bvh.pmf(l, p, n),
+                30,
+                50_000,
+                21 + i as u64,
+                "coincident triangles",
+            );
+        }
+        assert_eq!(bvh.sample(0.5, Vec3::new(0.5, 0.5, -1.0), Vec3::ZERO), None);
+    }
+
+    #[test]
+    fn zero_power_lights_are_never_picked() {
+        let mut bounds: Vec<_> = (0..60)
+            .map(|i| {
+                point(
+                    Vec3::new(i as f32 * 0.3, (i % 7) as f32, 0.0),
+                    if i % 3 == 0 { 0.0 } else { 1.0 + i as f32 },
+                )
+            })
+            .collect();
+        // Absent lights (at infinity) are skipped too.
+        bounds[5] = None;
+        let bvh = LightBvh::from_bounds(&bounds);
+        assert!(!bvh.contains(5) && bvh.contains(6));
+        let p = Vec3::new(4.0, 1.0, 3.0);
+        check_picks(
+            |u| bvh.sample(u, p, Vec3::ZERO),
+            |l| bvh.pmf(l, p, Vec3::ZERO),
+            60,
+            50_000,
+            30,
+            "zero power",
+        );
+        for l in (0..60).step_by(3) {
+            assert_eq!(bvh.pmf(l, p, Vec3::ZERO), 0.0);
+        }
+        // No power at all: nothing is ever picked.
+        let dark: Vec<_> = (0..20).map(|i| point(Vec3::splat(i as f32), 0.0)).collect();
+        let bvh = LightBvh::from_bounds(&dark);
+        assert_eq!(bvh.sample(0.3, p, Vec3::ZERO), None);
+        assert!((0..20).all(|l| bvh.pmf(l, p, Vec3::ZERO) == 0.0));
+    }
+
+    #[test]
+    fn lights_behind_the_receiver() {
+        // All emitters face down from y ∈ [0.25, 1]: a receiver above them facing up, and one
+        // on the floor facing down, can be reached by none.
+        let scene = many_lights_scene(300, 9);
+        let (set, sampler) = bvh_sampler(&scene);
+        for (p, n) in [
+            (Vec3::new(0.0, 3.0, 0.0), Vec3::Y),
+            (Vec3::ZERO, Vec3::NEG_Y),
+        ] {
+            let sum = check_picks(
+                |u| sampler.sample(u, p, n),
+                |l| sampler.pmf(l, p, n),
+                set.len(),
+                10_000,
+                40,
+                "behind",
+            );
+            assert_eq!(sum, 0.0);
+        }
+        // Behind half of them: a wall at x = 0 facing +x. Only lights with x > 0 count.
+        let (p, n) = (Vec3::new(0.0, 0.5, 0.0), Vec3::X);
+        check_picks(
+            |u| sampler.sample(u, p, n),
+            |l| sampler.pmf(l, p, n),
+            set.len(),
+            100_000,
+            41,
+            "half behind",
+        );
+        for (l, light) in set.lights.iter().enumerate() {
+            let Light::Triangle { triangle, .. } = light else {
+                continue;
+            };
+            let [a, b, c] = scene.mesh.vertices(*triangle as usize);
+            if a.x.max(b.x).max(c.x) < 0.0 {
+                assert_eq!(
+                    sampler.pmf(l as u32, p, n),
+                    0.0,
+                    "light {l} is behind the wall"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn zero_area_and_degenerate_input() {
+        // A zero-area emitter (all three vertices equal, no normal) among ordinary ones.
+        let q = Vec3::new(0.5, 1.0, 0.5);
+        let mut bounds = vec![Some(LightBounds::new(
+            q,
+            q,
+            3.0,
+            Vec3::ZERO,
+            0.0,
+            FRAC_PI_2,
+        ))];
+        bounds.extend((0..10).map(|i| {
+            facing(
+                Vec3::new(i as f32, 2.0, 0.0),
+                Vec3::new(i as f32 + 0.1, 2.0, 0.1),
+                1.0,
+                Vec3::NEG_Y,
+            )
+        }));
+        let bvh = LightBvh::from_bounds(&bounds);
+        assert!(bvh.contains(0));
+        let p = Vec3::ZERO;
+        check_picks(
+            |u| bvh.sample(u, p, Vec3::Y),
+            |l| bvh.pmf(l, p, Vec3::Y),
+            11,
+            50_000,
+            50,
+            "zero area",
+        );
+        // The scene loader's side: a collinear emissive triangle is no light at all.
+        let mut scene = many_lights_scene(20, 1);
+        let t = scene.mesh.triangles[5];
+        let a = scene.mesh.positions[t.v[0] as usize];
+        scene.mesh.positions[t.v[1] as usize] = a;
+        scene.mesh.positions[t.v[2] as usize] = a;
+        let (set, sampler) = bvh_sampler(&scene);
+        assert_eq!(set.len(), 19);
+        check_picks(
+            |u| sampler.sample(u, Vec3::ZERO, Vec3::Y),
+            |l| sampler.pmf(l, Vec3::ZERO, Vec3::Y),
+            19,
+            20_000,
+            51,
+            "collinear",
+        );
+        // Receivers that are not points: no panic, nothing picked.
+        for p in [Vec3::NAN, Vec3::new(f32::INFINITY, 0.0, 0.0)] {
+            assert_eq!(bvh.sample(0.5, p, Vec3::Y), None);
+            assert_eq!(bvh.pmf(1, p, Vec3::Y), 0.0);
+        }
+        // A receiver exactly on a point light: finite probabilities.
+        let bvh = LightBvh::from_bounds(&[point(Vec3::ZERO, 1.0), point(Vec3::X, 1.0)]);
+        let s = check_picks(
+            |u| bvh.sample(u, Vec3::ZERO, Vec3::ZERO),
+            |l| bvh.pmf(l, Vec3::ZERO, Vec3::ZERO),
+            2,
+            10_000,
+            52,
+            "on a point light",
+        );
+        assert!(s > 0.0);
+        // An empty hierarchy.
+        let bvh = LightBvh::from_bounds(&[None, None]);
+        assert!(bvh.is_empty() && bvh.sample(0.5, Vec3::ZERO, Vec3::Y).is_none());
+        assert_eq!(bvh.pmf(0, Vec3::ZERO, Vec3::Y), 0.0);
+    }
+
+    #[test]
+    fn deep_distributions_keep_trails_within_64_bits() {
+        // Lights at geometrically shrinking distances make the most lopsided splits.
+        let bounds: Vec<_> = (0..3000)
+            .map(|i| point(Vec3::new(0.99f32.powi(i), 0.0, 0.0), 1.0))
+            .collect();
+        let bvh = LightBvh::from_bounds(&bounds);
+        assert!(bvh.depth() <= MAX_DEPTH, "depth {}", bvh.depth());
+        assert!((0..3000).all(|l| bvh.contains(l)));
+        let p = Vec3::new(0.5, 0.2, 0.0);
+        check_picks(
+            |u| bvh.sample(u, p, Vec3::ZERO),
+            |l| bvh.pmf(l, p, Vec3::ZERO),
+            3000,
+            200_000,
+            60,
+            "deep",
+        );
+    }
+
+    #[test]
+    fn auto_chooses_by_light_count() {
+        assert_eq!(LightSamplerKind::Auto.resolve(8), LightSamplerKind::Power);
+        assert_eq!(LightSamplerKind::Auto.resolve(9), LightSamplerKind::Bvh);
+        assert_eq!(
+            LightSamplerKind::Uniform.resolve(1000),
+            LightSamplerKind::Uniform
+        );
+        let scene = many_lights_scene(9, 1);
+        let set = LightSet::build(&scene);
+        assert!(
+            LightSampler::build(LightSamplerKind::Auto, &set, &scene)
+                .bvh()
+                .is_some()
+        );
+        let scene = many_lights_scene(8, 1);
+        let set = LightSet::build(&scene);
+        assert_eq!(
+            LightSampler::build(LightSamplerKind::Auto, &set, &scene).name(),
+            "power"
+        );
+    }
+
+    #[test]
+    fn every_light_sits_in_its_trail_leaf() {
+        let scene = mixed_scene();
+        let set = LightSet::build(&scene);
+        let bvh = LightBvh::build(&set, &scene);
+        assert_eq!(bvh.light_count(), set.len());
+        // Following each light's trail from the root ends in the leaf that holds it.
+        for l in 0..set.len() as u32 {
+            let mut bits = bvh.trails[l as usize];
+            let mut node = &bvh.nodes[0];
+            while !node.is_leaf() {
+                node = &bvh.nodes[node.child as usize + (bits & 1) as usize];
+                bits >>= 1;
+            }
+            assert_eq!(bits, 1, "light {l}: the trail is longer than the path");
+            let (first, count) = node.range();
+            assert!(
+                bvh.emitters[first..first + count]
+                    .iter()
+                    .any(|e| e.child == l)
+            );
+        }
+    }
+
+    #[test]
+    fn cone_union_contains_both() {
+        let cases = [
+            (Vec3::Z, 0.1, Vec3::X, 0.2),
+            (Vec3::Z, 0.0, Vec3::NEG_Z, 0.0),
+            (Vec3::Z, 1.0, Vec3::new(0.0, 0.1, 1.0).normalize(), 0.05),
+            (Vec3::Y, 0.3, Vec3::new(1.0, -1.0, 0.3).normalize(), 1.2),
+        ];
+        for (a, ta, b, tb) in cases {
+            let (w, t) = cone_union(a, ta, b, tb);
+            assert!((w.length() - 1.0).abs() < 1e-5);
+            assert!(
+                angle_between(w, a) + ta <= t + 1e-5,
+                "{a} {ta} {b} {tb}: {w} {t}"
+            );
+            assert!(
+                angle_between(w, b) + tb <= t + 1e-5,
+                "{a} {ta} {b} {tb}: {w} {t}"
+            );
+            assert!(t <= PI);
+        }
+        // Nested cones keep the wider one.
+        let (w, t) = cone_union(Vec3::Z, 1.0, Vec3::new(0.0, 0.1, 1.0).normalize(), 0.05);
+        assert_eq!((w, t), (Vec3::Z, 1.0));
+    }
+
+    #[test]
+    fn orientation_measure_matches_closed_forms() {
+        // A Lambertian emitter (θo = 0, θe = π/2): π. A point light (θo = π): 4π.
+        assert!((orientation_measure(1.0, 0.0, 1.0, FRAC_PI_2) - PI).abs() < 1e-5);
+        assert!((orientation_measure(-1.0, 0.0, 1.0, FRAC_PI_2) - 4.0 * PI).abs() < 1e-3);
+        // A bare cone (θe = 0): its solid angle.
+        let t: f32 = 0.7;
+        assert!(
+            (orientation_measure(t.cos(), 1.0, 0.0, 0.0) - 2.0 * PI * (1.0 - t.cos())).abs() < 1e-5
+        );
+        // Against a numeric integral of the definition.
+        for (to, te) in [(0.3f32, 0.9f32), (1.2, 1.5), (2.5, 1.0)] {
+            let tw = (to + te).min(PI);
+            let steps = 20000;
+            let mut m = 0.0f64;
+            for i in 0..steps {
+                let th = (i as f64 + 0.5) / steps as f64 * tw as f64;
+                let w = if th < to as f64 {
+                    1.0
+                } else {
+                    (th - to as f64).cos()
+                };
+                m += w * th.sin() * 2.0 * std::f64::consts::PI * tw as f64 / steps as f64;
+            }
+            let got = orientation_measure(to.cos(), te.cos(), te.sin(), te) as f64;
+            assert!((got - m).abs() < 2e-3 * m, "θo {to} θe {te}: {got} vs {m}");
+        }
+    }
+
+    #[test]
+    fn fast_acos_is_close() {
+        for i in 0..=200 {
+            let x = -1.0 + i as f32 / 100.0;
+            assert!((fast_acos(x) - x.acos()).abs() < 1e-4, "{x}");
+        }
+    }
+
+    #[test]
+    fn clamp_uses_the_squared_radius() {
+        // A node of radius 0.1 (half-diagonal) seen from 0.2 away: outside its sphere, so the
+        // importance is Φ/d² = 25 Φ — not Φ/max(d², 0.1) = 10 Φ (the unsquared clamp).
+        let h = 0.1 / 3f32.sqrt();
+        let b = LightBounds::new(Vec3::splat(-h), Vec3::splat(h), 1.0, Vec3::Z, PI, FRAC_PI_2);
+        let imp = b.importance(Vec3::new(0.0, 0.0, 0.2), Vec3::ZERO);
+        assert!((imp - 25.0).abs() < 1e-3, "{imp}");
+        // Inside the sphere: Φ / r².
+        let imp = b.importance(Vec3::new(0.0, 0.0, 0.05), Vec3::ZERO);
+        assert!((imp - 100.0).abs() < 1e-2, "{imp}");
+    }
+}
