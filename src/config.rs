@@ -101,6 +101,8 @@ pub struct IntegratorConfig {
     pub rr: RouletteKind,
     /// Bounces before Russian roulette may terminate a path.
     pub rr_depth: u32,
+    /// `uniform`, `power`, `bvh`, or `auto` (= `bvh` above
+    /// [`crate::light::sampler::AUTO_BVH_MIN_LIGHTS`] lights, else `power`).
     pub light_sampler: LightSamplerKind,
 }
 
@@ -163,7 +165,7 @@ impl Default for IntegratorConfig {
             max_depth: -1,
             rr: RouletteKind::Throughput,
             rr_depth: 5,
-            light_sampler: LightSamplerKind::Power,
+            light_sampler: LightSamplerKind::Auto,
         }
     }
 }
