@@ -33,6 +33,21 @@ pub struct Prepared {
     pub load_time: Duration,
 }
 
+impl Prepared {
+    /// The path tracer for this scene with the config's integrator settings.
+    pub fn tracer(&self, config: &Config) -> PathTracer<'_> {
+        PathTracer::new(
+            &self.scene,
+            &self.accel,
+            &self.lights,
+            &self.light_sampler,
+            config.integrator.kind,
+            config.integrator.max_depth,
+            Termination::new(config.integrator.rr, config.integrator.rr_depth),
+        )
+    }
+}
+
 /// Loads the environment the config describes.
 fn load_environment(config: &Config) -> Result<Option<Environment>, String> {
     let e = &config.environment;
@@ -216,15 +231,7 @@ pub fn trace_pixel<R: crate::integrator::PathRecorder>(
     recorder: &mut R,
 ) -> glam::Vec3 {
     let (w, h) = (config.render.width, config.render.height);
-    let tracer = PathTracer::new(
-        &prepared.scene,
-        &prepared.accel,
-        &prepared.lights,
-        &prepared.light_sampler,
-        config.integrator.kind,
-        config.integrator.max_depth,
-        Termination::new(config.integrator.rr, config.integrator.rr_depth),
-    );
+    let tracer = prepared.tracer(config);
     let mut stream = SampleStream::new(config.render.seed, y * w + x, index);
     let jitter = stream.next_2d();
     let (o, d) =
@@ -289,15 +296,7 @@ pub fn render(prepared: &Prepared, config: &Config, mut control: RenderControl) 
         }
         None => Film::new(w, h),
     };
-    let tracer = PathTracer::new(
-        &prepared.scene,
-        &prepared.accel,
-        &prepared.lights,
-        &prepared.light_sampler,
-        config.integrator.kind,
-        config.integrator.max_depth,
-        Termination::new(config.integrator.rr, config.integrator.rr_depth),
-    );
+    let tracer = prepared.tracer(config);
     let target = if config.render.spp == 0 {
         u32::MAX
     } else {

@@ -144,6 +144,19 @@ pub fn write_exr(
     finish(&tmp, path)
 }
 
+/// Saves 8-bit RGB bytes as a PNG, atomically.
+fn save_rgb_png(width: u32, height: u32, bytes: Vec<u8>, path: &Path) -> Result<(), String> {
+    let img =
+        image::RgbImage::from_raw(width, height, bytes).ok_or("internal error: PNG buffer size")?;
+    let tmp = temp_beside(path);
+    img.save_with_format(&tmp, image::ImageFormat::Png)
+        .map_err(|e| {
+            let _ = std::fs::remove_file(&tmp);
+            format!("cannot write {}: {e}", path.display())
+        })?;
+    finish(&tmp, path)
+}
+
 /// Writes a tone-mapped 8-bit sRGB PNG preview.
 pub fn write_png(film: &Film, exposure: f32, tonemap: Tonemap, path: &Path) -> Result<(), String> {
     let scale = 2f32.powf(exposure);
@@ -155,15 +168,7 @@ pub fn write_png(film: &Film, exposure: f32, tonemap: Tonemap, path: &Path) -> R
             bytes.push((linear_to_srgb(tonemap.apply(v)) * 255.0 + 0.5).clamp(0.0, 255.0) as u8);
         }
     }
-    let img = image::RgbImage::from_raw(film.width, film.height, bytes)
-        .ok_or("internal error: PNG buffer size")?;
-    let tmp = temp_beside(path);
-    img.save_with_format(&tmp, image::ImageFormat::Png)
-        .map_err(|e| {
-            let _ = std::fs::remove_file(&tmp);
-            format!("cannot write {}: {e}", path.display())
-        })?;
-    finish(&tmp, path)
+    save_rgb_png(film.width, film.height, bytes, path)
 }
 
 /// Reads the RGB channels of an EXR (for references and environment maps):
@@ -209,15 +214,7 @@ pub fn write_spp_map(film: &Film, path: &Path) -> Result<(), String> {
         let c = false_colour(p.count as f32 / max);
         bytes.extend_from_slice(&c);
     }
-    let img = image::RgbImage::from_raw(film.width, film.height, bytes)
-        .ok_or("internal error: PNG buffer size")?;
-    let tmp = temp_beside(path);
-    img.save_with_format(&tmp, image::ImageFormat::Png)
-        .map_err(|e| {
-            let _ = std::fs::remove_file(&tmp);
-            format!("cannot write {}: {e}", path.display())
-        })?;
-    finish(&tmp, path)
+    save_rgb_png(film.width, film.height, bytes, path)
 }
 
 /// A perceptually ordered colour ramp (piecewise-linear through viridis-like key colours).
