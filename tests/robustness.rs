@@ -536,3 +536,40 @@ fn a_render_stopped_early_still_writes_its_outputs() {
     let (_, film, _) = lodestar::checkpoint::read(&ck).unwrap();
     assert!(film.total_samples() > 0);
 }
+
+/// Shading normals that disagree with the geometry — interpolated normals tilted up to 85° and
+/// some pointing below the geometric horizon — on a two-sided Lambertian sphere of albedo 1 in a
+/// uniform environment: the image stays close to the environment's radiance (no black fringes,
+/// no large energy gain) and every sample is valid.
+#[test]
+fn shading_normals_below_the_horizon() {
+    use rand::{RngExt, SeedableRng, rngs::SmallRng};
+    let mut s = sphere_in_furnace(common::lambert(Vec3::ONE));
+    let mut rng = SmallRng::seed_from_u64(3);
+    for n in s.mesh.normals.iter_mut() {
+        // Tilt each vertex normal by up to 85°, a few of them past 90° (below the horizon).
+        let t = Vec3::new(
+            rng.random::<f32>() - 0.5,
+            rng.random::<f32>() - 0.5,
+            rng.random::<f32>() - 0.5,
+        );
+        let tilt = if rng.random::<f32>() < 0.1 { 2.5 } else { 1.2 };
+        *n = (*n + t * tilt).normalize_or(*n);
+    }
+    let mut c = small(64);
+    c.integrator.max_depth = -1;
+    let f = render_scene(s, &c);
+    assert_eq!(f.invalid_samples(), 0);
+    let mean = f.mean();
+    let darkest = f
+        .pixels
+        .iter()
+        .map(|p| p.mean().x)
+        .fold(f32::INFINITY, f32::min);
+    eprintln!("perturbed shading normals: mean {mean}, darkest pixel {darkest}");
+    assert!(
+        mean.x > 0.45 && mean.x < 0.53,
+        "mean {mean} (environment 0.5)"
+    );
+    assert!(darkest > 0.25, "a black fringe: darkest pixel {darkest}");
+}
