@@ -348,79 +348,96 @@ impl Node {
     /// term). See the module docs.
     #[inline]
     fn importance(&self, p: Vec3, n: Vec3) -> f32 {
-        if !(self.phi > 0.0) {
-            return 0.0;
-        }
+        self.importance_for(&Receiver::new(p, n))
+    }
+
+    /// The importance, computed without data-dependent branches (they mispredict): every
+    /// case is evaluated and the right one selected.
+    #[inline]
+    fn importance_for(&self, r: &Receiver) -> f32 {
         let centre = Vec3::from(self.centre);
         let half = Vec3::from(self.half);
         let axis = Vec3::from(self.axis);
-        let d = p - centre;
+        let d = r.p - centre; // from the node towards the receiver
         let dist2 = d.length_squared();
-        if !dist2.is_finite() {
-            return 0.0;
-        }
-        // The whole box behind the receiver's tangent plane?
-        if n != Vec3::ZERO && (-d).dot(n) + half.dot(n.abs()) <= 0.0 {
-            return 0.0;
-        }
         let dist = dist2.sqrt();
+        // The whole box behind the receiver's tangent plane?
+        let behind_receiver = r.has_normal && half.dot(r.n_abs) <= d.dot(r.n);
         // The receiver behind every emitter's front half-space? With every normal within θo
         // < π/2 of the axis and D = max over the box of (p − q)·axis ≤ 0, (p − q)·normal is
         // at most D cos θo + |p − q| sin θo; emission needs it positive (θe ≤ π/2).
-        if self.cos_o > 0.0 {
-            let front = d.dot(axis) + half.dot(axis.abs());
-            if front <= 0.0 && front * self.cos_o + (dist + self.radius) * self.sin_o <= 0.0 {
-                return 0.0;
-            }
-        }
+        let front = d.dot(axis) + half.dot(axis.abs());
+        let behind_emitter = self.cos_o > 0.0
+            && front <= 0.0
+            && front * self.cos_o + (dist + self.radius) * self.sin_o <= 0.0;
         let r2 = self.radius * self.radius;
-        if !(dist2 > r2) {
-            // Inside the bounding sphere: no angle can be bounded.
-            return (self.phi / r2.max(MIN_DIST2)).min(MAX_IMPORTANCE);
-        }
-        let wi = d / dist; // from the node towards the receiver
-        let sin_b = (self.radius / dist).min(1.0);
-        let cos_b = (1.0 - sin_b * sin_b).max(0.0).sqrt();
+        let inside = !(dist2 > r2);
 
+        // 1/d² runs beside √d² (the traversal waits on this chain at every level).
+        let inv_dist2 = 1.0 / dist2;
+        let inv_dist = dist * inv_dist2;
+        let sin_b = (self.radius * inv_dist).min(1.0);
+        let cos_b = (1.0 - r2 * inv_dist2).max(0.0).sqrt();
         // Emitter orientation: θ' = max(0, θw − θo − θb), zero beyond θe.
-        let cos_w = axis.dot(wi).clamp(-1.0, 1.0);
+        let cos_w = (axis.dot(d) * inv_dist).clamp(-1.0, 1.0);
         let sin_w = (1.0 - cos_w * cos_w).max(0.0).sqrt();
-        let (cos_x, sin_x) = if cos_w >= self.cos_o {
-            (1.0, 0.0)
+        let within_o = cos_w >= self.cos_o;
+        let cos_x = if within_o {
+            1.0
         } else {
-            (
-                cos_w * self.cos_o + sin_w * self.sin_o,
-                sin_w * self.cos_o - cos_w * self.sin_o,
-            )
+            cos_w * self.cos_o + sin_w * self.sin_o
+        };
+        let sin_x = if within_o {
+            0.0
+        } else {
+            sin_w * self.cos_o - cos_w * self.sin_o
         };
         let cos_p = if cos_x >= cos_b {
             1.0
         } else {
             cos_x * cos_b + sin_x * sin_b
         };
-        if cos_p < self.cos_e {
-            return 0.0;
-        }
-        let mut importance = self.phi * cos_p.max(0.0) / dist2.max(MIN_DIST2);
-
         // Receiver: θ'_i = max(0, θi − θb), nothing from behind the tangent plane.
-        if n != Vec3::ZERO {
-            let cos_i = -n.dot(wi).clamp(-1.0, 1.0);
-            let sin_i = (1.0 - cos_i * cos_i).max(0.0).sqrt();
-            let cos_ip = if cos_i >= cos_b {
-                1.0
-            } else {
-                cos_i * cos_b + sin_i * sin_b
-            };
-            if !(cos_ip > 0.0) {
-                return 0.0;
-            }
-            importance *= cos_ip;
-        }
-        if importance > 0.0 {
-            importance.min(MAX_IMPORTANCE)
+        let cos_i = (-r.n.dot(d) * inv_dist).clamp(-1.0, 1.0);
+        let sin_i = (1.0 - cos_i * cos_i).max(0.0).sqrt();
+        let cos_ip = if cos_i >= cos_b || !r.has_normal {
+            1.0
         } else {
+            cos_i * cos_b + sin_i * sin_b
+        };
+        let outside = self.phi * cos_p.max(0.0) * cos_ip * inv_dist2.min(1.0 / MIN_DIST2);
+        // Inside the bounding sphere no angle can be bounded.
+        let within = self.phi / r2.max(MIN_DIST2);
+        let zero = !(self.phi > 0.0)
+            || !(dist2 < f32::INFINITY)
+            || behind_receiver
+            || behind_emitter
+            || (!inside && (cos_p < self.cos_e || !(cos_ip > 0.0)));
+        let importance = if inside { within } else { outside };
+        if zero || !(importance > 0.0) {
             0.0
+        } else {
+            importance.min(MAX_IMPORTANCE)
+        }
+    }
+}
+
+/// A shading point as the importance reads it.
+struct Receiver {
+    p: Vec3,
+    n: Vec3,
+    n_abs: Vec3,
+    has_normal: bool,
+}
+
+impl Receiver {
+    #[inline]
+    fn new(p: Vec3, n: Vec3) -> Self {
+        Self {
+            p,
+            n,
+            n_abs: n.abs(),
+            has_normal: n != Vec3::ZERO,
         }
     }
 }
@@ -603,32 +620,40 @@ impl LightBvh {
             .is_some_and(|root| root.importance(p, n) > 0.0)
     }
 
-    /// Probability of taking the first child of the pair at `k`.
+    /// The weights of the two children of the pair at `k` (their importances, or their
+    /// powers if neither has any, or 1 and 1) and their sum, which is positive.
     #[inline]
-    fn first_child_probability(&self, k: usize, p: Vec3, n: Vec3) -> f32 {
+    fn child_weights(&self, k: usize, r: &Receiver) -> (f32, f32) {
         let (a, b) = (&self.nodes[k], &self.nodes[k + 1]);
-        let (ia, ib) = (a.importance(p, n), b.importance(p, n));
+        let (ia, ib) = (a.importance_for(r), b.importance_for(r));
         let sum = ia + ib;
         if sum > 0.0 {
-            ia / sum
+            (ia, sum)
         } else {
             // Neither child can light p though the parent's bound let it in: fall back to
             // power, so the probabilities still sum to one (these picks contribute nothing).
             let s = a.phi + b.phi;
-            if s > 0.0 { a.phi / s } else { 0.5 }
+            if s > 0.0 { (a.phi, s) } else { (1.0, 2.0) }
         }
+    }
+
+    /// Probability of taking the first child of the pair at `k`.
+    #[inline]
+    fn first_child_probability(&self, k: usize, r: &Receiver) -> f32 {
+        let (w, sum) = self.child_weights(k, r);
+        w / sum
     }
 
     /// The lights of leaf `leaf` with their weights (importance; power if none has any; 1 if
     /// none has power either) and the weights' sum.
     #[inline]
-    fn leaf_weights(&self, leaf: &Node, p: Vec3, n: Vec3) -> (&[Node], [f32; LEAF_SIZE], f32) {
+    fn leaf_weights(&self, leaf: &Node, r: &Receiver) -> (&[Node], [f32; LEAF_SIZE], f32) {
         let (first, count) = leaf.range();
         let lights = &self.emitters[first..first + count];
         let mut w = [0.0f32; LEAF_SIZE];
         let mut sum = 0.0;
         for (wj, e) in w.iter_mut().zip(lights) {
-            *wj = e.importance(p, n);
+            *wj = e.importance_for(r);
             sum += *wj;
         }
         if !(sum > 0.0) {
@@ -659,23 +684,27 @@ impl LightBvh {
     /// [`Self::sample`] once [`Self::reaches`] said yes.
     #[inline]
     pub fn sample_reaching(&self, u: f32, p: Vec3, n: Vec3) -> Option<(u32, f32)> {
+        let r = Receiver::new(p, n);
         let mut u = u.clamp(0.0, ONE_MINUS_EPSILON);
         let mut prob = 1.0f32;
         let mut node = self.nodes.first()?;
         while !node.is_leaf() {
             let k = node.child as usize;
-            let q = self.first_child_probability(k, p, n);
-            if u < q {
-                u = (u / q).min(ONE_MINUS_EPSILON);
+            let (w, sum) = self.child_weights(k, &r);
+            // Decide before dividing: the next node's address waits on this comparison.
+            let t = u * sum;
+            let q = w / sum;
+            if t < w {
+                u = (t / w).min(ONE_MINUS_EPSILON);
                 prob *= q;
                 node = &self.nodes[k];
             } else {
-                u = ((u - q) / (1.0 - q)).clamp(0.0, ONE_MINUS_EPSILON);
+                u = ((t - w) / (sum - w)).clamp(0.0, ONE_MINUS_EPSILON);
                 prob *= 1.0 - q;
                 node = &self.nodes[k + 1];
             }
         }
-        let (lights, w, sum) = self.leaf_weights(node, p, n);
+        let (lights, w, sum) = self.leaf_weights(node, &r);
         let target = u * sum;
         // The last light with weight, in case rounding carries `target` past the total.
         let mut pick = (0..lights.len()).rev().find(|&j| w[j] > 0.0)?;
@@ -704,6 +733,7 @@ impl LightBvh {
     /// [`Self::pmf`] once [`Self::reaches`] said yes.
     #[inline]
     pub fn pmf_reaching(&self, light: u32, p: Vec3, n: Vec3) -> f32 {
+        let r = Receiver::new(p, n);
         let Some(&trail) = self.trails.get(light as usize) else {
             return 0.0;
         };
@@ -718,7 +748,7 @@ impl LightBvh {
                 return 0.0; // the trail ended early: not this tree's light
             }
             let k = node.child as usize;
-            let q = self.first_child_probability(k, p, n);
+            let q = self.first_child_probability(k, &r);
             if bits & 1 == 0 {
                 prob *= q;
                 node = &self.nodes[k];
@@ -731,7 +761,7 @@ impl LightBvh {
         if bits != 1 {
             return 0.0;
         }
-        let (lights, w, sum) = self.leaf_weights(node, p, n);
+        let (lights, w, sum) = self.leaf_weights(node, &r);
         match lights.iter().position(|e| e.child == light) {
             Some(j) => prob * (w[j] / sum),
             None => 0.0,
