@@ -1,6 +1,6 @@
 //! The light selection strategies `uniform`, `power` and `bvh` are different estimators of the
 //! same image: rendered with independent seeds they agree within the noise each film measures
-//! itself, on the shared `many_lights` scene (2048 one-sided emitters) and on a procedural
+//! itself (8×8-pixel blocks, and the whole-image mean within 4 standard errors), on the shared `many_lights` scene (2048 one-sided emitters) and on a procedural
 //! scene that mixes area, point and spot lights.
 
 mod common;
@@ -35,9 +35,9 @@ fn three_samplers(render: impl Fn(&Config) -> lodestar::film::Film, config: &Con
             render(&c)
         })
         .collect();
-    assert_same_image(&films[0], &films[2], &format!("{label}: uniform vs bvh"));
-    assert_same_image(&films[1], &films[2], &format!("{label}: power vs bvh"));
-    assert_same_image(&films[0], &films[1], &format!("{label}: uniform vs power"));
+    assert_same_image_z(&films[0], &films[2], &format!("{label}: uniform vs bvh"));
+    assert_same_image_z(&films[1], &films[2], &format!("{label}: power vs bvh"));
+    assert_same_image_z(&films[0], &films[1], &format!("{label}: uniform vs power"));
 }
 
 #[test]

@@ -149,8 +149,18 @@ pub fn film_rgb(film: &Film) -> Vec<Vec3> {
 /// Compares two films block by block (8×8 pixels: block means are close to Gaussian even
 /// where single pixels are heavy-tailed) with the variance both films measured themselves.
 /// Asserts that the normalised differences look like a standard normal: mean of z² near 1 and
-/// no block beyond 5σ.
+/// no block beyond 6σ; and that the image means agree within 1%.
 pub fn assert_same_image(a: &lodestar::film::Film, b: &lodestar::film::Film, what: &str) {
+    assert_same_blocks(a, b, what);
+    let (ma, mb) = (a.mean(), b.mean());
+    assert!(
+        (ma - mb).abs().max_element() < 0.01 * ma.max_element().max(1e-3),
+        "{what}: means {ma} vs {mb}"
+    );
+}
+
+/// The block part of [`assert_same_image`].
+pub fn assert_same_blocks(a: &lodestar::film::Film, b: &lodestar::film::Film, what: &str) {
     let ba = blocks(a, 8);
     let bb = blocks(b, 8);
     let mut z2_sum = 0.0f64;
@@ -180,9 +190,30 @@ pub fn assert_same_image(a: &lodestar::film::Film, b: &lodestar::film::Film, wha
     // biased estimator shifts mean z² far above 1.
     assert!(mean_z2 < 1.6, "{what}: mean z² = {mean_z2}");
     assert!(worst < 6.0, "{what}: a block differs by {worst} σ");
-    let (ma, mb) = (a.mean(), b.mean());
+}
+
+/// The standard error of a film's mean (per channel), from its pixels' variances.
+pub fn standard_error_of_mean(film: &lodestar::film::Film) -> glam::DVec3 {
+    let n = film.pixels.len().max(1) as f64;
+    let v: glam::DVec3 = film
+        .pixels
+        .iter()
+        .map(|p| p.variance_of_mean().as_dvec3())
+        .sum();
+    (v / (n * n)).map(f64::sqrt)
+}
+
+/// [`assert_same_image`] for scenes whose whole-image mean is too noisy for a fixed 1%
+/// tolerance: the blocks as there, and the image means within 4 standard errors.
+pub fn assert_same_image_z(a: &lodestar::film::Film, b: &lodestar::film::Film, what: &str) {
+    let (ma, mb) = (a.mean().as_dvec3(), b.mean().as_dvec3());
+    let se =
+        (standard_error_of_mean(a).powf(2.0) + standard_error_of_mean(b).powf(2.0)).map(f64::sqrt);
+    let z = (ma - mb) / se.max(glam::DVec3::splat(1e-12));
+    eprintln!("{what}: means {ma:.4} vs {mb:.4}, z {z:.2}");
     assert!(
-        (ma - mb).abs().max_element() < 0.01 * ma.max_element().max(1e-3),
-        "{what}: means {ma} vs {mb}"
+        z.abs().max_element() < 4.0,
+        "{what}: means {ma} vs {mb} differ by {z} σ"
     );
+    assert_same_blocks(a, b, what);
 }

@@ -37,12 +37,13 @@
 //!
 //! # Sampling
 //!
-//! From the root, a child is chosen in proportion to its importance with one uniform number
-//! that is rescaled to [0, 1) after every choice; a leaf holds up to 8 lights, chosen among in
-//! proportion to their own importances. The probability of the light reached is the product of
-//! the choices. [`LightBvh::pmf`] retraces the same path from a light's *bit trail* (bit k =
-//! the side taken at depth k, stored per light, terminated by a 1 bit) and multiplies the same
-//! numbers in the same order, so it returns exactly the probability `sample` returned.
+//! The tree is 4 wide (a binary tree with every other level collapsed). From the root, a
+//! child is chosen in proportion to its importance with one uniform number that is rescaled
+//! to [0, 1) after every choice; a leaf holds up to 8 lights, chosen among in proportion to
+//! their own importances. The probability of the light reached is the product of the choices.
+//! [`LightBvh::pmf`] retraces the same path from a light's *bit trail* (2 bits per level: the
+//! child taken; stored per light, terminated by a 1 bit) and multiplies the same numbers in
+//! the same order, so it returns exactly the probability `sample` returned.
 //!
 //! A zero root importance means no light can reach the receiver: `sample` gives `None` and
 //! `pmf` 0. If deeper down both children of a node (or all lights of a leaf) have zero
@@ -65,7 +66,8 @@
 //! mean normal, computed without trigonometry; the cones of interior nodes are exact unions
 //! of their children's. Coincident lights are split by count; the depth is capped at 63 (bit
 //! trails fit a `u64`) by switching to balanced splits when a subtree would go deeper. The two
-//! halves of the top levels are built in parallel.
+//! halves of the top levels are built in parallel. The binary tree is then collapsed to 4
+//! wide.
 
 use crate::light::{Light, LightSet};
 use crate::scene::Scene;
@@ -98,8 +100,9 @@ const SAOH_MAX_DEPTH: u32 = MAX_DEPTH - CLUSTER_SIZE.ilog2() - 1;
 /// Nodes with more lights estimate the split heuristic from a regular subsample of about this
 /// many (the partition itself is exact).
 const BIN_SAMPLES: usize = 1024;
-/// Deepest leaf depth: the bit trail (depth bits plus a terminating 1) must fit a `u64`.
-const MAX_DEPTH: u32 = 63;
+/// Deepest leaf of the binary tree: after collapsing to 4 wide that is at most 31 levels, whose
+/// bit trail (2 bits per level plus a terminating 1) fits a `u64`.
+const MAX_DEPTH: u32 = 61;
 
 /// Bounds of one emitter or of a group of emitters (see the module docs).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -291,9 +294,10 @@ struct Node {
     cos_o: f32,
     sin_o: f32,
     cos_e: f32,
-    /// Interior: index of the first of the two children (the second follows it). Leaf:
-    /// `LEAF | (count − 1) << COUNT_SHIFT | first` (its lights are `emitters[first..]`). A
-    /// light's own bounds in `emitters`: its index.
+    /// Interior: `(count − 1) << COUNT_SHIFT | first`, its 2–4 children `nodes[first..]`
+    /// (while building, binary: the first of two children, the second following it). Leaf:
+    /// `LEAF | (count − 1) << COUNT_SHIFT | first`, its lights `emitters[first..]`. A light's
+    /// own bounds in `emitters`: its index.
     child: u32,
 }
 
@@ -449,8 +453,8 @@ pub struct LightBvh {
     nodes: Vec<Node>,
     /// The bounds of every light, in leaf order (`child` = light index).
     emitters: Vec<Node>,
-    /// Per light index: the path from the root to its leaf (bit k = 1: second child at depth
-    /// k), terminated by a 1 bit; 0 for lights the hierarchy does not hold.
+    /// Per light index: the path from the root to its leaf (bits 2k..2k+2: the child taken at
+    /// level k), terminated by a 1 bit; 0 for lights the hierarchy does not hold.
     trails: Vec<u64>,
     depth: u32,
     build_time: Duration,
@@ -544,10 +548,10 @@ impl LightBvh {
             build(&mut prims, &ctx, 0)
         };
         let mut bvh = Self {
-            nodes: tree.nodes,
+            nodes: collapse(&tree.nodes),
             emitters: tree.emitters,
             trails: vec![0; count],
-            depth: tree.depth,
+            depth: 0,
             build_time: Duration::ZERO,
         };
         bvh.set_trails();
@@ -560,17 +564,18 @@ impl LightBvh {
             return;
         }
         let mut stack = vec![(0usize, 0u32, 0u64)];
-        while let Some((i, depth, trail)) = stack.pop() {
+        while let Some((i, level, trail)) = stack.pop() {
             let node = &self.nodes[i];
+            let (first, count) = node.range();
             if node.is_leaf() {
-                let (first, count) = node.range();
                 for e in &self.emitters[first..first + count] {
-                    self.trails[e.child as usize] = trail | (1u64 << depth);
+                    self.trails[e.child as usize] = trail | (1u64 << (2 * level));
                 }
+                self.depth = self.depth.max(level);
             } else {
-                let k = node.child as usize;
-                stack.push((k, depth + 1, trail));
-                stack.push((k + 1, depth + 1, trail | (1u64 << depth)));
+                for j in 0..count {
+                    stack.push((first + j, level + 1, trail | ((j as u64) << (2 * level))));
+                }
             }
         }
     }
@@ -580,7 +585,7 @@ impl LightBvh {
         self.nodes.is_empty()
     }
 
-    /// Number of nodes, interior and leaves.
+    /// Number of nodes of the 4-wide tree, interior and leaves.
     pub fn node_count(&self) -> usize {
         self.nodes.len()
     }
@@ -590,7 +595,7 @@ impl LightBvh {
         self.emitters.len()
     }
 
-    /// Depth of the deepest leaf (the root is depth 0).
+    /// Depth of the deepest leaf in levels of the 4-wide tree (the root is depth 0).
     pub fn depth(&self) -> u32 {
         self.depth
     }
@@ -620,54 +625,42 @@ impl LightBvh {
             .is_some_and(|root| root.importance(p, n) > 0.0)
     }
 
-    /// The weights of the two children of the pair at `k` (their importances, or their
-    /// powers if neither has any, or 1 and 1) and their sum, which is positive.
+    /// The weights of `nodes` (the children of a node, or the lights of a leaf) at a
+    /// receiver — their importances; their powers if none has any; 1 each if none has power
+    /// either (see the module docs) — and the weights' sum, which is positive.
     #[inline]
-    fn child_weights(&self, k: usize, r: &Receiver) -> (f32, f32) {
-        let (a, b) = (&self.nodes[k], &self.nodes[k + 1]);
-        let (ia, ib) = (a.importance_for(r), b.importance_for(r));
-        let sum = ia + ib;
-        if sum > 0.0 {
-            (ia, sum)
-        } else {
-            // Neither child can light p though the parent's bound let it in: fall back to
-            // power, so the probabilities still sum to one (these picks contribute nothing).
-            let s = a.phi + b.phi;
-            if s > 0.0 { (a.phi, s) } else { (1.0, 2.0) }
-        }
-    }
-
-    /// Probability of taking the first child of the pair at `k`.
-    #[inline]
-    fn first_child_probability(&self, k: usize, r: &Receiver) -> f32 {
-        let (w, sum) = self.child_weights(k, r);
-        w / sum
-    }
-
-    /// The lights of leaf `leaf` with their weights (importance; power if none has any; 1 if
-    /// none has power either) and the weights' sum.
-    #[inline]
-    fn leaf_weights(&self, leaf: &Node, r: &Receiver) -> (&[Node], [f32; LEAF_SIZE], f32) {
-        let (first, count) = leaf.range();
-        let lights = &self.emitters[first..first + count];
+    fn weights(nodes: &[Node], r: &Receiver) -> ([f32; LEAF_SIZE], f32) {
         let mut w = [0.0f32; LEAF_SIZE];
         let mut sum = 0.0;
-        for (wj, e) in w.iter_mut().zip(lights) {
+        for (wj, e) in w.iter_mut().zip(nodes) {
             *wj = e.importance_for(r);
+        }
+        for wj in &w[..nodes.len()] {
             sum += *wj;
         }
         if !(sum > 0.0) {
             sum = 0.0;
-            for (wj, e) in w.iter_mut().zip(lights) {
+            for (wj, e) in w.iter_mut().zip(nodes) {
                 *wj = e.phi;
                 sum += *wj;
             }
         }
         if !(sum > 0.0) {
             w = [1.0; LEAF_SIZE];
-            sum = count as f32;
+            sum = nodes.len() as f32;
         }
-        (lights, w, sum)
+        (w, sum)
+    }
+
+    /// The children of an interior node, or the lights of a leaf.
+    #[inline]
+    fn below(&self, node: &Node) -> &[Node] {
+        let (first, count) = node.range();
+        if node.is_leaf() {
+            &self.emitters[first..first + count]
+        } else {
+            &self.nodes[first..first + count]
+        }
     }
 
     /// Picks a light for a receiver at `p` with normal `n` (zero: no receiver term) with one
@@ -688,36 +681,36 @@ impl LightBvh {
         let mut u = u.clamp(0.0, ONE_MINUS_EPSILON);
         let mut prob = 1.0f32;
         let mut node = self.nodes.first()?;
-        while !node.is_leaf() {
-            let k = node.child as usize;
-            let (w, sum) = self.child_weights(k, &r);
-            // Decide before dividing: the next node's address waits on this comparison.
+        loop {
+            let below = self.below(node);
+            let (w, sum) = Self::weights(below, &r);
+            // Choose by the running sum before dividing: the next node waits on this.
             let t = u * sum;
-            let q = w / sum;
-            if t < w {
-                u = (t / w).min(ONE_MINUS_EPSILON);
-                prob *= q;
-                node = &self.nodes[k];
-            } else {
-                u = ((t - w) / (sum - w)).clamp(0.0, ONE_MINUS_EPSILON);
-                prob *= 1.0 - q;
-                node = &self.nodes[k + 1];
+            let mut pick = None;
+            let mut acc = 0.0;
+            for (j, &wj) in w.iter().enumerate().take(below.len()) {
+                let next = acc + wj;
+                if t < next && wj > 0.0 {
+                    pick = Some((j, acc));
+                    break;
+                }
+                acc = next;
             }
-        }
-        let (lights, w, sum) = self.leaf_weights(node, &r);
-        let target = u * sum;
-        // The last light with weight, in case rounding carries `target` past the total.
-        let mut pick = (0..lights.len()).rev().find(|&j| w[j] > 0.0)?;
-        let mut acc = 0.0;
-        for (j, &wj) in w.iter().enumerate().take(lights.len()) {
-            acc += wj;
-            if target < acc && wj > 0.0 {
-                pick = j;
-                break;
+            // Rounding can carry `t` past the total: take the last one with weight.
+            let (j, before) = match pick {
+                Some(x) => x,
+                None => {
+                    let j = (0..below.len()).rev().find(|&j| w[j] > 0.0)?;
+                    (j, w[..j].iter().sum())
+                }
+            };
+            prob *= w[j] / sum;
+            u = ((t - before) / w[j]).clamp(0.0, ONE_MINUS_EPSILON);
+            if node.is_leaf() {
+                return (prob > 0.0).then_some((below[j].child, prob));
             }
+            node = &below[j];
         }
-        prob *= w[pick] / sum;
-        (prob > 0.0).then_some((lights[pick].child, prob))
     }
 
     /// The probability that [`Self::sample`] picks `light` for a receiver at `p` with normal
@@ -744,25 +737,22 @@ impl LightBvh {
         let mut prob = 1.0f32;
         let mut node = &self.nodes[0];
         while !node.is_leaf() {
-            if bits <= 1 {
-                return 0.0; // the trail ended early: not this tree's light
+            let below = self.below(node);
+            let j = (bits & 3) as usize;
+            if bits < 4 || j >= below.len() {
+                return 0.0; // the trail ended early or is not this tree's
             }
-            let k = node.child as usize;
-            let q = self.first_child_probability(k, &r);
-            if bits & 1 == 0 {
-                prob *= q;
-                node = &self.nodes[k];
-            } else {
-                prob *= 1.0 - q;
-                node = &self.nodes[k + 1];
-            }
-            bits >>= 1;
+            let (w, sum) = Self::weights(below, &r);
+            prob *= w[j] / sum;
+            node = &below[j];
+            bits >>= 2;
         }
         if bits != 1 {
             return 0.0;
         }
-        let (lights, w, sum) = self.leaf_weights(node, &r);
-        match lights.iter().position(|e| e.child == light) {
+        let below = self.below(node);
+        let (w, sum) = Self::weights(below, &r);
+        match below.iter().position(|e| e.child == light) {
             Some(j) => prob * (w[j] / sum),
             None => 0.0,
         }
@@ -1168,6 +1158,50 @@ fn fast_acos(x: f32) -> f32 {
     if x < 0.0 { PI - r } else { r }
 }
 
+/// Turns the binary tree (children of `nodes[i]` at `child` and `child + 1`) into a 4-wide
+/// one: the children of a node are its grandchildren, or a child itself where that is a leaf
+/// (2 to 4 of them, stored together, `child = first | (count − 1) << COUNT_SHIFT`). Each
+/// level then weighs up to four independent bounds, and a traversal takes half the dependent
+/// steps. Breadth-first order keeps the top levels together in memory.
+fn collapse(binary: &[Node]) -> Vec<Node> {
+    if binary.is_empty() {
+        return Vec::new();
+    }
+    let mut out = Vec::with_capacity(binary.len() / 2 + 1);
+    out.push(binary[0]);
+    let mut queue = vec![(0usize, 0usize)];
+    let mut head = 0;
+    while head < queue.len() {
+        let (o, b) = queue[head];
+        head += 1;
+        let node = binary[b];
+        if node.is_leaf() {
+            continue;
+        }
+        let k = node.child as usize;
+        let mut kids = [0usize; 4];
+        let mut count = 0;
+        for x in [k, k + 1] {
+            if binary[x].is_leaf() {
+                kids[count] = x;
+                count += 1;
+            } else {
+                let g = binary[x].child as usize;
+                kids[count] = g;
+                kids[count + 1] = g + 1;
+                count += 2;
+            }
+        }
+        let first = out.len();
+        for (j, &kid) in kids[..count].iter().enumerate() {
+            out.push(binary[kid]);
+            queue.push((first + j, kid));
+        }
+        out[o].child = first as u32 | ((count - 1) as u32) << COUNT_SHIFT;
+    }
+    out
+}
+
 /// ⌈log₂ n⌉ for n ≥ 1.
 fn ceil_log2(n: usize) -> u32 {
     usize::BITS - (n.max(1) - 1).leading_zeros()
@@ -1179,7 +1213,6 @@ struct Subtree {
     nodes: Vec<Node>,
     emitters: Vec<Node>,
     bounds: LightBounds,
-    depth: u32,
 }
 
 /// The lights in Morton order and the clusters the SAOH arranges.
@@ -1241,7 +1274,6 @@ fn build(prims: &mut [Prim], ctx: &Context, depth: u32) -> Subtree {
         nodes,
         emitters,
         bounds: union,
-        depth: a.depth.max(b.depth),
     }
 }
 
@@ -1288,7 +1320,6 @@ fn build_cluster(
         let union = Prim::union_of(lights, 0);
         let child = LEAF | (((n - 1) as u32) << COUNT_SHIFT) | first as u32;
         t.nodes[index] = union.node(child);
-        t.depth = t.depth.max(depth);
         return union.bounds();
     }
     // Balanced halves once the depth budget runs short (see `split`).
@@ -1651,7 +1682,7 @@ mod tests {
         let c = Vec3::new(1.0, 2.0, 3.0);
         let bounds: Vec<_> = (1..=40).map(|i| point(c, i as f32)).collect();
         let bvh = LightBvh::from_bounds(&bounds);
-        assert!(bvh.depth() <= MAX_DEPTH);
+        assert!(bvh.depth() <= MAX_DEPTH.div_ceil(2));
         let total: f32 = (1..=40).map(|i| i as f32).sum();
         let p = Vec3::ZERO;
         for l in 0..40u32 {
@@ -1851,7 +1882,11 @@ mod tests {
             .map(|i| point(Vec3::new(0.99f32.powi(i), 0.0, 0.0), 1.0))
             .collect();
         let bvh = LightBvh::from_bounds(&bounds);
-        assert!(bvh.depth() <= MAX_DEPTH, "depth {}", bvh.depth());
+        assert!(
+            bvh.depth() <= MAX_DEPTH.div_ceil(2),
+            "depth {}",
+            bvh.depth()
+        );
         assert!((0..3000).all(|l| bvh.contains(l)));
         let p = Vec3::new(0.5, 0.2, 0.0);
         check_picks(
@@ -1898,8 +1933,10 @@ mod tests {
             let mut bits = bvh.trails[l as usize];
             let mut node = &bvh.nodes[0];
             while !node.is_leaf() {
-                node = &bvh.nodes[node.child as usize + (bits & 1) as usize];
-                bits >>= 1;
+                let (first, count) = node.range();
+                assert!((2..=4).contains(&count));
+                node = &bvh.nodes[first + (bits & 3) as usize];
+                bits >>= 2;
             }
             assert_eq!(bits, 1, "light {l}: the trail is longer than the path");
             let (first, count) = node.range();
