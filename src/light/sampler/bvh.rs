@@ -73,6 +73,7 @@ use crate::light::{Light, LightSet};
 use crate::scene::Scene;
 use crate::scene::environment::luminance;
 use glam::{Vec3, Vec3A};
+use rayon::prelude::*;
 use std::f32::consts::{FRAC_PI_2, PI};
 use std::time::{Duration, Instant};
 
@@ -473,7 +474,7 @@ impl LightBvh {
         let mesh = &scene.mesh;
         let lights: Vec<Prim> = set
             .lights
-            .iter()
+            .par_iter()
             .enumerate()
             .filter_map(|(i, l)| match *l {
                 // The common case, without the detour through `LightBounds`.
@@ -536,7 +537,7 @@ impl LightBvh {
             let codes = morton_order(&mut lights);
             let ranges = clusters(&codes, CLUSTER_SIZE);
             let mut prims: Vec<Prim> = ranges
-                .iter()
+                .par_iter()
                 .enumerate()
                 .map(|(i, &(s, n))| Prim::union_of(&lights[s as usize..(s + n) as usize], i as u32))
                 .collect();
@@ -924,7 +925,7 @@ fn morton_order(lights: &mut [Prim]) -> Vec<u64> {
         Vec3A::ZERO,
     );
     let mut keys: Vec<(u64, u32)> = lights
-        .iter()
+        .par_iter()
         .enumerate()
         .map(|(i, p)| {
             let q = ((p.centroid2() - lo) * scale).clamp(Vec3A::ZERO, Vec3A::splat(steps));
