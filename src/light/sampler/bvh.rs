@@ -304,7 +304,15 @@ struct Node {
 
 impl Node {
     /// A node from a box, a power and a cone given by its cosines.
-    fn new(lo: Vec3, hi: Vec3, phi: f32, axis: Vec3, cos_o: f32, cos_e: f32, child: u32) -> Self {
+    fn new(
+        lo: Vec3,
+        hi: Vec3,
+        phi: f32,
+        axis: Vec3,
+        (cos_o, sin_o): (f32, f32),
+        cos_e: f32,
+        child: u32,
+    ) -> Self {
         let half = (0.5 * (hi - lo)).max(Vec3::ZERO);
         Self {
             centre: (0.5 * (lo + hi)).to_array(),
@@ -313,11 +321,7 @@ impl Node {
             phi,
             axis: axis.to_array(),
             cos_o,
-            sin_o: if cos_o <= -1.0 {
-                0.0
-            } else {
-                (1.0 - cos_o * cos_o).max(0.0).sqrt()
-            },
+            sin_o: if cos_o <= -1.0 { 0.0 } else { sin_o.max(0.0) },
             cos_e: cos_e.max(0.0),
             child,
         }
@@ -329,7 +333,7 @@ impl Node {
             b.hi,
             b.phi,
             b.axis,
-            cos_of(b.theta_o),
+            (cos_of(b.theta_o), sin_of(b.theta_o)),
             cos_of(b.theta_e),
             child,
         )
@@ -501,6 +505,7 @@ impl LightBvh {
                             0.0
                         },
                         cos_o: if two_sided || !oriented { -1.0 } else { 1.0 },
+                        sin_o: 0.0,
                         cos_e: 0.0,
                         light: i as u32,
                     })
@@ -760,8 +765,8 @@ impl LightBvh {
     }
 }
 
-/// An emitter (or a cluster of emitters) during the build, in 64 bytes: everything a node
-/// needs, with the cone as cosines.
+/// An emitter (or a cluster of emitters) during the build: everything a node needs, with the
+/// cone as cosine and sine.
 #[derive(Clone, Copy, Debug)]
 struct Prim {
     lo: Vec3A,
@@ -769,6 +774,8 @@ struct Prim {
     axis: Vec3A,
     phi: f32,
     cos_o: f32,
+    /// sin θo, kept apart: near θo = 0 the cosine cannot resolve the angle in `f32`.
+    sin_o: f32,
     cos_e: f32,
     /// The light index (a cluster: its index).
     light: u32,
@@ -788,15 +795,16 @@ fn cos_of(theta: f32) -> f32 {
     }
 }
 
-/// cos(a + b) from the cosines of two angles in [0, π]; −1 once a + b reaches π.
+/// sin θ for θ in [0, π], exact for the angles emitters usually have.
 #[inline]
-fn cos_sum(cos_a: f32, cos_b: f32) -> f32 {
-    if cos_a + cos_b <= 0.0 {
-        return -1.0;
+fn sin_of(theta: f32) -> f32 {
+    if theta == 0.0 || theta >= PI {
+        0.0
+    } else if theta == FRAC_PI_2 {
+        1.0
+    } else {
+        theta.sin().max(0.0)
     }
-    let sin_a = (1.0 - cos_a * cos_a).max(0.0).sqrt();
-    let sin_b = (1.0 - cos_b * cos_b).max(0.0).sqrt();
-    (cos_a * cos_b - sin_a * sin_b).max(-1.0)
 }
 
 impl Prim {
@@ -807,6 +815,7 @@ impl Prim {
             axis: b.axis.into(),
             phi: b.phi,
             cos_o: cos_of(b.theta_o),
+            sin_o: sin_of(b.theta_o),
             cos_e: cos_of(b.theta_e).max(0.0),
             light,
         }
@@ -818,9 +827,11 @@ impl Prim {
         self.lo + self.hi
     }
 
-    /// A conservative union of `ps` without trigonometry: the cone about the power-weighted
-    /// mean axis A with cos θo = min over the members of cos(∠(A, axis) + θo). Members
-    /// without power are ignored (as by [`LightBounds::union`]) unless all lack it.
+    /// A conservative union of `ps`: the cone about the power-weighted mean axis A whose
+    /// half-angle is the largest angle between A and a member's axis plus the largest member
+    /// θo (a little wider than the tightest cone when the members' θo differ), from the
+    /// largest chord |A − axis| so that it costs two or three trigonometric calls in all.
+    /// Members without power are ignored (as by [`LightBounds::union`]) unless all lack it.
     fn union_of(ps: &[Prim], id: u32) -> Prim {
         let powered = ps.iter().filter(|p| p.phi > 0.0);
         let mut u = Prim {
@@ -829,37 +840,51 @@ impl Prim {
             axis: Vec3A::ZERO,
             phi: 0.0,
             cos_o: 1.0,
+            sin_o: 0.0,
             cos_e: 1.0,
             light: id,
         };
         let mut axis_sum = Vec3A::ZERO;
+        let (mut widest_cos, mut widest_sin) = (1.0f32, 0.0f32);
         for p in powered.clone() {
             u.lo = u.lo.min(p.lo);
             u.hi = u.hi.max(p.hi);
             u.phi += p.phi;
             axis_sum += p.axis * p.phi;
             u.cos_e = u.cos_e.min(p.cos_e);
+            if p.cos_o < widest_cos {
+                (widest_cos, widest_sin) = (p.cos_o, p.sin_o);
+            }
         }
         if !(u.phi > 0.0) {
             return Prim { light: id, ..ps[0] };
         }
         let len = axis_sum.length();
-        if len > 1e-6 * u.phi && len.is_finite() {
-            u.axis = axis_sum / len;
-            for p in powered {
-                u.cos_o = u
-                    .cos_o
-                    .min(cos_sum(u.axis.dot(p.axis).clamp(-1.0, 1.0), p.cos_o));
-            }
-            // Slack against rounding keeps the cone conservative.
-            u.cos_o = if u.cos_o > -1.0 {
-                (u.cos_o - 4e-6).max(-1.0)
+        if !(len > 1e-6 * u.phi && len.is_finite()) || widest_cos <= -1.0 {
+            u.axis = if len > 0.0 && len.is_finite() {
+                axis_sum / len
             } else {
-                -1.0
+                Vec3A::Z
             };
+            (u.cos_o, u.sin_o) = (-1.0, 0.0);
+            return u;
+        }
+        u.axis = axis_sum / len;
+        let chord = powered
+            .map(|p| (u.axis - p.axis).length())
+            .fold(0.0f32, f32::max);
+        let spread = 2.0 * (0.5 * chord).min(1.0).asin();
+        let theta_o = if widest_sin == 0.0 && widest_cos > 0.0 {
+            0.0
         } else {
-            u.axis = Vec3A::Z;
-            u.cos_o = -1.0;
+            widest_sin.atan2(widest_cos)
+        };
+        // A little slack against rounding keeps the cone conservative.
+        let theta = spread + theta_o + if spread > 0.0 { 1e-6 } else { 0.0 };
+        if theta >= PI {
+            (u.cos_o, u.sin_o) = (-1.0, 0.0);
+        } else if theta > 0.0 {
+            (u.sin_o, u.cos_o) = theta.sin_cos();
         }
         u
     }
@@ -871,7 +896,7 @@ impl Prim {
             self.hi.into(),
             self.phi,
             self.axis.into(),
-            self.cos_o,
+            (self.cos_o, self.sin_o),
             self.cos_e,
             child,
         )
@@ -887,7 +912,7 @@ impl Prim {
             theta_o: if self.cos_o <= -1.0 {
                 PI
             } else {
-                self.cos_o.clamp(-1.0, 1.0).acos()
+                self.sin_o.atan2(self.cos_o)
             },
             theta_e: self.cos_e.clamp(0.0, 1.0).acos(),
         }
