@@ -282,18 +282,6 @@ fn compare_equal_spp_and_bad_variants() {
     assert!(e.contains("16×16"), "{e}");
 }
 
-/// (scene, Mitsuba's own relMSE at 256 spp) from figures.tsv.
-fn figure(scene: &str) -> f64 {
-    let text = std::fs::read_to_string(shared_scenes().join("figures.tsv")).expect("figures.tsv");
-    text.lines()
-        .filter(|l| !l.starts_with('#'))
-        .find_map(|l| {
-            let f: Vec<&str> = l.split('\t').collect();
-            (f.first() == Some(&scene)).then(|| f[2].trim().parse::<f64>().unwrap())
-        })
-        .unwrap_or_else(|| panic!("{scene} not in figures.tsv"))
-}
-
 /// `lodestar metrics` reads the shared Mitsuba 3 references, and lodestar's own reference
 /// renders of those scenes (16 spp, depth 18, seed 0) agree with them within the documented
 /// tolerance: mean luminance within 2%, and relMSE at most 1.5× Mitsuba's 256-spp figure
@@ -332,7 +320,7 @@ fn metrics_agree_with_shared_references() {
             serde_json::from_str(&ok(&["metrics", s(&ours), s(&shared), "--json"])).unwrap();
         let ratio = j["mean_ratio"].as_f64().unwrap();
         let rel = j["relmse"].as_f64().unwrap();
-        let limit = 1.5 * figure(scene) * (256.0 / spp as f64);
+        let limit = 1.5 * mitsuba_figure(scene) * (256.0 / spp as f64);
         eprintln!("{scene}: relMSE {rel:.5} (limit {limit:.5}), mean ratio {ratio:.5}");
         assert_eq!(
             (j["width"].as_u64(), j["height"].as_u64()),

@@ -7,18 +7,6 @@ mod common;
 use common::*;
 use lodestar::compare::metrics;
 
-/// (scene, Mitsuba's own relMSE at 256 spp), read from figures.tsv.
-fn figure(scene: &str) -> f64 {
-    let text = std::fs::read_to_string(shared_scenes().join("figures.tsv")).expect("figures.tsv");
-    text.lines()
-        .filter(|l| !l.starts_with('#'))
-        .find_map(|l| {
-            let f: Vec<&str> = l.split('\t').collect();
-            (f.first() == Some(&scene)).then(|| f[2].trim().parse::<f64>().unwrap())
-        })
-        .unwrap_or_else(|| panic!("{scene} not in figures.tsv"))
-}
-
 fn check(scene: &str) {
     let dir = shared_scenes().join(scene);
     let config = config_for(
@@ -36,7 +24,7 @@ fn check(scene: &str) {
     assert_eq!((w, h), (256, 256));
     let img = film_rgb(&film);
     let e = metrics::compare(&img, &reference).unwrap();
-    let limit = 1.5 * figure(scene);
+    let limit = 1.5 * mitsuba_figure(scene);
     eprintln!(
         "{scene}: relMSE {:.6} (limit {limit:.6}), mean ratio {:.5}",
         e.rel_mse, e.mean_ratio

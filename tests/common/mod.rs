@@ -217,3 +217,15 @@ pub fn assert_same_image_z(a: &lodestar::film::Film, b: &lodestar::film::Film, w
     );
     assert_same_blocks(a, b, what);
 }
+
+/// Mitsuba 3's own relMSE at 256 spp for a shared scene, from `figures.tsv`.
+pub fn mitsuba_figure(scene: &str) -> f64 {
+    let text = std::fs::read_to_string(shared_scenes().join("figures.tsv")).expect("figures.tsv");
+    text.lines()
+        .filter(|l| !l.starts_with('#'))
+        .find_map(|l| {
+            let f: Vec<&str> = l.split('\t').collect();
+            (f.first() == Some(&scene)).then(|| f[2].trim().parse::<f64>().unwrap())
+        })
+        .unwrap_or_else(|| panic!("{scene} not in figures.tsv"))
+}
