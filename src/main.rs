@@ -18,7 +18,7 @@ struct Cli {
     command: Command,
 }
 
-#[derive(clap::Args, Clone)]
+#[derive(clap::Args, Clone, Default)]
 struct RenderArgs {
     /// A render TOML (naming its glTF in [scene] file) or a .gltf/.glb file (not needed with
     /// --resume).
@@ -461,25 +461,8 @@ fn run_render(args: &RenderArgs) -> Result<(), String> {
 fn run_info(scene: &Path) -> Result<(), String> {
     let args = RenderArgs {
         scene: Some(scene.to_path_buf()),
-        config: None,
-        spp: None,
-        time: None,
-        out: None,
-        width: None,
-        height: None,
-        threads: None,
-        seed: None,
-        integrator: None,
-        stats: None,
-        adaptive: None,
-        threshold: None,
-        spp_map: None,
-        checkpoint: None,
-        checkpoint_every: 0.0,
-        resume: None,
-        debug_pixel: None,
-        set: Vec::new(),
         quiet: true,
+        ..Default::default()
     };
     let config = build_config(&args)?;
     let p = render::prepare(&config)?;
