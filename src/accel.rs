@@ -26,17 +26,18 @@ impl Ray {
             t_max,
         }
     }
-
-    #[inline(always)]
-    fn to_obvhs(self) -> obvhs::ray::Ray {
-        obvhs::ray::Ray::new(
-            Vec3A::from(self.origin),
-            Vec3A::from(self.direction),
-            0.0,
-            self.t_max,
-        )
-    }
 }
+
+/// obvhs 0.4's CWBVH node test clamps a child's entry distance to at least an absolute 1e-4
+/// (`cwbvh::node::EPSILON`), so every hit closer than 1e-4 along a ray is lost: at millimetre
+/// scale whole corners leak (Cornell box at scale 1e-4: 9% too dark at depth 8). The accelerator
+/// therefore works in a *unit space* — scene space times a power of two ([`Accel::to_unit`], so
+/// the scaling is exact and intersections are bit-identical at every scale) that brings the
+/// scene's extent into (0.5, 1] — and starts each traversal ray this far back along its line,
+/// which moves every real hit beyond the clamp; `tmin` rejects hits behind the real origin. The
+/// shifted origin is rounded by at most half an ULP of a unit-sized coordinate, far below the
+/// scene-relative surface offset of [`offset_ray_origin`] (≥ 1/65536 of the extent or 256 ULPs).
+const OBVHS_T_SHIFT: f32 = 2e-4;
 
 /// A closest hit: distance, triangle (in BVH order, the order of `Mesh::triangles` after
 /// [`Accel::build`]) and barycentrics (b1, b2) of vertices 1 and 2.
@@ -54,6 +55,18 @@ pub struct Accel {
     pub build_time: Duration,
     /// The scene's extent (largest side of its bounds), the scale of ray offsets.
     pub scale: f32,
+    /// Power of two taking scene space to the accelerator's unit space (see [`OBVHS_T_SHIFT`]).
+    to_unit: f32,
+}
+
+/// The power of two 2⁻ᵉ with `extent · 2⁻ᵉ` in (0.5, 1] (exponent clamped to ±120).
+fn unit_scale(extent: f32) -> f32 {
+    let e = if extent.is_finite() && extent > 0.0 {
+        (extent.log2().ceil() as i32).clamp(-120, 120)
+    } else {
+        0
+    };
+    f32::from_bits(((127 - e) as u32) << 23)
 }
 
 impl Accel {
@@ -67,15 +80,19 @@ impl Accel {
                 triangles: Vec::new(),
                 build_time: start.elapsed(),
                 scale: 1.0,
+                to_unit: 1.0,
             };
         }
+        let (lo, hi) = mesh.bounds();
+        let scale = (hi - lo).max_element().max(1e-30);
+        let to_unit = unit_scale(scale);
         let tris: Vec<obvhs::triangle::Triangle> = (0..mesh.triangles.len())
             .map(|i| {
                 let [a, b, c] = mesh.vertices(i);
                 obvhs::triangle::Triangle {
-                    v0: a.into(),
-                    v1: b.into(),
-                    v2: c.into(),
+                    v0: (a * to_unit).into(),
+                    v1: (b * to_unit).into(),
+                    v2: (c * to_unit).into(),
                 }
             })
             .collect();
@@ -95,16 +112,19 @@ impl Accel {
         let triangles = (0..mesh.triangles.len())
             .map(|i| {
                 let [a, b, c] = mesh.vertices(i);
-                RtTriangle::new(a.into(), b.into(), c.into())
+                RtTriangle::new(
+                    (a * to_unit).into(),
+                    (b * to_unit).into(),
+                    (c * to_unit).into(),
+                )
             })
             .collect();
-        let (lo, hi) = mesh.bounds();
-        let scale = (hi - lo).max_element().max(1e-30);
         Self {
             bvh,
             triangles,
             build_time: start.elapsed(),
             scale,
+            to_unit,
         }
     }
 
@@ -124,6 +144,18 @@ impl Accel {
         spawn_ray_to(p, ng, target, self.scale)
     }
 
+    /// `ray` in unit space, started [`OBVHS_T_SHIFT`] back along its line.
+    #[inline(always)]
+    fn unit_ray(&self, ray: &Ray) -> obvhs::ray::Ray {
+        let d = Vec3A::from(ray.direction);
+        obvhs::ray::Ray::new(
+            Vec3A::from(ray.origin) * self.to_unit - OBVHS_T_SHIFT * d,
+            d,
+            OBVHS_T_SHIFT,
+            ray.t_max * self.to_unit + OBVHS_T_SHIFT,
+        )
+    }
+
     /// Closest hit along `ray`. `accept(triangle, barycentrics)` is asked about every candidate
     /// hit when `test_alpha` is set (alpha cut-outs); otherwise every hit counts.
     #[inline]
@@ -136,7 +168,7 @@ impl Accel {
         if self.triangles.is_empty() {
             return None;
         }
-        let r = ray.to_obvhs();
+        let r = self.unit_ray(ray);
         let mut hit = obvhs::ray::RayHit::none();
         let found = if test_alpha {
             self.bvh.ray_traverse(r, &mut hit, |r, id| {
@@ -157,7 +189,7 @@ impl Accel {
         let tri = &self.triangles[hit.primitive_id as usize];
         let barycentrics = tri.compute_barycentric(&r);
         Some(Hit {
-            t: hit.t,
+            t: (hit.t - OBVHS_T_SHIFT) / self.to_unit,
             triangle: hit.primitive_id,
             barycentrics,
         })
@@ -174,7 +206,7 @@ impl Accel {
         if self.triangles.is_empty() {
             return false;
         }
-        let r = ray.to_obvhs();
+        let r = self.unit_ray(ray);
         let miss = if test_alpha {
             self.bvh.ray_traverse_miss(r, |r, id| {
                 let tri = &self.triangles[id];
@@ -204,7 +236,7 @@ impl Accel {
     pub fn raw_closest(&self, origin: Vec3A, direction: Vec3A) -> f32 {
         let mut hit = obvhs::ray::RayHit::none();
         self.bvh.ray_traverse(
-            obvhs::ray::Ray::new_inf(origin, direction),
+            obvhs::ray::Ray::new_inf(origin * self.to_unit, direction),
             &mut hit,
             |r, id| self.triangles[id].intersect(r),
         );
@@ -215,7 +247,7 @@ impl Accel {
     #[doc(hidden)]
     pub fn raw_occluded(&self, origin: Vec3A, direction: Vec3A, t_max: f32) -> bool {
         !self.bvh.ray_traverse_miss(
-            obvhs::ray::Ray::new(origin, direction, 0.0, t_max),
+            obvhs::ray::Ray::new(origin * self.to_unit, direction, 0.0, t_max * self.to_unit),
             |r, id| self.triangles[id].intersect(r),
         )
     }
@@ -345,6 +377,40 @@ mod tests {
                 }
             }
             assert_eq!(self_hits, 0, "scale {scale} offset {off}");
+        }
+    }
+
+    /// Hits closer than obvhs's absolute 1e-4 node clamp are found, by closest-hit and
+    /// occlusion queries alike, at every scale (the millimetre-scale leak of issue 3).
+    #[test]
+    fn near_hits_are_found_at_every_scale() {
+        for &scale in &[1e-6f32, 1e-4, 1e-2, 1.0, 1e3] {
+            let mut mesh = quad_mesh(scale, Vec3::ZERO);
+            let accel = Accel::build(&mut mesh);
+            for &h in &[1e-7f32, 1e-5, 1e-3, 0.3] {
+                let o = Vec3::new(0.1, h, -0.2) * scale;
+                let r = Ray::new(o, Vec3::NEG_Y, f32::INFINITY);
+                let hit = accel.intersect(&r, false, |_, _| true);
+                let t = hit.map(|h| h.t).unwrap_or(f32::NAN);
+                assert!(
+                    // The shift costs the distance a few ULPs of OBVHS_T_SHIFT in unit space.
+                    (t - h * scale).abs() <= 1e-4 * h * scale + 1e-10 * scale,
+                    "scale {scale}, height {h}: t {t}"
+                );
+                let short = Ray::new(o, Vec3::NEG_Y, 1.01 * h * scale);
+                assert!(
+                    accel.occluded(&short, false, |_, _| true),
+                    "scale {scale} h {h}"
+                );
+                let shorter = Ray::new(o, Vec3::NEG_Y, 0.99 * h * scale);
+                assert!(
+                    !accel.occluded(&shorter, false, |_, _| true),
+                    "scale {scale} h {h}"
+                );
+                // Nothing behind the origin counts.
+                let up = Ray::new(o, Vec3::Y, f32::INFINITY);
+                assert!(accel.intersect(&up, false, |_, _| true).is_none());
+            }
         }
     }
 

@@ -71,11 +71,27 @@ fn check_invariance(cases: &[(f32, Vec3)]) {
     }
 }
 
-/// The same scene at scale 1e4 renders the same image within noise as at scale 1: no acne,
-/// no light leaks, no invalid samples.
+/// The same scene at scales 1e-4, 1e-3 and 1e4 renders the same image within noise as at
+/// scale 1: no acne, no light leaks, no invalid samples. (Before the accelerator's unit space,
+/// obvhs's absolute 1e-4 node clamp lost near hits: 0.7% too dark at 1e-3, 9% at 1e-4.)
 #[test]
 fn scale_invariance() {
-    check_invariance(&[(1e4, Vec3::ZERO)]);
+    check_invariance(&[(1e-4, Vec3::ZERO), (1e-3, Vec3::ZERO), (1e4, Vec3::ZERO)]);
+}
+
+/// With the same seed, the scaled scenes trace the same paths: their means agree to 1e-3
+/// relative, far tighter than the noise (a leak or acne shows at once).
+#[test]
+fn scale_invariance_with_the_same_seed() {
+    let mut c = small(64);
+    c.render.seed = 3;
+    let base = render_scene(transformed_cornell(1.0, Vec3::ZERO), &c).mean();
+    for scale in [1e-4f32, 1e-3, 1e-2, 1e3, 1e4] {
+        let m = render_scene(transformed_cornell(scale, Vec3::ZERO), &c).mean();
+        let rel = ((m - base).abs() / base).max_element();
+        eprintln!("scale {scale:e}: mean {m} vs {base}, relative difference {rel:.2e}");
+        assert!(rel < 1e-3, "scale {scale}: mean {m} vs {base}");
+    }
 }
 
 /// The Cornell box placed 10⁵ units from the origin by a glTF node transform renders the same
@@ -102,14 +118,6 @@ fn translation_invariance() {
     let b = render_scene(moved, &c);
     assert_eq!(b.invalid_samples(), 0);
     same_image(&a, &b, "translated 1e5");
-}
-
-/// Known open problem (issue 3): at scale 1e-3 the Cornell box renders about 0.5% brighter
-/// than at scale 1 (block z-test mean z² ≈ 8); the cause is not found yet.
-#[test]
-#[ignore = "known open problem at millimetre scale; see the issue 3 note"]
-fn millimetre_scale_invariance() {
-    check_invariance(&[(1e-3, Vec3::ZERO)]);
 }
 
 /// A closed box of albedo 0.99 emitting 0.01 with no depth limit: Russian roulette ends every
