@@ -81,7 +81,11 @@ impl Bsdf {
         let fd = schlick(b.f0, Vec3::splat(b.f90), cos);
         let fm = schlick(b.metal_f0, Vec3::ONE, cos);
         let w_diffuse = luminance(b.diffuse * (Vec3::ONE - fd)).max(0.0);
-        let w_spec = luminance(b.dielectric * fd + b.metallic * fm).max(0.0);
+        // The Fresnel terms at other half-vectors exceed those at the normal (black metal is 0
+        // at normal incidence, yet reflects at grazing half-vectors): a small floor keeps any
+        // present specular lobe selectable, so BSDF sampling covers its whole support.
+        let w_spec = luminance(b.dielectric * fd + b.metallic * fm).max(0.0)
+            + 1e-3 * (b.dielectric * b.f90 + b.metallic);
         let w_glass = b.glass * luminance(b.tint).max(0.05);
         let sum = w_diffuse + w_spec + w_glass;
         if sum > 0.0 && sum.is_finite() {
@@ -433,6 +437,77 @@ mod tests {
                     n_tests,
                 );
                 assert!(r.passed, "{name}, wo = {wo}: {}", r.message);
+                k += 1;
+            }
+        }
+    }
+
+    /// Issue 3's microfacet extremes, where sampling is not delta: roughness 1, the lowest
+    /// roughness whose lobe a 64 × 128 grid still resolves
+    /// (0.1, α = 0.01; below that the cell integration, not the pdf, limits the test), black
+    /// metal, IOR 2.4 rough glass (total
+    /// internal reflection from inside), index-matched rough glass; at normal incidence, at
+    /// 1e-3 and within 1e-6 of grazing (from both sides for glass).
+    #[test]
+    fn chi2_microfacet_extremes() {
+        let frame = Frame::from_normal(Vec3::Z);
+        let cases = [
+            (
+                "metal roughness 1",
+                material(Vec3::splat(0.9), 1.0, 1.0, 1.0, 0.0, 1.5),
+            ),
+            (
+                "plastic roughness 1",
+                material(Vec3::splat(0.5), 0.0, 1.0, 1.0, 0.0, 1.5),
+            ),
+            (
+                "metal roughness 0.1",
+                material(Vec3::splat(0.9), 1.0, 0.1, 1.0, 0.0, 1.5),
+            ),
+            // Black metal still reflects at grazing angles (Schlick towards F90 = 1), and its
+            // lobe must stay selectable where its Fresnel is 0 (normal incidence).
+            ("black metal", material(Vec3::ZERO, 1.0, 0.3, 1.0, 0.0, 1.5)),
+            (
+                "rough glass ior 2.4",
+                material(Vec3::ONE, 0.0, 0.3, 1.0, 1.0, 2.4),
+            ),
+            (
+                "rough glass ior 1.01",
+                material(Vec3::ONE, 0.0, 0.5, 1.0, 1.0, 1.01),
+            ),
+        ];
+        let cosines = [1.0f32, 1e-3, 1e-6, -0.4, -1e-6];
+        let n_tests = cases.len() * cosines.len();
+        let mut k = 0;
+        for (name, m) in &cases {
+            for &cos in &cosines {
+                if m.transmission == 0.0 && cos < 0.0 {
+                    continue;
+                }
+                let wo = Vec3::new((1.0 - cos * cos).max(0.0).sqrt(), 0.0, cos);
+                let b = Bsdf::new(m, frame, Vec3::Z, wo);
+                let counter = std::cell::Cell::new(0u32);
+                let r = chi2_test_sphere(
+                    |u| {
+                        let c = counter.get();
+                        counter.set(c + 1);
+                        let ul = SampleStream::new(k as u64 + 50, c, 1).next_1d();
+                        let smp = b.sample(wo, ul, u)?;
+                        assert!(
+                            smp.weight.is_finite() && smp.pdf.is_finite() && smp.pdf > 0.0,
+                            "{name} cos {cos}: {smp:?}"
+                        );
+                        Some(smp.wi)
+                    },
+                    |wi| b.pdf(wo, wi),
+                    400_000,
+                    64,
+                    128,
+                    k as u64 + 900,
+                    0.01,
+                    n_tests,
+                );
+                assert!(r.passed, "{name}, cos {cos}: {}", r.message);
                 k += 1;
             }
         }
