@@ -581,3 +581,124 @@ fn shading_normals_below_the_horizon() {
     );
     assert!(darkest > 0.25, "a black fringe: darkest pixel {darkest}");
 }
+
+/// Appends the quad `corners` (in order around it) to `mesh`, wound so that its geometric
+/// normal is `facing`.
+fn add_quad(mesh: &mut lodestar::scene::Mesh, corners: [Vec3; 4], facing: Vec3, material: u32) {
+    let base = mesh.positions.len() as u32;
+    for p in corners {
+        mesh.positions.push(p);
+        mesh.normals.push(Vec3::ZERO);
+        mesh.uvs.push(glam::Vec2::ZERO);
+        mesh.tangents.push(Vec4::ZERO);
+    }
+    let n = (corners[1] - corners[0]).cross(corners[2] - corners[0]);
+    let tris = if n.dot(facing) > 0.0 {
+        [[0, 1, 2], [0, 2, 3]]
+    } else {
+        [[0, 2, 1], [0, 3, 2]]
+    };
+    for t in tris {
+        mesh.triangles.push(lodestar::scene::Triangle {
+            v: t.map(|i| base + i),
+            material,
+            flags: 0,
+        });
+    }
+}
+
+/// A long corridor: a diffuse floor at y = 0 and a one-sided emitting ceiling strip at y = 1
+/// (radiance 2), facing `facing`; the camera looks down the corridor, so the far floor sees
+/// the emitter, and the camera sees the ceiling, at grazing angles.
+fn corridor(facing: Vec3) -> Scene {
+    let mut mesh = lodestar::scene::Mesh::default();
+    let c = |x: f32, y: f32, z: f32| Vec3::new(x, y, z);
+    add_quad(
+        &mut mesh,
+        [
+            c(-1., 0., 1.),
+            c(1., 0., 1.),
+            c(1., 0., -200.),
+            c(-1., 0., -200.),
+        ],
+        Vec3::Y,
+        0,
+    );
+    add_quad(
+        &mut mesh,
+        [
+            c(-1., 1., 1.),
+            c(1., 1., 1.),
+            c(1., 1., -200.),
+            c(-1., 1., -200.),
+        ],
+        facing,
+        1,
+    );
+    let cam = lodestar::scene::Camera::look_at(
+        "c".into(),
+        Vec3::new(0.0, 0.5, 0.9),
+        Vec3::new(0.0, 0.5, -200.0),
+        Vec3::Y,
+        1.2,
+    );
+    let emitter = Material {
+        emissive: Vec3::splat(2.0),
+        double_sided: false,
+        ..common::lambert(Vec3::ZERO)
+    };
+    scene_with(mesh, vec![common::lambert(Vec3::splat(0.8)), emitter], cam)
+}
+
+fn corridor_config(kind: &str, seed: u64) -> Config {
+    let mut c = small(128);
+    c.render.seed = seed;
+    c.integrator.max_depth = 2;
+    c.integrator.kind = match kind {
+        "bsdf" => lodestar::integrator::path::IntegratorKind::Bsdf,
+        "nee" => lodestar::integrator::path::IntegratorKind::Nee,
+        _ => lodestar::integrator::path::IntegratorKind::Mis,
+    };
+    c
+}
+
+/// An emitter seen at grazing angles, by the camera and by the receivers far down the
+/// corridor: light sampling (pdf ∝ 1/cos at the emitter) and BSDF sampling converge to the
+/// same image, with no invalid samples, and the directly seen emitter is exactly its radiance.
+#[test]
+fn emitter_seen_at_grazing_angles() {
+    let nee = render_scene(corridor(Vec3::NEG_Y), &corridor_config("nee", 1));
+    let bsdf = render_scene(corridor(Vec3::NEG_Y), &corridor_config("bsdf", 2));
+    let mis = render_scene(corridor(Vec3::NEG_Y), &corridor_config("mis", 3));
+    for f in [&nee, &bsdf, &mis] {
+        assert_eq!(f.invalid_samples(), 0);
+    }
+    // The top rows see only the ceiling: exactly its radiance, at every angle.
+    for y in 0..6 {
+        for x in 0..48 {
+            let p = mis.pixels[y * 48 + x].mean();
+            assert!(
+                (p - Vec3::splat(2.0)).abs().max_element() < 1e-5,
+                "({x},{y}): {p}"
+            );
+        }
+    }
+    assert_same_image_z(&nee, &bsdf, "grazing emitter: nee vs bsdf");
+    assert_same_image_z(&mis, &bsdf, "grazing emitter: mis vs bsdf");
+}
+
+/// The back face of a one-sided emitter emits nothing: with the ceiling facing away from the
+/// floor, every estimator gives an exactly black image (no light through the back, no
+/// division by a zero pdf).
+#[test]
+fn back_faces_of_one_sided_emitters_are_dark() {
+    for (i, kind) in ["nee", "bsdf", "mis"].into_iter().enumerate() {
+        let f = render_scene(corridor(Vec3::Y), &corridor_config(kind, i as u64));
+        assert_eq!(f.invalid_samples(), 0, "{kind}");
+        assert_eq!(
+            f.mean(),
+            Vec3::ZERO,
+            "{kind}: light leaked through the back face"
+        );
+    }
+}
