@@ -249,3 +249,114 @@ fn shipped_scenes_load() {
         "{text}"
     );
 }
+
+/// CRC-32 (ISO 3309, as PNG chunks use), bitwise.
+fn crc32(bytes: &[u8]) -> u32 {
+    let mut c = 0xFFFF_FFFFu32;
+    for &b in bytes {
+        c ^= b as u32;
+        for _ in 0..8 {
+            c = if c & 1 != 0 {
+                0xEDB8_8320 ^ (c >> 1)
+            } else {
+                c >> 1
+            };
+        }
+    }
+    !c
+}
+
+/// A PNG that declares `w`×`h` 8-bit RGB pixels but holds none.
+fn png_header(w: u32, h: u32) -> Vec<u8> {
+    let mut png = vec![0x89, b'P', b'N', b'G', 0x0D, 0x0A, 0x1A, 0x0A];
+    let mut chunk = b"IHDR".to_vec();
+    chunk.extend_from_slice(&w.to_be_bytes());
+    chunk.extend_from_slice(&h.to_be_bytes());
+    chunk.extend_from_slice(&[8, 2, 0, 0, 0]);
+    png.extend_from_slice(&13u32.to_be_bytes());
+    png.extend_from_slice(&chunk);
+    png.extend_from_slice(&crc32(&chunk).to_be_bytes());
+    // An empty image-data chunk and the end: the header reads, the pixels do not.
+    for name in [b"IDAT", b"IEND"] {
+        png.extend_from_slice(&0u32.to_be_bytes());
+        png.extend_from_slice(name);
+        png.extend_from_slice(&crc32(name).to_be_bytes());
+    }
+    png
+}
+
+/// A texture too large to decode (12000² texels, over the 2²⁷ limit) is refused from its
+/// header, before any decoding, with an error naming the image, its size and the material.
+#[test]
+fn huge_texture_is_refused_before_decoding() {
+    let d = temp_dir();
+    std::fs::write(d.path().join("huge.png"), png_header(12000, 12000)).unwrap();
+    let mat = r#"{"name": "big", "pbrMetallicRoughness": {"baseColorTexture": {"index": 0}}}"#;
+    let extra = r#", "textures": [{"source": 0}], "images": [{"uri": "huge.png"}]"#;
+    let g = write(d.path(), "huge.gltf", &gltf_text(TRI, 4, Some(mat), extra));
+    let out = d.path().join("o.exr");
+    let (ok, err) = lodestar(&render_args(g.to_str().unwrap(), out.to_str().unwrap()));
+    assert!(!ok);
+    assert!(
+        err.contains("huge.gltf")
+            && err.contains("huge.png")
+            && err.contains("12000×12000")
+            && err.contains("big"),
+        "{err}"
+    );
+    // A header of an ordinary size passes the check and then fails as the truncated file it
+    // is, also with a clear error.
+    std::fs::write(d.path().join("huge.png"), png_header(64, 64)).unwrap();
+    let (ok, err) = lodestar(&render_args(g.to_str().unwrap(), out.to_str().unwrap()));
+    assert!(
+        !ok && err.contains("huge.png") && !err.contains("64×64"),
+        "{err}"
+    );
+}
+
+/// NaN and infinite NORMAL values are sanitised (the vertex falls back to the geometric
+/// normal) with a warning naming the primitive and the attribute; the render is clean.
+#[test]
+fn nan_normals_are_replaced_with_a_warning() {
+    let positions = TRI.iter().flatten().copied();
+    let normals = [
+        0.0f32,
+        0.0,
+        1.0,
+        f32::NAN,
+        0.0,
+        1.0,
+        0.0,
+        f32::INFINITY,
+        1.0,
+    ];
+    let bytes: Vec<u8> = positions
+        .chain(normals)
+        .flat_map(|f: f32| f.to_le_bytes())
+        .collect();
+    let text = format!(
+        r#"{{"asset": {{"version": "2.0"}}, "scene": 0, "scenes": [{{"nodes": [0, 1]}}],
+  "nodes": [{{"mesh": 0}}, {{"camera": 0, "translation": [0.3, 0.3, 2]}}],
+  "cameras": [{{"type": "perspective", "perspective": {{"yfov": 0.8, "znear": 0.01}}}}],
+  "meshes": [{{"primitives": [{{"attributes": {{"POSITION": 0, "NORMAL": 1}}, "material": 0}}]}}],
+  "materials": [{{"emissiveFactor": [1, 1, 1]}}],
+  "buffers": [{{"byteLength": 72, "uri": "data:application/octet-stream;base64,{}"}}],
+  "bufferViews": [{{"buffer": 0, "byteLength": 36}}, {{"buffer": 0, "byteOffset": 36, "byteLength": 36}}],
+  "accessors": [{{"bufferView": 0, "componentType": 5126, "count": 3, "type": "VEC3", "min": [0,0,0], "max": [1,1,0]}},
+                {{"bufferView": 1, "componentType": 5126, "count": 3, "type": "VEC3"}}]}}"#,
+        b64(&bytes)
+    );
+    let d = temp_dir();
+    let g = write(d.path(), "nan_normals.gltf", &text);
+    let out = d.path().join("o.exr");
+    let stats = d.path().join("s.json");
+    let mut args = render_args(g.to_str().unwrap(), out.to_str().unwrap());
+    args.retain(|a| *a != "-q");
+    args.extend(["--stats", stats.to_str().unwrap()]);
+    let (ok, err) = lodestar(&args);
+    assert!(ok, "{err}");
+    assert!(err.contains("2 NORMAL values are NaN or infinite"), "{err}");
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&stats).unwrap()).unwrap();
+    assert_eq!(s["invalid_samples"], 0, "{s}");
+}

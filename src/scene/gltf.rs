@@ -303,6 +303,16 @@ fn load_texture(
             ));
         }
     }
+    // Read the header before decoding: a huge image would otherwise be decoded (and expanded
+    // to linear RGBA floats, 16 bytes a texel) before any check could refuse it.
+    if let Some((w, h)) = encoded_dimensions(&image, base, buffers) {
+        if w as u64 * h as u64 > MAX_TEXELS {
+            return Err(format!(
+                "{label} ({what} of material {material}) is {w}×{h}: more than the {MAX_TEXELS} \
+                 texels lodestar decodes (16 bytes each as linear RGBA floats); downscale it"
+            ));
+        }
+    }
     let data = gltf::image::Data::from_source(image.source(), Some(base), buffers)
         .map_err(|e| format!("cannot load {label} ({what} of material {material}): {e}"))?;
     let (w, h) = (data.width, data.height);
@@ -313,6 +323,18 @@ fn load_texture(
     }
     let texels = decode_texels(&data, srgb)
         .ok_or_else(|| format!("{label}: unsupported pixel format {:?}", data.format))?;
+    // 8- and 16-bit images cannot hold them, but float data can: such texels are set to 0
+    // (by `Texture::new`), with a warning naming the image.
+    let bad = texels
+        .iter()
+        .filter(|t| !t.is_finite() || t.truncate().min_element() < 0.0)
+        .count();
+    if bad > 0 {
+        report.warnings.push(format!(
+            "{label} ({what} of material {material}): {bad} texels were NaN, infinite or \
+             negative and are set to 0"
+        ));
+    }
     let sampler = info_texture.sampler();
     let tex = Texture::new(
         label,
@@ -326,6 +348,36 @@ fn load_texture(
     let index = (textures.len() - 1) as u32;
     cache.insert(key, index);
     Ok(TextureRef(index))
+}
+
+/// Largest texture lodestar decodes: 2²⁷ texels (2 GiB as linear RGBA floats), e.g. 11585².
+pub const MAX_TEXELS: u64 = 1 << 27;
+
+/// The width and height an image's encoded header declares, when its bytes are at hand (an
+/// external file or a buffer view; `None` for data URIs or unreadable files, which the decoder
+/// then reports).
+fn encoded_dimensions(
+    image: &gltf::Image,
+    base: &Path,
+    buffers: &[gltf::buffer::Data],
+) -> Option<(u32, u32)> {
+    let dimensions = |bytes: &[u8]| {
+        image::ImageReader::new(std::io::Cursor::new(bytes))
+            .with_guessed_format()
+            .ok()?
+            .into_dimensions()
+            .ok()
+    };
+    match image.source() {
+        gltf::image::Source::Uri { uri, .. } if !uri.starts_with("data:") => {
+            dimensions(&std::fs::read(base.join(uri)).ok()?)
+        }
+        gltf::image::Source::View { view, .. } => {
+            let b = buffers.get(view.buffer().index())?;
+            dimensions(b.0.get(view.offset()..view.offset() + view.length())?)
+        }
+        _ => None,
+    }
 }
 
 /// Converts decoded pixels to linear RGBA floats; 8- and 16-bit colour data is sRGB-decoded
@@ -609,6 +661,34 @@ fn load_primitive(
     };
     let mat = &materials[material as usize];
 
+    // Non-finite attributes other than POSITION are sanitised (a zero normal or tangent falls
+    // back to the geometric normal / the UV frame, a bad UV becomes 0), with a warning.
+    let non_finite = [
+        (
+            "NORMAL",
+            normals
+                .as_ref()
+                .map_or(0, |v| v.iter().filter(|x| !x.is_finite()).count()),
+        ),
+        (
+            "TEXCOORD_0",
+            uvs.as_ref()
+                .map_or(0, |v| v.iter().filter(|x| !x.is_finite()).count()),
+        ),
+        (
+            "TANGENT",
+            tangents
+                .as_ref()
+                .map_or(0, |v| v.iter().filter(|x| !x.is_finite()).count()),
+        ),
+    ];
+    for (attribute, bad) in non_finite {
+        if bad > 0 {
+            report.warnings.push(format!(
+                "{label}: {bad} {attribute} values are NaN or infinite and are replaced"
+            ));
+        }
+    }
     // Transform into world space. Normals by the inverse transpose; a mirroring transform
     // flips the winding, which is undone so front faces stay front faces.
     let m3 = Mat3::from_mat4(world);
