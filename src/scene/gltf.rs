@@ -305,13 +305,13 @@ fn load_texture(
     }
     // Read the header before decoding: a huge image would otherwise be decoded (and expanded
     // to linear RGBA floats, 16 bytes a texel) before any check could refuse it.
-    if let Some((w, h)) = encoded_dimensions(&image, base, buffers) {
-        if w as u64 * h as u64 > MAX_TEXELS {
-            return Err(format!(
-                "{label} ({what} of material {material}) is {w}×{h}: more than the {MAX_TEXELS} \
-                 texels lodestar decodes (16 bytes each as linear RGBA floats); downscale it"
-            ));
-        }
+    if let Some((w, h)) = encoded_dimensions(&image, base, buffers)
+        && w as u64 * h as u64 > MAX_TEXELS
+    {
+        return Err(format!(
+            "{label} ({what} of material {material}) is {w}×{h}: more than the {MAX_TEXELS} \
+             texels lodestar decodes (16 bytes each as linear RGBA floats); downscale it"
+        ));
     }
     let data = gltf::image::Data::from_source(image.source(), Some(base), buffers)
         .map_err(|e| format!("cannot load {label} ({what} of material {material}): {e}"))?;
