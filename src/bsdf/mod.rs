@@ -2,6 +2,7 @@
 //! IOR and specular extensions. The interface follows Mitsuba 3 (`eval`, `pdf`, `sample`),
 //! everything in world space at the call, in the local shading frame inside.
 
+pub mod albedo;
 pub mod microfacet;
 pub mod pbr;
 

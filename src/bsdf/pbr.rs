@@ -4,6 +4,10 @@
 //! f = (1 − metallic) · [ (1 − t) · mix(diffuse, specular, F_dielectric) + t · glass ]
 //!     + metallic · specular · F_schlick(baseColor)
 //! ```
+//! except that the diffuse base under the dielectric specular layer is weighted by albedo
+//! scaling, `(1 − E(μo)) (1 − E(μi)) / (1 − E_avg)` ([`super::albedo`]), instead of the spec's
+//! `1 − F(v·h)`: the spec's mix is not energy conserving (a smooth plastic reflected up to 1.6×
+//! the light it received at grazing incidence); this one is, and stays reciprocal.
 //! with the GGX specular lobe `D · G2 / (4 |n·l| |n·v|)` (height-correlated Smith), Schlick
 //! Fresnel with KHR_materials_specular's F0/F90, and — for KHR_materials_transmission — a rough
 //! or smooth dielectric interface (Walter et al. 2007, "Microfacet Models for Refraction through
@@ -16,6 +20,7 @@
 //! Reflection versus transmission is decided by the geometric normal, and a direction the
 //! shading frame and the geometry disagree about carries nothing (no light leaks).
 
+use super::albedo::SpecularAlbedo;
 use super::microfacet::{Ggx, fresnel_dielectric, reflect, refract, schlick};
 use super::{BsdfSample, Lobe};
 use crate::sampling::warp::{Frame, square_to_cosine_hemisphere};
@@ -45,6 +50,9 @@ pub struct Bsdf {
     tint: Vec3,
     /// Lobe selection probabilities: diffuse, specular, glass.
     p: [f32; 3],
+    /// Energy-conserving layering of the diffuse base under the specular layer (only when
+    /// both are present): the layer's albedo terms and 1 / (1 − E_avg) per channel.
+    layer: Option<(SpecularAlbedo, Vec3)>,
 }
 
 #[inline]
@@ -76,11 +84,18 @@ impl Bsdf {
             eta: m.ior,
             tint: m.base_color,
             p: [0.0; 3],
+            layer: None,
         };
+        if b.diffuse != Vec3::ZERO && (b.f90 > 0.0 || b.f0 != Vec3::ZERO) {
+            let s = SpecularAlbedo::new(b.ggx.alpha);
+            let one_minus_avg = Vec3::ONE - (b.f0 * s.avg[0] + Vec3::splat(b.f90 * s.avg[1]));
+            let inv = one_minus_avg.map(|x| if x > 1e-4 { 1.0 / x } else { 0.0 });
+            b.layer = Some((s, inv));
+        }
         let cos = frame.to_local(wo_world).z.abs();
         let fd = schlick(b.f0, Vec3::splat(b.f90), cos);
         let fm = schlick(b.metal_f0, Vec3::ONE, cos);
-        let w_diffuse = luminance(b.diffuse * (Vec3::ONE - fd)).max(0.0);
+        let w_diffuse = luminance(b.diffuse * b.diffuse_transmittance(cos)).max(0.0);
         // The Fresnel terms at other half-vectors exceed those at the normal (black metal is 0
         // at normal incidence, yet reflects at grazing half-vectors): a small floor keeps any
         // present specular lobe selectable, so BSDF sampling covers its whole support.
@@ -114,6 +129,19 @@ impl Bsdf {
             + self.glass * self.tint
     }
 
+    /// The share of light at cosine `mu` that passes the specular layer to the diffuse base
+    /// and back, `1 − E(μ)` (times `1 / (1 − E_avg)` once per pair; see [`super::albedo`]).
+    #[inline]
+    fn diffuse_transmittance(&self, mu: f32) -> Vec3 {
+        match &self.layer {
+            Some((s, _)) => {
+                let [a, b] = s.terms(mu);
+                (Vec3::ONE - (self.f0 * a + Vec3::splat(self.f90 * b))).max(Vec3::ZERO)
+            }
+            None => Vec3::ONE,
+        }
+    }
+
     /// Opaque part (diffuse + specular reflection) with both directions on the +Z side.
     #[inline]
     fn eval_opaque(&self, wo: Vec3, wi: Vec3) -> (Vec3, f32, f32) {
@@ -126,7 +154,16 @@ impl Bsdf {
         }
         let voh = wo.dot(h).max(0.0);
         let fd = schlick(self.f0, Vec3::splat(self.f90), voh);
-        let mut value = self.diffuse * (Vec3::ONE - fd) * (FRAC_1_PI * wi.z);
+        // The diffuse base under the specular layer, energy-conserving and reciprocal:
+        // ρ (1 − E(μo)) (1 − E(μi)) / (1 − E_avg) / π, instead of the spec's ρ (1 − F(v·h)) / π,
+        // which gains energy at grazing angles (up to 60% at μo = 1e-4).
+        let layer = match &self.layer {
+            Some((_, inv_avg)) => {
+                self.diffuse_transmittance(wo.z) * self.diffuse_transmittance(wi.z) * *inv_avg
+            }
+            None => Vec3::ONE,
+        };
+        let mut value = self.diffuse * layer * (FRAC_1_PI * wi.z);
         let pdf_d = wi.z * FRAC_1_PI;
         let mut pdf_s = 0.0;
         if !self.ggx.is_delta() && self.p[1] > 0.0 {
@@ -224,7 +261,7 @@ impl Bsdf {
         }
         if self.p[2] > 0.0 {
             let (v, pg) = self.eval_glass(wo, wi);
-            value += v;
+            value += self.glass * v;
             pdf += self.p[2] * pg;
         }
         (value, pdf)
@@ -260,14 +297,16 @@ impl Bsdf {
         } else {
             let pg = self.p[2];
             let uc = ((u_lobe - pd - ps) / pg).clamp(0.0, 1.0);
+            // Delta weights are value / probability, the value carrying the glass share.
+            let share = self.glass / pg;
             if (self.eta - 1.0).abs() < 1e-3 {
-                (-wo, Some((self.tint, pg, Lobe::PassThrough)))
+                (-wo, Some((self.tint * share, pg, Lobe::PassThrough)))
             } else if self.ggx.is_delta() {
                 let f = fresnel_dielectric(wo.z, self.eta);
                 if uc < f {
                     (
                         mirror_z(-wo),
-                        Some((Vec3::ONE, pg * f, Lobe::SpecularReflection)),
+                        Some((Vec3::splat(share), pg * f, Lobe::SpecularReflection)),
                     )
                 } else {
                     let (n, etap) = if wo.z > 0.0 {
@@ -279,7 +318,7 @@ impl Bsdf {
                     (
                         wi,
                         Some((
-                            self.tint / (etap * etap),
+                            self.tint * share / (etap * etap),
                             pg * (1.0 - f),
                             Lobe::SpecularTransmission,
                         )),
@@ -558,13 +597,9 @@ mod tests {
                     }
                 }
                 let albedo = sum / n as f32;
-                // The glTF Appendix B mix weights the diffuse base by 1 − F(v·h), which is not
-                // energy conserving at grazing angles (the specular layer's Fresnel rises
-                // towards 1 while the base keeps almost all of its weight): plastic gains up
-                // to ~15% there. Everything else, and the layered ones near normal incidence,
-                // is ≤ 1.
-                let layered = m.metallic < 1.0 && m.transmission < 1.0 && m.specular_factor > 0.0;
-                let limit = if layered && cos < 0.5 { 1.2 } else { 1.02 };
+                // Energy-conserving layering (super::albedo): ≤ 1 at every angle, also for
+                // the layered dielectric (the spec's 1 − F(v·h) mix gained up to 15% here).
+                let limit = 1.02;
                 assert!(
                     albedo.max_element() <= limit,
                     "{name} cos {cos}: albedo {albedo}"
@@ -573,6 +608,57 @@ mod tests {
                     assert!(
                         (albedo - Vec3::splat(0.8)).abs().max_element() < 1e-3,
                         "{albedo}"
+                    );
+                }
+            }
+        }
+    }
+
+    /// The BSDF is linear in `transmission` (and `metallic`): the albedo of a mix equals the
+    /// mix of the albedos, for smooth and rough glass. (The glass share was once dropped from
+    /// the rough value and from the smooth weights, so half-transmissive materials reflected
+    /// up to 1.4× too much.)
+    #[test]
+    fn partial_transmission_mixes_linearly() {
+        let frame = Frame::from_normal(Vec3::Z);
+        let albedo = |m: &MaterialSample, cos: f32| {
+            let wo = Vec3::new((1.0 - cos * cos).sqrt(), 0.0, cos);
+            let b = Bsdf::new(m, frame, Vec3::Z, wo);
+            let n = 100_000;
+            let mut sum = Vec3::ZERO;
+            for i in 0..n {
+                let mut s = SampleStream::new(9, i, 0);
+                if let Some(smp) = b.sample(wo, s.next_1d(), s.next_2d()) {
+                    sum += smp.weight;
+                }
+            }
+            sum / n as f32
+        };
+        for roughness in [0.0f32, 0.6] {
+            for (metallic, t) in [(0.0f32, 0.5f32), (0.3, 0.7)] {
+                let mix = material(Vec3::new(0.9, 0.6, 0.3), metallic, roughness, 1.0, t, 1.33);
+                let glass = MaterialSample {
+                    transmission: 1.0,
+                    metallic: 0.0,
+                    ..mix
+                };
+                let opaque = MaterialSample {
+                    transmission: 0.0,
+                    metallic: 0.0,
+                    ..mix
+                };
+                let metal = MaterialSample {
+                    metallic: 1.0,
+                    ..mix
+                };
+                for cos in [0.9f32, 0.2, 0.01] {
+                    let expect = (1.0 - metallic)
+                        * ((1.0 - t) * albedo(&opaque, cos) + t * albedo(&glass, cos))
+                        + metallic * albedo(&metal, cos);
+                    let got = albedo(&mix, cos);
+                    assert!(
+                        (got - expect).abs().max_element() < 0.02,
+                        "roughness {roughness} metallic {metallic} t {t} cos {cos}: {got} vs {expect}"
                     );
                 }
             }

@@ -49,10 +49,54 @@ pub fn load(path: &Path, options: &LoadOptions) -> Result<Scene, String> {
     }
 }
 
+/// Checks what the gltf crate (1.4) would panic on instead of reporting, found by
+/// tests/fuzz.rs: its validation indexes a primitive's POSITION accessor before checking that
+/// it exists, and `Image::source` unwraps an image's `mimeType` (required with a bufferView)
+/// and `uri` (required without one).
+fn precheck(root: &gltf::json::Root) -> Result<(), String> {
+    for (i, image) in root.images.iter().enumerate() {
+        match (&image.buffer_view, &image.uri) {
+            (Some(v), _) if v.value() >= root.buffer_views.len() => {
+                return Err(format!(
+                    "image {i}: bufferView {} does not exist",
+                    v.value()
+                ));
+            }
+            (Some(_), _) if image.mime_type.is_none() => {
+                return Err(format!("image {i}: a bufferView image needs a mimeType"));
+            }
+            (None, None) => return Err(format!("image {i}: neither uri nor bufferView")),
+            _ => {}
+        }
+    }
+    for (m, mesh) in root.meshes.iter().enumerate() {
+        for (p, prim) in mesh.primitives.iter().enumerate() {
+            for (semantic, accessor) in &prim.attributes {
+                if accessor.value() >= root.accessors.len() {
+                    let semantic = serde_json::to_string(semantic).unwrap_or_default();
+                    return Err(format!(
+                        "mesh {m} primitive {p}: attribute {} names accessor {}, but \
+                         the file has {} accessors",
+                        semantic.trim_matches('"'),
+                        accessor.value(),
+                        root.accessors.len()
+                    ));
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
 fn load_inner(path: &Path, options: &LoadOptions) -> Result<Scene, String> {
     let bytes = std::fs::read(path).map_err(|e| format!("cannot read the file: {e}"))?;
-    let gltf =
-        gltf::Gltf::from_slice(&bytes).map_err(|e| format!("not a valid glTF 2.0 file: {e}"))?;
+    let invalid = |e: gltf::Error| format!("not a valid glTF 2.0 file: {e}");
+    let raw = gltf::Gltf::from_slice_without_validation(&bytes).map_err(invalid)?;
+    precheck(raw.document.as_json())?;
+    let gltf = gltf::Gltf {
+        document: gltf::Document::from_json(raw.document.into_json()).map_err(invalid)?,
+        blob: raw.blob,
+    };
     let unsupported: Vec<&str> = gltf
         .extensions_required()
         .filter(|e| !SUPPORTED_EXTENSIONS.contains(e))
