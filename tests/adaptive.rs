@@ -86,7 +86,9 @@ fn adaptive_beats_uniform_at_equal_samples() {
         let adaptive = render_scene(three_regions(), &config(64, true, est));
         assert!(
             adaptive.total_samples() <= uniform.total_samples(),
-            "equal budget"
+            "equal budget: {} adaptive vs {} uniform samples",
+            adaptive.total_samples(),
+            uniform.total_samples()
         );
         let e = rel_mse(&adaptive, &reference);
         let ratio = adaptive.mean().x / reference.mean().x;

@@ -254,4 +254,24 @@ proptest! {
         let ray = accel.spawn_ray(hp, ng, dir);
         prop_assert!(accel.intersect(&ray, false, |_, _| true).is_none(), "self-hit from {hp}");
     }
+
+    /// Bent shading normals: unit length, in front of `wo`, and the mirror reflection of `wo`
+    /// about them leaves the surface; normals that already reflect validly are unchanged.
+    #[test]
+    fn bent_shading_normals_reflect_above_the_surface(
+        wo in direction(1e-4, 1.0),
+        ns in direction(-1.0, 1.0),
+    ) {
+        use lodestar::integrator::path::bend_shading_normal;
+        let ng = Vec3::Z;
+        let b = bend_shading_normal(ng, wo, ns);
+        prop_assert!((b.length() - 1.0).abs() < 1e-4, "{b}");
+        let t = (0.9 * wo.z).min(0.01);
+        let r = 2.0 * wo.dot(b) * b - wo;
+        prop_assert!(wo.dot(b) > 0.0 && r.z >= t - 1e-4, "wo {wo} ns {ns} -> {b}, r {r}");
+        let r0 = 2.0 * wo.dot(ns) * ns - wo;
+        if wo.dot(ns) > 0.0 && r0.z >= t {
+            prop_assert_eq!(b, ns);
+        }
+    }
 }

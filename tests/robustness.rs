@@ -702,3 +702,133 @@ fn back_faces_of_one_sided_emitters_are_dark() {
         );
     }
 }
+
+/// A 16×16 tangent-space normal map of random normals, many far from the surface normal.
+fn wild_normal_map() -> lodestar::scene::Texture {
+    use rand::{RngExt, SeedableRng, rngs::SmallRng};
+    let mut rng = SmallRng::seed_from_u64(21);
+    let texels = (0..256)
+        .map(|_| {
+            let n = Vec3::new(
+                rng.random::<f32>() * 2.0 - 1.0,
+                rng.random::<f32>() * 2.0 - 1.0,
+                rng.random::<f32>() * 0.8 + 0.2,
+            )
+            .normalize();
+            ((n + Vec3::ONE) * 0.5).extend(1.0)
+        })
+        .collect();
+    use lodestar::scene::{Texture, Wrap};
+    Texture::new("wild".into(), 16, 16, texels, Wrap::Repeat, Wrap::Repeat)
+}
+
+/// The sphere of [`sphere_in_furnace`] with its UVs enabled, normal-mapped by [`wild_normal_map`].
+fn normal_mapped_sphere(m: Material) -> Scene {
+    let mut s = sphere_in_furnace(normal_mapped(m));
+    for t in s.mesh.triangles.iter_mut() {
+        t.flags |= lodestar::scene::mesh::flags::UVS;
+    }
+    s.textures.push(wild_normal_map());
+    s
+}
+
+fn normal_mapped(m: Material) -> Material {
+    Material {
+        normal_texture: Some(lodestar::scene::TextureRef(0)),
+        // Scale 3 pushes most mapped normals past 70° and many beyond the horizon.
+        normal_scale: 3.0,
+        double_sided: true,
+        ..m
+    }
+}
+
+/// Normal-mapped shading normals that point below the geometric horizon, on a closed sphere
+/// and on both sides of a two-sided sheet, in a uniform environment of 0.5: a white
+/// Lambertian surface must look like the environment (no energy gain, no black terminator
+/// fringes), a mirror must stay at or below it, and nothing is invalid.
+#[test]
+fn normal_mapped_normals_below_the_horizon() {
+    let mut c = small(64);
+    c.integrator.max_depth = -1;
+    // Shading normals tilted by θ from the geometric one lose light (a Lambertian's albedo is
+    // (1 + cos θ)/2 over the geometric hemisphere), so images may be darker than the
+    // environment, by a bounded amount; no pixel may be brighter beyond noise.
+    let check = |name: &str, f: &Film, lo: f32, darkest_min: f32| {
+        assert_eq!(f.invalid_samples(), 0, "{name}");
+        let mean = f.mean();
+        let darkest = f
+            .pixels
+            .iter()
+            .map(|p| p.mean().x)
+            .fold(f32::INFINITY, f32::min);
+        let worst_gain = f
+            .pixels
+            .iter()
+            .map(|p| (p.mean().x - 0.5) / p.variance_of_mean().x.sqrt().max(1e-4))
+            .fold(f32::NEG_INFINITY, f32::max);
+        eprintln!("{name}: mean {mean}, darkest pixel {darkest}, worst gain {worst_gain:.2} σ");
+        assert!(
+            mean.x > lo && mean.x < 0.505,
+            "{name}: mean {mean} (environment 0.5)"
+        );
+        assert!(
+            worst_gain < 5.0,
+            "{name}: a pixel {worst_gain} σ above the environment"
+        );
+        assert!(
+            darkest > darkest_min,
+            "{name}: a black fringe: darkest pixel {darkest}"
+        );
+    };
+    // A closed white sphere.
+    let s = normal_mapped_sphere(common::lambert(Vec3::ONE));
+    check(
+        "normal-mapped white sphere",
+        &render_scene(s, &c),
+        0.4,
+        0.15,
+    );
+    // A mirror sphere: reflection stays on the lit side (no light through the surface).
+    let mirror = Material {
+        metallic: 1.0,
+        roughness: 0.0,
+        base_color: Vec4::ONE,
+        ..Material::default()
+    };
+    let s = normal_mapped_sphere(mirror);
+    check(
+        "normal-mapped mirror sphere",
+        &render_scene(s, &c),
+        0.499,
+        0.499,
+    );
+    // A two-sided white sheet seen from above and from below.
+    for (name, eye) in [("sheet from above", 2.0f32), ("sheet from below", -2.0)] {
+        let mut mesh = lodestar::scene::Mesh::default();
+        let base = 0u32;
+        for (x, z) in [(-1.0f32, -1.0f32), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)] {
+            mesh.positions.push(Vec3::new(x, 0.0, z));
+            mesh.normals.push(Vec3::Y);
+            mesh.uvs.push(glam::Vec2::new(x * 2.0, z * 2.0));
+            mesh.tangents.push(Vec4::ZERO);
+        }
+        for v in [[0, 2, 1], [0, 3, 2]] {
+            mesh.triangles.push(lodestar::scene::Triangle {
+                v: v.map(|i| base + i),
+                material: 0,
+                flags: lodestar::scene::mesh::flags::NORMALS | lodestar::scene::mesh::flags::UVS,
+            });
+        }
+        let cam = lodestar::scene::Camera::look_at(
+            "c".into(),
+            Vec3::new(0.0, eye, 1.5),
+            Vec3::ZERO,
+            Vec3::Y,
+            0.9,
+        );
+        let mut s = scene_with(mesh, vec![normal_mapped(common::lambert(Vec3::ONE))], cam);
+        s.textures.push(wild_normal_map());
+        s.environment = Some(Environment::Constant(Vec3::splat(0.5)));
+        check(name, &render_scene(s, &c), 0.42, 0.25);
+    }
+}

@@ -233,19 +233,22 @@ pub fn plan(film: &Film, a: &Adaptive, budget: u64, pass: u32, seed: u64) -> Pla
     }
     // Rounding and the one-sample base may exceed the budget slightly: trim deterministically
     // so equal-sample comparisons are exact.
-    while total > budget {
-        let before = total;
-        for n in samples.iter_mut() {
-            if total <= budget {
+    // First down to one sample per pixel, then (a tight last pass) to none.
+    for floor in [1u32, 0] {
+        while total > budget {
+            let before = total;
+            for n in samples.iter_mut() {
+                if total <= budget {
+                    break;
+                }
+                if *n > floor {
+                    *n -= 1;
+                    total -= 1;
+                }
+            }
+            if total == before {
                 break;
             }
-            if *n > 1 {
-                *n -= 1;
-                total -= 1;
-            }
-        }
-        if total == before {
-            break;
         }
     }
     Plan {
@@ -291,6 +294,30 @@ mod tests {
             f32::INFINITY
         );
         assert!(auto_min_spp(0.001) > auto_min_spp(0.01));
+    }
+
+    /// A pass never plans more than its budget, however tight (the last pass of an
+    /// equal-sample run once overshot by 2 samples when every pixel was down to one).
+    #[test]
+    fn plans_never_exceed_the_budget() {
+        let mut film = Film::new(16, 16);
+        for (i, p) in film.pixels.iter_mut().enumerate() {
+            let v = (i % 7) as f32 * 0.3;
+            *p = pixel(&[v, 2.0 * v + 0.1, 0.5 * v, v + 1.0]);
+        }
+        let a = Adaptive {
+            threshold: 0.0,
+            min_spp: 4,
+            step: 4,
+            estimator: ErrorEstimator::Variance,
+        };
+        for budget in (1..800u64).step_by(7) {
+            for pass in 0..3 {
+                let p = plan(&film, &a, budget, pass, 5);
+                assert!(p.total <= budget, "budget {budget}: planned {}", p.total);
+                assert_eq!(p.total, p.samples.iter().map(|&n| n as u64).sum::<u64>());
+            }
+        }
     }
 
     #[test]

@@ -300,10 +300,8 @@ impl<'a> PathTracer<'a> {
                 ng = -ng;
                 ns = -ns;
             }
-            if m.transmission <= 0.0 && wo.dot(ns) <= 1e-4 {
-                // The shading normal hides wo: fall back to the geometric normal rather than
-                // shade a black fringe.
-                ns = ng;
+            if m.transmission <= 0.0 {
+                ns = bend_shading_normal(ng, wo, ns);
             }
             let frame = Frame::from_normal(ns);
             let bsdf = Bsdf::new(&m, frame, ng, wo);
@@ -468,4 +466,37 @@ impl<'a> PathTracer<'a> {
         rec.contribution = contrib;
         rec
     }
+}
+
+/// Bends an opaque surface's shading normal `ns` (interpolated or normal-mapped) towards the
+/// geometric normal `ng` just enough that the mirror reflection of `wo` about it leaves the
+/// surface (elevation at least min(0.9 cos θo, 0.01) above the geometric plane), so a normal
+/// pointing below the horizon, or tilted too far for the view, neither hides `wo` nor
+/// reflects into the surface: a mirror keeps reflecting instead of going black, and diffuse
+/// terminators brighten. Normals that already reflect validly are unchanged. `wo` and `ng`
+/// are unit vectors on the same side (the integrator orients `ng` towards `wo`). The idea is
+/// Cycles' "ensure valid reflection"; the construction here is the half vector of `wo` and the
+/// nearest valid reflection direction.
+#[inline]
+pub fn bend_shading_normal(ng: Vec3, wo: Vec3, ns: Vec3) -> Vec3 {
+    let cos_o = wo.dot(ng);
+    if !(cos_o > 0.0) {
+        return ns;
+    }
+    let t = (0.9 * cos_o).min(0.01);
+    let r = 2.0 * wo.dot(ns) * ns - wo;
+    if wo.dot(ns) > 0.0 && r.dot(ng) >= t {
+        return ns;
+    }
+    // The reflection direction, lifted to elevation t about ng (or, if it has no tangential
+    // part, the mirror of wo's).
+    let tangential = r - ng * r.dot(ng);
+    let dir = tangential
+        .try_normalize()
+        .or_else(|| (ng * cos_o - wo).try_normalize());
+    let Some(dir) = dir else {
+        return ng;
+    };
+    let r_valid = dir * (1.0 - t * t).sqrt() + ng * t;
+    (wo + r_valid).try_normalize().unwrap_or(ng)
 }
