@@ -216,27 +216,26 @@ impl BvhSampler {
         self.bvh.memory_bytes() + self.infinite.capacity() * std::mem::size_of::<(u32, f32)>()
     }
 
-    /// The probability of the lights at infinity at a receiver, and whether the hierarchy
-    /// reaches it.
+    /// The probability of the lights at infinity at a receiver, and the hierarchy's query.
     #[inline]
-    fn split(&self, p: Vec3, n: Vec3) -> (f32, bool) {
+    fn split(&self, p: Vec3, n: Vec3) -> (f32, Option<bvh::Query>) {
         if self.p_infinite >= 1.0 {
-            return (1.0, false);
+            return (1.0, None);
         }
-        let reaches = self.bvh.reaches(p, n);
-        let p_inf = if reaches {
+        let q = self.bvh.query(p, n);
+        let p_inf = if q.reaches() {
             self.p_infinite
         } else if self.infinite.is_empty() {
             0.0
         } else {
             1.0
         };
-        (p_inf, reaches)
+        (p_inf, Some(q))
     }
 
     #[inline]
     pub fn sample(&self, u: f32, p: Vec3, n: Vec3) -> Option<(u32, f32)> {
-        let (p_inf, reaches) = self.split(p, n);
+        let (p_inf, q) = self.split(p, n);
         if u < p_inf {
             let mut u = u / p_inf;
             for &(light, share) in &self.infinite {
@@ -248,23 +247,22 @@ impl BvhSampler {
             let &(light, share) = self.infinite.last()?;
             return Some((light, p_inf * share));
         }
-        if !reaches {
-            return None;
-        }
+        let q = q?;
         let u = ((u - p_inf) / (1.0 - p_inf)).clamp(0.0, 1.0);
-        let (light, q) = self.bvh.sample_reaching(u, p, n)?;
-        Some((light, (1.0 - p_inf) * q))
+        let (light, prob) = self.bvh.sample_query(u, &q)?;
+        Some((light, (1.0 - p_inf) * prob))
     }
 
     #[inline]
     pub fn pmf(&self, light: u32, p: Vec3, n: Vec3) -> f32 {
-        let (p_inf, reaches) = self.split(p, n);
         if self.bvh.contains(light) {
-            if !reaches {
-                return 0.0;
-            }
-            return (1.0 - p_inf) * self.bvh.pmf_reaching(light, p, n);
+            let (p_inf, q) = self.split(p, n);
+            return match q {
+                Some(q) => (1.0 - p_inf) * self.bvh.pmf_query(light, &q),
+                None => 0.0,
+            };
         }
+        let (p_inf, _) = self.split(p, n);
         self.infinite
             .iter()
             .find(|(l, _)| *l == light)

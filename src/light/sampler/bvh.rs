@@ -45,11 +45,11 @@
 //! child taken; stored per light, terminated by a 1 bit) and multiplies the same numbers in
 //! the same order, so it returns exactly the probability `sample` returned.
 //!
-//! A zero root importance means no light can reach the receiver: `sample` gives `None` and
-//! `pmf` 0. If deeper down both children of a node (or all lights of a leaf) have zero
-//! importance — the parent's looser bound let the receiver in — the choice falls back to
-//! power, so that the probabilities of all lights still sum to one; such lights cannot
-//! contribute, so this costs a wasted sample but no bias.
+//! If no child of the root has positive importance, no light can reach the receiver:
+//! `sample` gives `None` and `pmf` 0. If deeper down all children of a node (or all lights of
+//! a leaf) have zero importance — the parent's looser bound let the receiver in — the choice
+//! falls back to power, so that the probabilities of all lights still sum to one; such lights
+//! cannot contribute, so this costs a wasted sample but no bias.
 //!
 //! # Build
 //!
@@ -72,7 +72,7 @@
 use crate::light::{Light, LightSet};
 use crate::scene::Scene;
 use crate::scene::environment::luminance;
-use glam::{Vec3, Vec3A};
+use glam::{BVec4A, Vec3, Vec3A, Vec4};
 use rayon::prelude::*;
 use std::f32::consts::{FRAC_PI_2, PI};
 use std::time::{Duration, Instant};
@@ -451,16 +451,161 @@ impl Receiver {
     }
 }
 
+/// Four nodes side by side (structure of arrays) whose importances are computed together:
+/// the 2–4 children of an interior node, or up to four lights of a leaf. Unused lanes have no
+/// power. 256 bytes.
+#[derive(Clone, Copy, Debug)]
+#[repr(C, align(64))]
+struct Block {
+    cx: Vec4,
+    cy: Vec4,
+    cz: Vec4,
+    hx: Vec4,
+    hy: Vec4,
+    hz: Vec4,
+    radius: Vec4,
+    phi: Vec4,
+    ax: Vec4,
+    ay: Vec4,
+    az: Vec4,
+    cos_o: Vec4,
+    sin_o: Vec4,
+    cos_e: Vec4,
+    /// Per lane: an interior node's children block; a leaf's
+    /// `LEAF | (count − 1) << COUNT_SHIFT | first` light block; a light's index.
+    child: [u32; 4],
+    /// Lanes in use.
+    count: u32,
+}
+
+impl Block {
+    /// The block of `nodes` (at most four), with their `child` fields.
+    fn of(nodes: &[Node]) -> Self {
+        let lane = |f: &dyn Fn(&Node) -> f32| {
+            let mut v = [0.0f32; 4];
+            for (x, n) in v.iter_mut().zip(nodes) {
+                *x = f(n);
+            }
+            Vec4::from_array(v)
+        };
+        let mut child = [0u32; 4];
+        for (c, n) in child.iter_mut().zip(nodes) {
+            *c = n.child;
+        }
+        Self {
+            cx: lane(&|n| n.centre[0]),
+            cy: lane(&|n| n.centre[1]),
+            cz: lane(&|n| n.centre[2]),
+            hx: lane(&|n| n.half[0]),
+            hy: lane(&|n| n.half[1]),
+            hz: lane(&|n| n.half[2]),
+            radius: lane(&|n| n.radius),
+            phi: lane(&|n| n.phi),
+            ax: lane(&|n| n.axis[0]),
+            ay: lane(&|n| n.axis[1]),
+            az: lane(&|n| n.axis[2]),
+            cos_o: lane(&|n| n.cos_o),
+            sin_o: lane(&|n| n.sin_o),
+            cos_e: lane(&|n| n.cos_e),
+            child,
+            count: nodes.len().min(4) as u32,
+        }
+    }
+
+    /// The importances of the four lanes at receiver `r`: [`Node::importance_for`], four at
+    /// once and without branches.
+    #[inline]
+    fn importance(&self, r: &Receiver) -> Vec4 {
+        let zero = Vec4::ZERO;
+        let one = Vec4::ONE;
+        let (dx, dy, dz) = (
+            Vec4::splat(r.p.x) - self.cx,
+            Vec4::splat(r.p.y) - self.cy,
+            Vec4::splat(r.p.z) - self.cz,
+        );
+        let (nx, ny, nz) = (Vec4::splat(r.n.x), Vec4::splat(r.n.y), Vec4::splat(r.n.z));
+        let dist2 = dx * dx + dy * dy + dz * dz;
+        let dist = sqrt4(dist2);
+        let d_dot_n = dx * nx + dy * ny + dz * nz;
+        let has_normal = BVec4A::splat(r.has_normal);
+        // The whole box behind the receiver's tangent plane?
+        let reach_n = self.hx * Vec4::splat(r.n_abs.x)
+            + self.hy * Vec4::splat(r.n_abs.y)
+            + self.hz * Vec4::splat(r.n_abs.z);
+        let behind_receiver = has_normal & reach_n.cmple(d_dot_n);
+        // The receiver behind every emitter's front half-space?
+        let d_dot_a = dx * self.ax + dy * self.ay + dz * self.az;
+        let front =
+            d_dot_a + self.hx * self.ax.abs() + self.hy * self.ay.abs() + self.hz * self.az.abs();
+        let behind_emitter = self.cos_o.cmpgt(zero)
+            & front.cmple(zero)
+            & (front * self.cos_o + (dist + self.radius) * self.sin_o).cmple(zero);
+        let r2 = self.radius * self.radius;
+        let inside = dist2.cmple(r2);
+
+        let inv_dist2 = one / dist2;
+        let inv_dist = dist * inv_dist2;
+        let sin_b = (self.radius * inv_dist).min(one);
+        let cos_b = sqrt4((one - r2 * inv_dist2).max(zero));
+        let cos_w = (d_dot_a * inv_dist).max(-one).min(one);
+        let sin_w = sqrt4((one - cos_w * cos_w).max(zero));
+        let within_o = cos_w.cmpge(self.cos_o);
+        let cos_x = Vec4::select(within_o, one, cos_w * self.cos_o + sin_w * self.sin_o);
+        let sin_x = Vec4::select(within_o, zero, sin_w * self.cos_o - cos_w * self.sin_o);
+        let cos_p = Vec4::select(cos_x.cmpge(cos_b), one, cos_x * cos_b + sin_x * sin_b);
+        let cos_i = (-d_dot_n * inv_dist).max(-one).min(one);
+        let sin_i = sqrt4((one - cos_i * cos_i).max(zero));
+        let cos_ip = Vec4::select(
+            cos_i.cmpge(cos_b) | !has_normal,
+            one,
+            cos_i * cos_b + sin_i * sin_b,
+        );
+        let outside =
+            self.phi * cos_p.max(zero) * cos_ip * inv_dist2.min(Vec4::splat(1.0 / MIN_DIST2));
+        let within = self.phi / r2.max(Vec4::splat(MIN_DIST2));
+        let importance = Vec4::select(inside, within, outside);
+        let cone_fails = !inside & (cos_p.cmplt(self.cos_e) | !cos_ip.cmpgt(zero));
+        let void = !self.phi.cmpgt(zero)
+            | !dist2.cmplt(Vec4::splat(f32::INFINITY))
+            | behind_receiver
+            | behind_emitter
+            | cone_fails
+            | !importance.cmpgt(zero);
+        Vec4::select(void, zero, importance.min(Vec4::splat(MAX_IMPORTANCE)))
+    }
+}
+
+/// Lane-wise square root.
+#[inline]
+fn sqrt4(v: Vec4) -> Vec4 {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{__m128, _mm_sqrt_ps};
+        let m: __m128 = v.into();
+        // SSE is part of the x86_64 baseline.
+        #[allow(unused_unsafe)]
+        let r = unsafe { _mm_sqrt_ps(m) };
+        r.into()
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        Vec4::new(v.x.sqrt(), v.y.sqrt(), v.z.sqrt(), v.w.sqrt())
+    }
+}
+
 /// The light hierarchy. Built once per scene, read-only while rendering.
 #[derive(Clone, Debug, Default)]
 pub struct LightBvh {
-    /// Interior nodes and leaves; the root is `nodes[0]`, siblings are adjacent.
-    nodes: Vec<Node>,
-    /// The bounds of every light, in leaf order (`child` = light index).
-    emitters: Vec<Node>,
-    /// Per light index: the path from the root to its leaf (bits 2k..2k+2: the child taken at
+    /// `blocks[0]` holds the root alone; every interior node's children are one block.
+    blocks: Vec<Block>,
+    /// The lights in leaf order, four to a block (`child` = light index); a leaf's lights are
+    /// the first `count` lanes of one or two consecutive blocks.
+    lights: Vec<Block>,
+    /// Per light index: the path from the root to its leaf (bits 2k..2k+2: the lane taken at
     /// level k), terminated by a 1 bit; 0 for lights the hierarchy does not hold.
     trails: Vec<u64>,
+    nodes: usize,
+    light_count: usize,
     depth: u32,
     build_time: Duration,
 }
@@ -536,51 +681,53 @@ impl LightBvh {
     fn from_prims(mut lights: Vec<Prim>, count: usize) -> Self {
         let count = count.min(MAX_LIGHTS);
         lights.retain(|p| (p.light as usize) < count);
-        let tree = if lights.is_empty() {
-            Subtree::default()
-        } else {
-            let codes = morton_order(&mut lights);
-            let ranges = clusters(&codes, CLUSTER_SIZE);
-            let mut prims: Vec<Prim> = ranges
-                .par_iter()
-                .enumerate()
-                .map(|(i, &(s, n))| Prim::union_of(&lights[s as usize..(s + n) as usize], i as u32))
-                .collect();
-            let ctx = Context {
-                lights: &lights,
-                codes: &codes,
-                ranges: &ranges,
-            };
-            build(&mut prims, &ctx, 0)
-        };
         let mut bvh = Self {
-            nodes: collapse(&tree.nodes),
-            emitters: tree.emitters,
             trails: vec![0; count],
-            depth: 0,
-            build_time: Duration::ZERO,
+            ..Self::default()
         };
+        if lights.is_empty() {
+            return bvh;
+        }
+        let codes = morton_order(&mut lights);
+        let ranges = clusters(&codes, CLUSTER_SIZE);
+        let mut prims: Vec<Prim> = ranges
+            .par_iter()
+            .enumerate()
+            .map(|(i, &(s, n))| Prim::union_of(&lights[s as usize..(s + n) as usize], i as u32))
+            .collect();
+        let ctx = Context {
+            lights: &lights,
+            codes: &codes,
+            ranges: &ranges,
+        };
+        let tree = build(&mut prims, &ctx, 0);
+        let nodes = collapse(&tree.nodes);
+        bvh.nodes = nodes.len();
+        bvh.light_count = tree.emitters.len();
+        (bvh.blocks, bvh.lights) = into_blocks(&nodes, &tree.emitters);
         bvh.set_trails();
         bvh
     }
 
     /// Records every light's path from the root.
     fn set_trails(&mut self) {
-        if self.nodes.is_empty() {
+        if self.blocks.is_empty() {
             return;
         }
-        let mut stack = vec![(0usize, 0u32, 0u64)];
-        while let Some((i, level, trail)) = stack.pop() {
-            let node = &self.nodes[i];
-            let (first, count) = node.range();
-            if node.is_leaf() {
-                for e in &self.emitters[first..first + count] {
-                    self.trails[e.child as usize] = trail | (1u64 << (2 * level));
+        let mut stack = vec![(0usize, 0usize, 0u32, 0u64)];
+        while let Some((b, lane, level, trail)) = stack.pop() {
+            let child = self.blocks[b].child[lane];
+            if child & LEAF != 0 {
+                let (first, n) = leaf_range(child);
+                for j in 0..n {
+                    let light = self.lights[first + j / 4].child[j % 4];
+                    self.trails[light as usize] = trail | (1u64 << (2 * level));
                 }
                 self.depth = self.depth.max(level);
             } else {
-                for j in 0..count {
-                    stack.push((first + j, level + 1, trail | ((j as u64) << (2 * level))));
+                let c = child as usize;
+                for k in 0..self.blocks[c].count as usize {
+                    stack.push((c, k, level + 1, trail | ((k as u64) << (2 * level))));
                 }
             }
         }
@@ -588,17 +735,17 @@ impl LightBvh {
 
     /// Does the hierarchy hold any light?
     pub fn is_empty(&self) -> bool {
-        self.nodes.is_empty()
+        self.blocks.is_empty()
     }
 
     /// Number of nodes of the 4-wide tree, interior and leaves.
     pub fn node_count(&self) -> usize {
-        self.nodes.len()
+        self.nodes
     }
 
     /// Number of lights held.
     pub fn light_count(&self) -> usize {
-        self.emitters.len()
+        self.light_count
     }
 
     /// Depth of the deepest leaf in levels of the 4-wide tree (the root is depth 0).
@@ -610,9 +757,9 @@ impl LightBvh {
         self.build_time
     }
 
-    /// Heap memory of the hierarchy: nodes, per-light bounds and bit trails.
+    /// Heap memory of the hierarchy: node and light blocks and bit trails.
     pub fn memory_bytes(&self) -> usize {
-        (self.nodes.capacity() + self.emitters.capacity()) * std::mem::size_of::<Node>()
+        (self.blocks.capacity() + self.lights.capacity()) * std::mem::size_of::<Block>()
             + self.trails.capacity() * std::mem::size_of::<u64>()
     }
 
@@ -622,50 +769,66 @@ impl LightBvh {
         self.trails.get(light as usize).is_some_and(|&t| t != 0)
     }
 
-    /// Can any light of the hierarchy reach a receiver at `p` with normal `n`? (The root's
-    /// importance is positive.)
+    /// Prepares the choice of a light for a receiver at `p` with normal `n` (zero: no
+    /// receiver term): weighs the root's children once for [`Self::sample_query`] and
+    /// [`Self::pmf_query`].
     #[inline]
-    pub fn reaches(&self, p: Vec3, n: Vec3) -> bool {
-        self.nodes
-            .first()
-            .is_some_and(|root| root.importance(p, n) > 0.0)
+    pub fn query(&self, p: Vec3, n: Vec3) -> Query {
+        let r = Receiver::new(p, n);
+        let top = self.blocks.first().and_then(|root| {
+            let (w, count, sum, lit) = self.weights(root.child[0], &r);
+            lit.then_some((w, count, sum))
+        });
+        Query { r, top }
     }
 
-    /// The weights of `nodes` (the children of a node, or the lights of a leaf) at a
-    /// receiver — their importances; their powers if none has any; 1 each if none has power
-    /// either (see the module docs) — and the weights' sum, which is positive.
+    /// Can any light of the hierarchy reach a receiver at `p` with normal `n`? (Some child of
+    /// the root has positive importance.)
     #[inline]
-    fn weights(nodes: &[Node], r: &Receiver) -> ([f32; LEAF_SIZE], f32) {
+    pub fn reaches(&self, p: Vec3, n: Vec3) -> bool {
+        self.query(p, n).reaches()
+    }
+
+    /// The weights of what lies below `child` (an interior node's 2–4 children, or a leaf's
+    /// 1–8 lights) at a receiver — their importances; their powers if none has any; 1 each if
+    /// none has power either (see the module docs) — with their count and the weights' sum,
+    /// which is positive.
+    /// The last value says whether any importance was positive.
+    #[inline]
+    fn weights(&self, child: u32, r: &Receiver) -> ([f32; LEAF_SIZE], usize, f32, bool) {
         let mut w = [0.0f32; LEAF_SIZE];
-        let mut sum = 0.0;
-        for (wj, e) in w.iter_mut().zip(nodes) {
-            *wj = e.importance_for(r);
+        let (blocks, n): (&[Block], usize) = if child & LEAF != 0 {
+            let (first, n) = leaf_range(child);
+            (&self.lights[first..first + n.div_ceil(4)], n)
+        } else {
+            let b = &self.blocks[child as usize..child as usize + 1];
+            (b, b[0].count as usize)
+        };
+        for (k, b) in blocks.iter().enumerate() {
+            w[4 * k..4 * k + 4].copy_from_slice(&b.importance(r).to_array());
         }
-        for wj in &w[..nodes.len()] {
-            sum += *wj;
-        }
-        if !(sum > 0.0) {
-            sum = 0.0;
-            for (wj, e) in w.iter_mut().zip(nodes) {
-                *wj = e.phi;
-                sum += *wj;
+        let mut sum: f32 = w[..n].iter().sum();
+        let lit = sum > 0.0;
+        if !lit {
+            for (k, b) in blocks.iter().enumerate() {
+                w[4 * k..4 * k + 4].copy_from_slice(&b.phi.to_array());
             }
+            sum = w[..n].iter().sum();
         }
         if !(sum > 0.0) {
             w = [1.0; LEAF_SIZE];
-            sum = nodes.len() as f32;
+            sum = n as f32;
         }
-        (w, sum)
+        (w, n, sum, lit)
     }
 
-    /// The children of an interior node, or the lights of a leaf.
+    /// What lane `j` below `child` holds: a block index and lane.
     #[inline]
-    fn below(&self, node: &Node) -> &[Node] {
-        let (first, count) = node.range();
-        if node.is_leaf() {
-            &self.emitters[first..first + count]
+    fn at(&self, child: u32, j: usize) -> &Block {
+        if child & LEAF != 0 {
+            &self.lights[leaf_range(child).0 + j / 4]
         } else {
-            &self.nodes[first..first + count]
+            &self.blocks[child as usize]
         }
     }
 
@@ -674,27 +837,22 @@ impl LightBvh {
     /// reach the receiver.
     #[inline]
     pub fn sample(&self, u: f32, p: Vec3, n: Vec3) -> Option<(u32, f32)> {
-        if !self.reaches(p, n) {
-            return None;
-        }
-        self.sample_reaching(u, p, n)
+        self.sample_query(u, &self.query(p, n))
     }
 
-    /// [`Self::sample`] once [`Self::reaches`] said yes.
+    /// [`Self::sample`] for a prepared query.
     #[inline]
-    pub fn sample_reaching(&self, u: f32, p: Vec3, n: Vec3) -> Option<(u32, f32)> {
-        let r = Receiver::new(p, n);
+    pub fn sample_query(&self, u: f32, q: &Query) -> Option<(u32, f32)> {
+        let (mut w, mut n, mut sum) = q.top?;
         let mut u = u.clamp(0.0, ONE_MINUS_EPSILON);
         let mut prob = 1.0f32;
-        let mut node = self.nodes.first()?;
+        let mut child = self.blocks[0].child[0];
         loop {
-            let below = self.below(node);
-            let (w, sum) = Self::weights(below, &r);
             // Choose by the running sum before dividing: the next node waits on this.
             let t = u * sum;
             let mut pick = None;
             let mut acc = 0.0;
-            for (j, &wj) in w.iter().enumerate().take(below.len()) {
+            for (j, &wj) in w.iter().enumerate().take(n) {
                 let next = acc + wj;
                 if t < next && wj > 0.0 {
                     pick = Some((j, acc));
@@ -706,16 +864,18 @@ impl LightBvh {
             let (j, before) = match pick {
                 Some(x) => x,
                 None => {
-                    let j = (0..below.len()).rev().find(|&j| w[j] > 0.0)?;
+                    let j = (0..n).rev().find(|&j| w[j] > 0.0)?;
                     (j, w[..j].iter().sum())
                 }
             };
             prob *= w[j] / sum;
             u = ((t - before) / w[j]).clamp(0.0, ONE_MINUS_EPSILON);
-            if node.is_leaf() {
-                return (prob > 0.0).then_some((below[j].child, prob));
+            let below = self.at(child, j).child[j % 4];
+            if child & LEAF != 0 {
+                return (prob > 0.0).then_some((below, prob));
             }
-            node = &below[j];
+            child = below;
+            (w, n, sum, _) = self.weights(child, &q.r);
         }
     }
 
@@ -723,46 +883,96 @@ impl LightBvh {
     /// `n`: exactly the number `sample` returns with it.
     #[inline]
     pub fn pmf(&self, light: u32, p: Vec3, n: Vec3) -> f32 {
-        if !self.contains(light) || !self.reaches(p, n) {
+        if !self.contains(light) {
             return 0.0;
         }
-        self.pmf_reaching(light, p, n)
+        self.pmf_query(light, &self.query(p, n))
     }
 
-    /// [`Self::pmf`] once [`Self::reaches`] said yes.
+    /// [`Self::pmf`] for a prepared query.
     #[inline]
-    pub fn pmf_reaching(&self, light: u32, p: Vec3, n: Vec3) -> f32 {
-        let r = Receiver::new(p, n);
-        let Some(&trail) = self.trails.get(light as usize) else {
+    pub fn pmf_query(&self, light: u32, q: &Query) -> f32 {
+        let Some((mut w, mut n, mut sum)) = q.top else {
             return 0.0;
         };
+        let trail = self.trails.get(light as usize).copied().unwrap_or(0);
         if trail == 0 {
             return 0.0;
         }
         let mut bits = trail;
         let mut prob = 1.0f32;
-        let mut node = &self.nodes[0];
-        while !node.is_leaf() {
-            let below = self.below(node);
+        let mut child = self.blocks[0].child[0];
+        while child & LEAF == 0 {
             let j = (bits & 3) as usize;
-            if bits < 4 || j >= below.len() {
+            if bits < 4 || j >= n {
                 return 0.0; // the trail ended early or is not this tree's
             }
-            let (w, sum) = Self::weights(below, &r);
             prob *= w[j] / sum;
-            node = &below[j];
+            child = self.blocks[child as usize].child[j];
             bits >>= 2;
+            (w, n, sum, _) = self.weights(child, &q.r);
         }
         if bits != 1 {
             return 0.0;
         }
-        let below = self.below(node);
-        let (w, sum) = Self::weights(below, &r);
-        match below.iter().position(|e| e.child == light) {
+        match (0..n).find(|&j| self.at(child, j).child[j % 4] == light) {
             Some(j) => prob * (w[j] / sum),
             None => 0.0,
         }
     }
+}
+
+/// A receiver prepared for the hierarchy: see [`LightBvh::query`].
+pub struct Query {
+    r: Receiver,
+    /// The weights of the root's children, their count and sum; `None` when none of them can
+    /// light the receiver.
+    top: Option<([f32; LEAF_SIZE], usize, f32)>,
+}
+
+impl Query {
+    /// Can any light of the hierarchy reach the receiver?
+    #[inline]
+    pub fn reaches(&self) -> bool {
+        self.top.is_some()
+    }
+}
+
+/// A leaf's lights: (first light block, count).
+#[inline]
+fn leaf_range(child: u32) -> (usize, usize) {
+    (
+        (child & FIRST_MASK) as usize,
+        (((child & !LEAF) >> COUNT_SHIFT) + 1) as usize,
+    )
+}
+
+/// Lays the 4-wide tree (`nodes`, root first; `emitters` in leaf order) out in blocks:
+/// `blocks[0]` holds the root, each interior node's children become one block, each leaf's
+/// lights one or two light blocks.
+fn into_blocks(nodes: &[Node], emitters: &[Node]) -> (Vec<Block>, Vec<Block>) {
+    let mut blocks = vec![Block::of(&nodes[..1])];
+    let mut lights = Vec::with_capacity(emitters.len() / 3 + 1);
+    let mut queue = std::collections::VecDeque::from([(0usize, 0usize, 0usize)]);
+    while let Some((b, lane, i)) = queue.pop_front() {
+        let node = &nodes[i];
+        let (first, count) = node.range();
+        if node.is_leaf() {
+            let at = lights.len();
+            for chunk in emitters[first..first + count].chunks(4) {
+                lights.push(Block::of(chunk));
+            }
+            blocks[b].child[lane] = LEAF | (((count - 1) as u32) << COUNT_SHIFT) | at as u32;
+        } else {
+            let at = blocks.len();
+            blocks.push(Block::of(&nodes[first..first + count]));
+            blocks[b].child[lane] = at as u32;
+            for k in 0..count {
+                queue.push_back((at, k, first + k));
+            }
+        }
+    }
+    (blocks, lights)
 }
 
 /// An emitter (or a cluster of emitters) during the build: everything a node needs, with the
@@ -1957,20 +2167,51 @@ mod tests {
         // Following each light's trail from the root ends in the leaf that holds it.
         for l in 0..set.len() as u32 {
             let mut bits = bvh.trails[l as usize];
-            let mut node = &bvh.nodes[0];
-            while !node.is_leaf() {
-                let (first, count) = node.range();
-                assert!((2..=4).contains(&count));
-                node = &bvh.nodes[first + (bits & 3) as usize];
+            let mut child = bvh.blocks[0].child[0];
+            while child & LEAF == 0 {
+                let block = &bvh.blocks[child as usize];
+                assert!((2..=4).contains(&block.count));
+                child = block.child[(bits & 3) as usize];
                 bits >>= 2;
             }
             assert_eq!(bits, 1, "light {l}: the trail is longer than the path");
-            let (first, count) = node.range();
-            assert!(
-                bvh.emitters[first..first + count]
-                    .iter()
-                    .any(|e| e.child == l)
-            );
+            let (_, n) = leaf_range(child);
+            assert!((0..n).any(|j| bvh.at(child, j).child[j % 4] == l));
+        }
+    }
+
+    #[test]
+    fn block_importance_matches_the_scalar_one() {
+        let scene = mixed_scene();
+        let set = LightSet::build(&scene);
+        let nodes: Vec<Node> = set
+            .lights
+            .iter()
+            .filter_map(|l| LightBounds::of_light(&set, l, &scene))
+            .map(|b| Node::interior(&b, 0))
+            .collect();
+        let mut k = 0u64;
+        let mut rand = || {
+            k += 1;
+            to_unit_f32(mix64(k)) * 2.0 - 1.0
+        };
+        for chunk in nodes.chunks(4) {
+            let block = Block::of(chunk);
+            for i in 0..50 {
+                let p = Vec3::new(8.0 * rand(), 2.0 * rand() + 1.0, 8.0 * rand());
+                let n = Vec3::new(rand(), rand(), rand()).normalize_or_zero();
+                let n = if i % 2 == 0 { Vec3::ZERO } else { n };
+                let r = Receiver::new(p, n);
+                let simd = block.importance(&r).to_array();
+                for (j, node) in chunk.iter().enumerate() {
+                    let scalar = node.importance_for(&r);
+                    assert!(
+                        (simd[j] - scalar).abs() <= 1e-4 * scalar.max(1e-6),
+                        "{p} {n}: {} vs {scalar}",
+                        simd[j]
+                    );
+                }
+            }
         }
     }
 
