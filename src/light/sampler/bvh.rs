@@ -1,4 +1,4 @@
-//! The light hierarchy behind `light_sampler = "bvh"`: a binary bounding-volume hierarchy over
+//! The light hierarchy behind `light_sampler = "bvh"`: a bounding-volume hierarchy over
 //! every emitter with a position (emissive triangles, point and spot lights) that picks a light
 //! with a probability that follows an upper bound on its contribution to the shading point.
 //!
@@ -37,10 +37,12 @@
 //!
 //! # Sampling
 //!
-//! The tree is 4 wide (a binary tree with every other level collapsed). From the root, a
-//! child is chosen in proportion to its importance with one uniform number that is rescaled
-//! to [0, 1) after every choice; a leaf holds up to 8 lights, chosen among in proportion to
-//! their own importances. The probability of the light reached is the product of the choices.
+//! The tree is 4 wide (a binary tree with every other level collapsed), each node's children
+//! stored side by side so that their four importances are computed at once with SIMD. From
+//! the root, a child is chosen in proportion to its importance with one uniform number that
+//! is rescaled to [0, 1) after every choice; a leaf holds up to 8 lights, chosen among in
+//! proportion to their own importances. The probability of the light reached is the product
+//! of the choices.
 //! [`LightBvh::pmf`] retraces the same path from a light's *bit trail* (2 bits per level: the
 //! child taken; stored per light, terminated by a 1 bit) and multiplies the same numbers in
 //! the same order, so it returns exactly the probability `sample` returned.
@@ -281,7 +283,8 @@ fn angle_between(a: Vec3, b: Vec3) -> f32 {
     }
 }
 
-/// One node of the hierarchy as traversal reads it: one 64-byte cache line.
+/// One node of the hierarchy while it is built (and the scalar reference of the importance
+/// that [`Block`] computes four at a time): one 64-byte cache line.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[repr(C, align(64))]
 struct Node {
@@ -297,8 +300,8 @@ struct Node {
     cos_e: f32,
     /// Interior: `(count − 1) << COUNT_SHIFT | first`, its 2–4 children `nodes[first..]`
     /// (while building, binary: the first of two children, the second following it). Leaf:
-    /// `LEAF | (count − 1) << COUNT_SHIFT | first`, its lights `emitters[first..]`. A light's
-    /// own bounds in `emitters`: its index.
+    /// `LEAF | (count − 1) << COUNT_SHIFT | first`, its lights the sorted lights from
+    /// `first` (in a light's own node: its index).
     child: u32,
 }
 
@@ -344,7 +347,7 @@ impl Node {
         self.child & LEAF != 0
     }
 
-    /// A leaf's lights: (first index in `emitters`, count).
+    /// An interior node's children or a leaf's lights: (first index, count).
     #[inline]
     fn range(&self) -> (usize, usize) {
         (
@@ -598,8 +601,8 @@ fn sqrt4(v: Vec4) -> Vec4 {
 pub struct LightBvh {
     /// `blocks[0]` holds the root alone; every interior node's children are one block.
     blocks: Vec<Block>,
-    /// The lights in leaf order, four to a block (`child` = light index); a leaf's lights are
-    /// the first `count` lanes of one or two consecutive blocks.
+    /// The lights in Morton (= leaf) order, four to a block (`child` = light index); a leaf's
+    /// lights are a range of them, within one to three blocks.
     lights: Vec<Block>,
     /// Per light index: the path from the root to its leaf (bits 2k..2k+2: the lane taken at
     /// level k), terminated by a 1 bit; 0 for lights the hierarchy does not hold.
@@ -703,8 +706,9 @@ impl LightBvh {
         let tree = build(&mut prims, &ctx, 0);
         let nodes = collapse(&tree.nodes);
         bvh.nodes = nodes.len();
-        bvh.light_count = tree.emitters.len();
-        (bvh.blocks, bvh.lights) = into_blocks(&nodes, &tree.emitters);
+        bvh.light_count = lights.len();
+        bvh.blocks = into_blocks(&nodes);
+        bvh.lights = light_blocks(&lights);
         bvh.set_trails();
         bvh
     }
@@ -718,9 +722,8 @@ impl LightBvh {
         while let Some((b, lane, level, trail)) = stack.pop() {
             let child = self.blocks[b].child[lane];
             if child & LEAF != 0 {
-                let (first, n) = leaf_range(child);
-                for j in 0..n {
-                    let light = self.lights[first + j / 4].child[j % 4];
+                for j in 0..leaf_range(child).1 {
+                    let light = self.below(child, j);
                     self.trails[light as usize] = trail | (1u64 << (2 * level));
                 }
                 self.depth = self.depth.max(level);
@@ -796,23 +799,28 @@ impl LightBvh {
     /// The last value says whether any importance was positive.
     #[inline]
     fn weights(&self, child: u32, r: &Receiver) -> ([f32; LEAF_SIZE], usize, f32, bool) {
-        let mut w = [0.0f32; LEAF_SIZE];
-        let (blocks, n): (&[Block], usize) = if child & LEAF != 0 {
+        // Lanes: up to three light blocks (a leaf's range need not start a block).
+        let mut lanes = [0.0f32; LEAF_SIZE + 4];
+        let (blocks, skip, n): (&[Block], usize, usize) = if child & LEAF != 0 {
             let (first, n) = leaf_range(child);
-            (&self.lights[first..first + n.div_ceil(4)], n)
+            let (b0, b1) = (first / 4, (first + n - 1) / 4);
+            (&self.lights[b0..=b1], first % 4, n)
         } else {
             let b = &self.blocks[child as usize..child as usize + 1];
-            (b, b[0].count as usize)
+            (b, 0, b[0].count as usize)
         };
         for (k, b) in blocks.iter().enumerate() {
-            w[4 * k..4 * k + 4].copy_from_slice(&b.importance(r).to_array());
+            lanes[4 * k..4 * k + 4].copy_from_slice(&b.importance(r).to_array());
         }
+        let mut w = [0.0f32; LEAF_SIZE];
+        w[..n].copy_from_slice(&lanes[skip..skip + n]);
         let mut sum: f32 = w[..n].iter().sum();
         let lit = sum > 0.0;
         if !lit {
             for (k, b) in blocks.iter().enumerate() {
-                w[4 * k..4 * k + 4].copy_from_slice(&b.phi.to_array());
+                lanes[4 * k..4 * k + 4].copy_from_slice(&b.phi.to_array());
             }
+            w[..n].copy_from_slice(&lanes[skip..skip + n]);
             sum = w[..n].iter().sum();
         }
         if !(sum > 0.0) {
@@ -822,13 +830,15 @@ impl LightBvh {
         (w, n, sum, lit)
     }
 
-    /// What lane `j` below `child` holds: a block index and lane.
+    /// What the `j`-th node below `child` refers to: its children block (interior), its
+    /// leaf encoding, or (below a leaf) a light index.
     #[inline]
-    fn at(&self, child: u32, j: usize) -> &Block {
+    fn below(&self, child: u32, j: usize) -> u32 {
         if child & LEAF != 0 {
-            &self.lights[leaf_range(child).0 + j / 4]
+            let i = leaf_range(child).0 + j;
+            self.lights[i / 4].child[i % 4]
         } else {
-            &self.blocks[child as usize]
+            self.blocks[child as usize].child[j]
         }
     }
 
@@ -870,7 +880,7 @@ impl LightBvh {
             };
             prob *= w[j] / sum;
             u = ((t - before) / w[j]).clamp(0.0, ONE_MINUS_EPSILON);
-            let below = self.at(child, j).child[j % 4];
+            let below = self.below(child, j);
             if child & LEAF != 0 {
                 return (prob > 0.0).then_some((below, prob));
             }
@@ -915,7 +925,7 @@ impl LightBvh {
         if bits != 1 {
             return 0.0;
         }
-        match (0..n).find(|&j| self.at(child, j).child[j % 4] == light) {
+        match (0..n).find(|&j| self.below(child, j) == light) {
             Some(j) => prob * (w[j] / sum),
             None => 0.0,
         }
@@ -947,23 +957,19 @@ fn leaf_range(child: u32) -> (usize, usize) {
     )
 }
 
-/// Lays the 4-wide tree (`nodes`, root first; `emitters` in leaf order) out in blocks:
-/// `blocks[0]` holds the root, each interior node's children become one block, each leaf's
-/// lights one or two light blocks.
-fn into_blocks(nodes: &[Node], emitters: &[Node]) -> (Vec<Block>, Vec<Block>) {
-    let mut blocks = vec![Block::of(&nodes[..1])];
-    let mut lights = Vec::with_capacity(emitters.len() / 3 + 1);
+/// Lays the 4-wide tree (`nodes`, root first; leaves refer to ranges of the sorted lights)
+/// out in blocks: `blocks[0]` holds the root, each interior node's children become one block.
+fn into_blocks(nodes: &[Node]) -> Vec<Block> {
+    let interior = nodes.iter().filter(|n| !n.is_leaf()).count();
+    let mut blocks = Vec::with_capacity(interior + 1);
+    blocks.push(Block::of(&nodes[..1]));
     let mut queue = std::collections::VecDeque::from([(0usize, 0usize, 0usize)]);
     while let Some((b, lane, i)) = queue.pop_front() {
         let node = &nodes[i];
-        let (first, count) = node.range();
         if node.is_leaf() {
-            let at = lights.len();
-            for chunk in emitters[first..first + count].chunks(4) {
-                lights.push(Block::of(chunk));
-            }
-            blocks[b].child[lane] = LEAF | (((count - 1) as u32) << COUNT_SHIFT) | at as u32;
+            blocks[b].child[lane] = node.child;
         } else {
+            let (first, count) = node.range();
             let at = blocks.len();
             blocks.push(Block::of(&nodes[first..first + count]));
             blocks[b].child[lane] = at as u32;
@@ -972,7 +978,21 @@ fn into_blocks(nodes: &[Node], emitters: &[Node]) -> (Vec<Block>, Vec<Block>) {
             }
         }
     }
-    (blocks, lights)
+    blocks
+}
+
+/// The sorted lights four to a block.
+fn light_blocks(lights: &[Prim]) -> Vec<Block> {
+    lights
+        .par_chunks(4)
+        .map(|chunk| {
+            let mut lanes = [Node::interior(&LightBounds::default(), 0); 4];
+            for (l, p) in lanes.iter_mut().zip(chunk) {
+                *l = p.node(p.light);
+            }
+            Block::of(&lanes[..chunk.len()])
+        })
+        .collect()
 }
 
 /// An emitter (or a cluster of emitters) during the build: everything a node needs, with the
@@ -1447,7 +1467,6 @@ fn ceil_log2(n: usize) -> u32 {
 #[derive(Default)]
 struct Subtree {
     nodes: Vec<Node>,
-    emitters: Vec<Node>,
     bounds: LightBounds,
 }
 
@@ -1472,7 +1491,6 @@ fn build(prims: &mut [Prim], ctx: &Context, depth: u32) -> Subtree {
             .sum();
         let mut t = Subtree {
             nodes: Vec::with_capacity(lights / 3 + 1),
-            emitters: Vec::with_capacity(lights),
             ..Subtree::default()
         };
         t.nodes.push(Node::interior(&LightBounds::default(), 0));
@@ -1486,29 +1504,25 @@ fn build(prims: &mut [Prim], ctx: &Context, depth: u32) -> Subtree {
         || build(right, ctx, depth + 1),
     );
     // Root, the two subtree roots, then the rest of each subtree: a child index j ≥ 1 of the
-    // first subtree moves to j + 2, of the second to j + 1 + |first|.
+    // first subtree moves to j + 2, of the second to j + 1 + |first|. (Leaves index the
+    // sorted lights, which do not move.)
     let union = a.bounds.union(&b.bounds);
-    let (na, ne) = (a.nodes.len(), a.emitters.len());
+    let na = a.nodes.len();
     let mut nodes = Vec::with_capacity(1 + na + b.nodes.len());
     nodes.push(Node::interior(&union, 1));
-    let relocate = |n: &Node, shift: usize, emitter_shift: usize| {
+    let relocate = |n: &Node, shift: usize| {
         let mut n = *n;
-        n.child = if n.is_leaf() {
-            n.child + emitter_shift as u32
-        } else {
-            n.child + shift as u32
-        };
+        if !n.is_leaf() {
+            n.child += shift as u32;
+        }
         n
     };
-    nodes.push(relocate(&a.nodes[0], 2, 0));
-    nodes.push(relocate(&b.nodes[0], na + 1, ne));
-    nodes.extend(a.nodes[1..].iter().map(|n| relocate(n, 2, 0)));
-    nodes.extend(b.nodes[1..].iter().map(|n| relocate(n, na + 1, ne)));
-    let mut emitters = a.emitters;
-    emitters.extend(b.emitters);
+    nodes.push(relocate(&a.nodes[0], 2));
+    nodes.push(relocate(&b.nodes[0], na + 1));
+    nodes.extend(a.nodes[1..].iter().map(|n| relocate(n, 2)));
+    nodes.extend(b.nodes[1..].iter().map(|n| relocate(n, na + 1)));
     Subtree {
         nodes,
-        emitters,
         bounds: union,
     }
 }
@@ -1524,8 +1538,7 @@ fn build_serial(
 ) -> LightBounds {
     if prims.len() == 1 {
         let (s, n) = ctx.ranges[prims[0].light as usize];
-        let (s, n) = (s as usize, n as usize);
-        return build_cluster(t, &ctx.lights[s..s + n], &ctx.codes[s..s + n], index, depth);
+        return build_cluster(t, ctx, s as usize, n as usize, index, depth);
     }
     let mid = split(prims, depth, SAOH_MAX_DEPTH);
     let k = t.nodes.len();
@@ -1540,21 +1553,21 @@ fn build_serial(
     union
 }
 
-/// Builds the subtree of one cluster (Morton-sorted `lights` with their `codes`) into
-/// `t.nodes[index]` by Morton splits, down to leaves of at most `LEAF_SIZE` lights.
+/// Builds the subtree of the `n` Morton-sorted lights from `start` (one cluster) into
+/// `t.nodes[index]` by Morton splits, down to leaves of at most `LEAF_SIZE` lights, which
+/// refer to their range of the sorted lights.
 fn build_cluster(
     t: &mut Subtree,
-    lights: &[Prim],
-    codes: &[u64],
+    ctx: &Context,
+    start: usize,
+    n: usize,
     index: usize,
     depth: u32,
 ) -> LightBounds {
-    let n = lights.len();
+    let lights = &ctx.lights[start..start + n];
     if n <= LEAF_SIZE {
-        let first = t.emitters.len();
-        t.emitters.extend(lights.iter().map(|p| p.node(p.light)));
         let union = Prim::union_of(lights, 0);
-        let child = LEAF | (((n - 1) as u32) << COUNT_SHIFT) | first as u32;
+        let child = LEAF | (((n - 1) as u32) << COUNT_SHIFT) | start as u32;
         t.nodes[index] = union.node(child);
         return union.bounds();
     }
@@ -1562,14 +1575,14 @@ fn build_cluster(
     let m = if depth + 1 + ceil_log2(n - 1) > MAX_DEPTH {
         n / 2
     } else {
-        morton_split(codes)
+        morton_split(&ctx.codes[start..start + n])
     };
     let k = t.nodes.len();
     let placeholder = t.nodes[index];
     t.nodes.push(placeholder);
     t.nodes.push(placeholder);
-    let a = build_cluster(t, &lights[..m], &codes[..m], k, depth + 1);
-    let b = build_cluster(t, &lights[m..], &codes[m..], k + 1, depth + 1);
+    let a = build_cluster(t, ctx, start, m, k, depth + 1);
+    let b = build_cluster(t, ctx, start + m, n - m, k + 1, depth + 1);
     let union = a.union(&b);
     t.nodes[index] = Node::interior(&union, k as u32);
     union
@@ -2176,7 +2189,7 @@ mod tests {
             }
             assert_eq!(bits, 1, "light {l}: the trail is longer than the path");
             let (_, n) = leaf_range(child);
-            assert!((0..n).any(|j| bvh.at(child, j).child[j % 4] == l));
+            assert!((0..n).any(|j| bvh.below(child, j) == l));
         }
     }
 
