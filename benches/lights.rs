@@ -10,7 +10,7 @@
 
 use criterion::{Criterion, SamplingMode, Throughput, criterion_group, criterion_main};
 use glam::{Vec2, Vec3};
-use lodestar::accel::{Accel, Ray, spawn_ray_to};
+use lodestar::accel::{Accel, Ray};
 use lodestar::light::{LightSampler, LightSamplerKind, LightSet};
 use lodestar::sampling::rng::{mix64, to_unit_f32};
 use lodestar::scene::procedural::city_lights_scene;
@@ -179,7 +179,7 @@ fn lights(c: &mut Criterion) {
                     if let Some(ls) = set.sample_li(&set.lights[l as usize], &scene, r.p, r.u2)
                         && let Some(q) = ls.point
                     {
-                        let ray = spawn_ray_to(r.p, r.n, q);
+                        let ray = accel.spawn_ray_to(r.p, r.n, q);
                         n += accel.occluded(&ray, false, |_, _| true) as usize;
                     }
                 }

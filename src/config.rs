@@ -20,7 +20,51 @@ pub struct Config {
     pub render: RenderConfig,
     pub integrator: IntegratorConfig,
     pub environment: EnvironmentConfig,
+    pub adaptive: AdaptiveConfig,
     pub output: OutputConfig,
+}
+
+/// Adaptive sampling (see `film::adaptive` for the estimators and the allocation).
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AdaptiveConfig {
+    pub enabled: bool,
+    /// Relative error target; a pixel stops when its estimate is below it. 0 = never stop
+    /// early, only allocate by error.
+    pub threshold: f32,
+    /// Samples every pixel gets before any may stop; 0 = automatic (4/√threshold in [16, 1024]).
+    pub min_spp: u32,
+    /// Samples per active pixel (on average) between error estimates.
+    pub step: u32,
+    pub estimator: crate::film::adaptive::ErrorEstimator,
+}
+
+impl Default for AdaptiveConfig {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            threshold: 0.01,
+            min_spp: 0,
+            step: 4,
+            estimator: crate::film::adaptive::ErrorEstimator::Variance,
+        }
+    }
+}
+
+impl AdaptiveConfig {
+    /// The settings with `min_spp` resolved.
+    pub fn resolve(&self) -> crate::film::adaptive::Adaptive {
+        crate::film::adaptive::Adaptive {
+            threshold: self.threshold,
+            min_spp: if self.min_spp == 0 {
+                crate::film::adaptive::auto_min_spp(self.threshold)
+            } else {
+                self.min_spp
+            },
+            step: self.step.max(1),
+            estimator: self.estimator,
+        }
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
@@ -87,6 +131,8 @@ pub struct OutputConfig {
     pub tonemap: Tonemap,
     /// Write the render summary as JSON to this path; empty = don't.
     pub stats: String,
+    /// Write a false-colour PNG of the per-pixel sample counts here; empty = don't.
+    pub spp_map: String,
 }
 
 impl Default for SceneConfig {
@@ -144,6 +190,7 @@ impl Default for OutputConfig {
             exposure: 0.0,
             tonemap: Tonemap::Aces,
             stats: String::new(),
+            spp_map: String::new(),
         }
     }
 }
@@ -236,9 +283,17 @@ impl ConfigBuilder {
     }
 
     pub fn build(self) -> Result<Config, String> {
-        let c: Config = toml::Value::Table(self.table)
+        let mut c: Config = toml::Value::Table(self.table)
             .try_into()
             .map_err(|e| tidy(&e.to_string()))?;
+        // Absolute input paths, so a checkpointed config resumes from any directory.
+        for p in [&mut c.scene.file, &mut c.environment.map] {
+            if !p.is_empty()
+                && let Ok(abs) = std::fs::canonicalize(&p)
+            {
+                *p = abs.to_string_lossy().to_string();
+            }
+        }
         c.validate()?;
         Ok(c)
     }
@@ -291,10 +346,33 @@ impl Config {
         if !(self.scene.lumens_per_watt > 0.0 && self.scene.lumens_per_watt.is_finite()) {
             return Err("scene.lumens_per_watt must be positive".into());
         }
+        let a = &self.adaptive;
+        if !(a.threshold.is_finite() && a.threshold >= 0.0) {
+            return Err(format!(
+                "adaptive.threshold must be ≥ 0 (got {})",
+                a.threshold
+            ));
+        }
+        if a.step == 0 {
+            return Err("adaptive.step must be ≥ 1".into());
+        }
         if !self.output.exposure.is_finite() {
             return Err("output.exposure must be finite".into());
         }
         Ok(())
+    }
+
+    /// The whole config as TOML (for checkpoints).
+    pub fn to_toml_string(&self) -> Result<String, String> {
+        toml::to_string(self).map_err(|e| format!("cannot serialise the config: {e}"))
+    }
+
+    /// Parses a whole config written by [`Self::to_toml_string`].
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, String> {
+        let c: Config =
+            toml::from_str(text).map_err(|e| format!("{origin}: {}", tidy(&e.to_string())))?;
+        c.validate()?;
+        Ok(c)
     }
 
     /// The EXR path: `output.file`, or `<scene stem>.exr` in the working directory.

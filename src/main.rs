@@ -18,10 +18,12 @@ struct Cli {
     command: Command,
 }
 
-#[derive(clap::Args, Clone)]
+#[derive(clap::Args, Clone, Default)]
 struct RenderArgs {
-    /// A render TOML (naming its glTF in [scene] file) or a .gltf/.glb file.
-    scene: PathBuf,
+    /// A render TOML (naming its glTF in [scene] file) or a .gltf/.glb file (not needed with
+    /// --resume).
+    #[arg(required_unless_present = "resume")]
+    scene: Option<PathBuf>,
     /// An extra TOML layer applied over the scene's settings.
     #[arg(long)]
     config: Option<PathBuf>,
@@ -49,6 +51,28 @@ struct RenderArgs {
     /// Write the render summary as JSON.
     #[arg(long)]
     stats: Option<PathBuf>,
+    /// Adaptive sampling: on | off.
+    #[arg(long, value_parser = ["on", "off"])]
+    adaptive: Option<String>,
+    /// Adaptive sampling's relative error target (e.g. 0.01).
+    #[arg(long)]
+    threshold: Option<f32>,
+    /// Write a false-colour PNG of the per-pixel sample counts.
+    #[arg(long)]
+    spp_map: Option<PathBuf>,
+    /// Write the full render state here at the end (and every --checkpoint-every seconds).
+    #[arg(long)]
+    checkpoint: Option<PathBuf>,
+    /// Seconds between checkpoints (0 = only at the end).
+    #[arg(long, default_value_t = 0.0)]
+    checkpoint_every: f64,
+    /// Continue a checkpointed render (its settings, with --spp/--time/--out/... overriding).
+    #[arg(long)]
+    resume: Option<PathBuf>,
+    /// Instead of rendering, re-trace pixel X,Y's samples (the first --spp of them) and print
+    /// every path vertex: position, lobe, pdfs, throughput, MIS weights, light samples.
+    #[arg(long, value_name = "X,Y")]
+    debug_pixel: Option<String>,
     /// Any config key: --set section.key=value (repeatable).
     #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
     set: Vec<String>,
@@ -60,24 +84,142 @@ struct RenderArgs {
 #[derive(Subcommand)]
 enum Command {
     /// Render a scene to EXR (plus a PNG preview).
-    Render(RenderArgs),
+    Render(Box<RenderArgs>),
     /// Print what a scene contains: triangles, materials, lights, textures, bounds, BVH build time.
     Info {
         /// A render TOML or a .gltf/.glb file.
         scene: PathBuf,
     },
-    /// Error metrics of an EXR against a reference EXR (relMSE, MSE, MAPE, mean ratio).
+    /// Error metrics of an EXR against a reference EXR (same as `metrics IMAGE REF`).
     Error {
         image: PathBuf,
         #[arg(long)]
         reference: PathBuf,
     },
+    /// Error metrics between two EXRs: relMSE, MSE, MAPE, mean ratio, bias.
+    Metrics(MetricsArgs),
+    /// Render a ground-truth reference (MIS, fixed spp, no time budget) and its own error.
+    Reference(ReferenceArgs),
+    /// Render variants with equal time (or spp) and compare their error against a reference.
+    Compare(CompareArgs),
+}
+
+#[derive(clap::Args)]
+struct MetricsArgs {
+    test: PathBuf,
+    reference: PathBuf,
+    /// Print one JSON object.
+    #[arg(long)]
+    json: bool,
+    /// Fraction of largest per-pixel errors the trimmed relMSE discards.
+    #[arg(long, default_value_t = lodestar::compare::metrics::DEFAULT_DISCARD)]
+    discard: f64,
+}
+
+/// Settings shared by `reference` and `compare`, turned into `--set` overrides.
+#[derive(clap::Args)]
+struct CommonArgs {
+    /// An extra TOML layer applied over the scene's settings.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    #[arg(long)]
+    width: Option<u32>,
+    #[arg(long)]
+    height: Option<u32>,
+    /// Worker threads (0 = one per core).
+    #[arg(long)]
+    threads: Option<usize>,
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Any config key: --set section.key=value (repeatable).
+    #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
+    set: Vec<String>,
+    /// No progress output.
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+impl CommonArgs {
+    fn sets(&self) -> Vec<String> {
+        let mut v = Vec::new();
+        if let Some(x) = self.width {
+            v.push(format!("render.width={x}"));
+        }
+        if let Some(x) = self.height {
+            v.push(format!("render.height={x}"));
+        }
+        if let Some(x) = self.threads {
+            v.push(format!("render.threads={x}"));
+        }
+        if let Some(x) = self.seed {
+            v.push(format!("render.seed={x}"));
+        }
+        v.extend(self.set.iter().cloned());
+        v
+    }
+}
+
+#[derive(clap::Args)]
+struct ReferenceArgs {
+    /// A render TOML or a .gltf/.glb file.
+    scene: PathBuf,
+    /// Samples per pixel.
+    #[arg(long)]
+    spp: u32,
+    /// Output EXR (the PNG and the .error.json go beside it).
+    #[arg(long, default_value = "reference.exr")]
+    out: PathBuf,
+    #[command(flatten)]
+    common: CommonArgs,
+}
+
+#[derive(clap::Args)]
+struct CompareArgs {
+    /// A render TOML or a .gltf/.glb file.
+    scene: PathBuf,
+    /// The reference EXR; renders take its resolution.
+    #[arg(long)]
+    reference: PathBuf,
+    /// Output folder.
+    #[arg(long)]
+    out: PathBuf,
+    /// Render seconds per variant (equal time; default 30).
+    #[arg(long)]
+    time: Option<f64>,
+    /// What every variant gets alike: time or spp.
+    #[arg(long, default_value = "time", value_parser = ["time", "spp"])]
+    equal: String,
+    /// Samples per pixel per variant, with --equal spp.
+    #[arg(long)]
+    spp: Option<u32>,
+    /// A variant after bsdf and mis: NAME=key=value,key=value (repeatable).
+    #[arg(long = "variant", value_name = "NAME=KEY=VALUE,...")]
+    variant: Vec<String>,
+    /// A TOML of [[variant]] tables (name, set = [...]), run after --variant ones.
+    #[arg(long)]
+    variants: Option<PathBuf>,
+    /// The error speed-ups are judged on: relmse, relmse_trimmed, mse or mape.
+    #[arg(long, default_value = "relmse")]
+    metric: String,
+    /// Fraction of largest per-pixel errors the trimmed relMSE discards.
+    #[arg(long, default_value_t = lodestar::compare::metrics::DEFAULT_DISCARD)]
+    discard: f64,
+    #[command(flatten)]
+    common: CommonArgs,
 }
 
 /// Builds the layered config for SCENE plus the command-line overrides.
 fn build_config(args: &RenderArgs) -> Result<Config, String> {
     let mut b = ConfigBuilder::new();
-    add_scene_layer(&mut b, &args.scene)?;
+    match (&args.resume, &args.scene) {
+        (Some(ckpt), _) => {
+            // The checkpoint's settings are the base layer; flags still override them.
+            let text = lodestar::checkpoint::read_config_text(ckpt)?;
+            b.add_str(&text, ckpt)?;
+        }
+        (None, Some(scene)) => add_scene_layer(&mut b, scene)?,
+        (None, None) => return Err("give a SCENE or --resume CHECKPOINT".into()),
+    }
     if let Some(c) = &args.config {
         b.add_file(c)?;
     }
@@ -113,6 +255,15 @@ fn build_config(args: &RenderArgs) -> Result<Config, String> {
     if let Some(v) = &args.stats {
         b.set(&format!("output.stats={}", q(&v.to_string_lossy())))?;
     }
+    if let Some(v) = &args.adaptive {
+        b.set(&format!("adaptive.enabled={}", v == "on"))?;
+    }
+    if let Some(v) = args.threshold {
+        b.set(&format!("adaptive.threshold={v:?}"))?;
+    }
+    if let Some(v) = &args.spp_map {
+        b.set(&format!("output.spp_map={}", q(&v.to_string_lossy())))?;
+    }
     for s in &args.set {
         b.set(s)?;
     }
@@ -141,7 +292,93 @@ fn add_scene_layer(b: &mut ConfigBuilder, scene: &Path) -> Result<(), String> {
     }
 }
 
+/// Prints each vertex of the paths it is handed.
+struct TracePrinter {
+    vertex: u32,
+}
+
+impl lodestar::integrator::PathRecorder for TracePrinter {
+    const ENABLED: bool = true;
+    fn record_vertex(&mut self, v: &lodestar::integrator::PathVertex) {
+        let f = |a: glam::Vec3| format!("({:.4}, {:.4}, {:.4})", a.x, a.y, a.z);
+        println!(
+            "  vertex {}: p {} n {} throughput {} radiance so far {}",
+            self.vertex,
+            f(v.position),
+            f(v.normal),
+            f(v.throughput),
+            f(v.radiance_before)
+        );
+        if v.emission.max_element() > 0.0 {
+            println!(
+                "    emission {} × MIS weight {:.4}",
+                f(v.emission),
+                v.emission_weight
+            );
+        }
+        match v.nee.light {
+            Some(l) => println!(
+                "    light sample: light {l}, light pdf {:.4e}, bsdf pdf {:.4e}, MIS weight {:.4}, {}contribution {}",
+                v.nee.light_pdf,
+                v.nee.bsdf_pdf,
+                v.nee.mis_weight,
+                if v.nee.occluded { "occluded, " } else { "" },
+                f(v.nee.contribution)
+            ),
+            None => println!("    no light sample"),
+        }
+        println!(
+            "    bsdf sample: lobe {:?}, wi {}, pdf {:.4e}, weight {}",
+            v.lobe,
+            f(v.wi),
+            v.pdf,
+            f(v.weight)
+        );
+        self.vertex += 1;
+    }
+    fn end_path(&mut self, radiance: glam::Vec3) {
+        println!(
+            "  path radiance ({:.5}, {:.5}, {:.5})",
+            radiance.x, radiance.y, radiance.z
+        );
+    }
+}
+
+fn run_debug_pixel(args: &RenderArgs, spec: &str) -> Result<(), String> {
+    let config = build_config(args)?;
+    let parse = || -> Option<(u32, u32)> {
+        let (x, y) = spec.split_once(',')?;
+        Some((x.trim().parse().ok()?, y.trim().parse().ok()?))
+    };
+    let (x, y) =
+        parse().ok_or_else(|| format!("--debug-pixel {spec}: expected X,Y (e.g. 120,64)"))?;
+    if x >= config.render.width || y >= config.render.height {
+        return Err(format!(
+            "--debug-pixel {x},{y} is outside the {}×{} image",
+            config.render.width, config.render.height
+        ));
+    }
+    let prepared = render::prepare(&config)?;
+    let n = if config.render.spp == 0 {
+        16
+    } else {
+        config.render.spp
+    };
+    let mut sum = glam::Vec3::ZERO;
+    for s in 0..n {
+        println!("sample {s} of pixel ({x}, {y}):");
+        let mut p = TracePrinter { vertex: 0 };
+        let r = render::trace_pixel(&prepared, &config, x, y, s, &mut p);
+        sum += r;
+    }
+    println!("mean of {n} samples: {:?}", (sum / n as f32).to_array());
+    Ok(())
+}
+
 fn run_render(args: &RenderArgs) -> Result<(), String> {
+    if let Some(spec) = &args.debug_pixel {
+        return run_debug_pixel(args, spec);
+    }
     let config = build_config(args)?;
     let out = config.output_path();
     lodestar::film::output::check_writable(&out)?;
@@ -151,20 +388,30 @@ fn run_render(args: &RenderArgs) -> Result<(), String> {
     }
     let _ =
         ctrlc::set_handler(|| render::INTERRUPTED.store(true, std::sync::atomic::Ordering::SeqCst));
+    let resume = match &args.resume {
+        Some(path) => {
+            let (_, film, state) = lodestar::checkpoint::read(path)?;
+            Some((film, state))
+        }
+        None => None,
+    };
     let result = render::render(
         &prepared,
         &config,
-        &RenderControl {
+        RenderControl {
             progress: !args.quiet,
+            resume,
+            checkpoint: args.checkpoint.clone().map(|p| (p, args.checkpoint_every)),
+            ..Default::default()
         },
     );
     let written = render::write_outputs(&result, &config);
     let s = &result.stats;
     eprintln!(
-        "{}×{} · {} spp in {} passes · {:.2} s ({}) · {:.2} Msamples/s · rays: {} camera, {} extension, {} shadow · load {:.3} s, BVH {:.3} s, light sampler {}{} · peak memory {:.1} MiB",
+        "{}×{} · {:.1} spp in {} passes · {:.2} s ({}) · {:.2} Msamples/s · rays: {} camera, {} extension, {} shadow · load {:.3} s, BVH {:.3} s, light sampler {}{} · peak memory {:.1} MiB",
         s.width,
         s.height,
-        s.spp,
+        s.samples as f64 / (s.width as f64 * s.height as f64).max(1.0),
         s.passes,
         s.render_seconds,
         s.stop_reason,
@@ -182,6 +429,19 @@ fn run_render(args: &RenderArgs) -> Result<(), String> {
         },
         s.peak_memory_bytes as f64 / (1024.0 * 1024.0)
     );
+    if let (Some(c), Some(e), Some(t)) = (s.converged_share, s.mean_error, s.adaptive_seconds) {
+        eprintln!(
+            "adaptive: {:.1}% of pixels converged, mean error estimate {e:.5}, bookkeeping {t:.3} s ({:.2}% of render time)",
+            100.0 * c,
+            100.0 * t / s.render_seconds.max(1e-9)
+        );
+    }
+    if s.invalid_samples > 0 {
+        eprintln!(
+            "warning: {} radiance samples were NaN, infinite or negative and were left out; the `invalid` AOV (output.aovs) shows where",
+            s.invalid_samples
+        );
+    }
     match written {
         Ok(files) => eprintln!("wrote {}", files.join(", ")),
         Err(e) => return Err(e),
@@ -200,19 +460,9 @@ fn run_render(args: &RenderArgs) -> Result<(), String> {
 
 fn run_info(scene: &Path) -> Result<(), String> {
     let args = RenderArgs {
-        scene: scene.to_path_buf(),
-        config: None,
-        spp: None,
-        time: None,
-        out: None,
-        width: None,
-        height: None,
-        threads: None,
-        seed: None,
-        integrator: None,
-        stats: None,
-        set: Vec::new(),
+        scene: Some(scene.to_path_buf()),
         quiet: true,
+        ..Default::default()
     };
     let config = build_config(&args)?;
     let p = render::prepare(&config)?;
@@ -319,20 +569,126 @@ fn run_info(scene: &Path) -> Result<(), String> {
 }
 
 fn run_error(image: &Path, reference: &Path) -> Result<(), String> {
-    let (w, h, img) = lodestar::film::output::read_exr_rgb(image)?;
-    let (rw, rh, r) = lodestar::film::output::read_exr_rgb(reference)?;
-    if (w, h) != (rw, rh) {
-        return Err(format!(
-            "{} is {w}×{h} but the reference {} is {rw}×{rh}",
-            image.display(),
-            reference.display()
-        ));
+    run_metrics(&MetricsArgs {
+        test: image.to_path_buf(),
+        reference: reference.to_path_buf(),
+        json: false,
+        discard: lodestar::compare::metrics::DEFAULT_DISCARD,
+    })
+}
+
+fn run_metrics(a: &MetricsArgs) -> Result<(), String> {
+    use lodestar::compare;
+    let (w, h, e) = compare::metrics_of_files(&a.test, &a.reference, a.discard)?;
+    if a.json {
+        println!("{}", compare::metrics_json(w, h, &e));
+    } else {
+        println!("{}", compare::metrics_line(&e));
     }
-    let e = lodestar::compare::metrics::compare(&img, &r)?;
-    println!(
-        "relMSE {:.6}  MSE {:.6e}  MAPE {:.4}  mean ratio {:.5}",
-        e.rel_mse, e.mse, e.mape, e.mean_ratio
+    Ok(())
+}
+
+fn set_interrupt_handler() {
+    let _ =
+        ctrlc::set_handler(|| render::INTERRUPTED.store(true, std::sync::atomic::Ordering::SeqCst));
+}
+
+fn run_reference(a: &ReferenceArgs) -> Result<(), String> {
+    use lodestar::compare::reference::{ReferenceOptions, render_reference};
+    set_interrupt_handler();
+    let s = render_reference(&ReferenceOptions {
+        scene: a.scene.clone(),
+        config_file: a.common.config.clone(),
+        sets: a.common.sets(),
+        spp: a.spp,
+        out: a.out.clone(),
+        progress: !a.common.quiet,
+    })?;
+    for o in &s.overridden {
+        eprintln!("note: reference settings override {o}");
+    }
+    eprintln!(
+        "{}×{} · {} spp · {:.2} s · estimated relMSE of the reference itself {:.3e} · wrote {}, {}, {}",
+        s.stats.width,
+        s.stats.height,
+        s.stats.spp,
+        s.stats.render_seconds,
+        s.estimated_rel_mse,
+        s.exr.display(),
+        s.png.display(),
+        s.json.display()
     );
+    Ok(())
+}
+
+fn run_compare(a: &CompareArgs) -> Result<(), String> {
+    use lodestar::compare::{self, report, report::Metric, runs};
+    let budget = match a.equal.as_str() {
+        "spp" => {
+            if a.time.is_some() {
+                return Err("--equal spp takes --spp, not --time".into());
+            }
+            match a.spp {
+                Some(n) if n > 0 => runs::Budget::Spp(n),
+                _ => return Err("--equal spp needs --spp N (N ≥ 1)".into()),
+            }
+        }
+        _ => {
+            if a.spp.is_some() {
+                return Err("--spp belongs to --equal spp; equal time takes --time".into());
+            }
+            let t = a.time.unwrap_or(30.0);
+            if !(t > 0.0 && t.is_finite()) {
+                return Err(format!(
+                    "--time must be a positive number of seconds (got {t})"
+                ));
+            }
+            runs::Budget::Time(t)
+        }
+    };
+    let mut variants = a
+        .variant
+        .iter()
+        .map(|v| runs::Variant::parse(v))
+        .collect::<Result<Vec<_>, _>>()?;
+    if let Some(f) = &a.variants {
+        variants.extend(runs::load_variants_file(f)?);
+    }
+    set_interrupt_handler();
+    let outcome = compare::run(&compare::CompareOptions {
+        scene: a.scene.clone(),
+        config_file: a.common.config.clone(),
+        sets: a.common.sets(),
+        reference: a.reference.clone(),
+        budget,
+        out_dir: a.out.clone(),
+        variants,
+        metric: Metric::parse(&a.metric)?,
+        discard: a.discard,
+        quiet: a.common.quiet,
+    })?;
+    if !a.common.quiet {
+        for v in outcome.verdicts.iter().skip(1) {
+            eprintln!(
+                "{:<12} time to {}'s final {}: {}",
+                v.name,
+                outcome.verdicts[0].name,
+                a.metric,
+                match (v.reach, v.speedup) {
+                    (report::Reach::ByFirst(t), Some(x)) => {
+                        format!("≤ {t:.2} s (≥ {x:.2}× faster: already at the first snapshot)")
+                    }
+                    (report::Reach::At(t), Some(x)) => format!("{t:.2} s ({x:.2}× faster)"),
+                    _ => "not reached".into(),
+                }
+            );
+        }
+        eprintln!(
+            "wrote {} files; report: {}",
+            outcome.files.len(),
+            outcome.report.display()
+        );
+    }
     Ok(())
 }
 
@@ -342,6 +698,9 @@ fn main() -> ExitCode {
         Command::Render(a) => run_render(a),
         Command::Info { scene } => run_info(scene),
         Command::Error { image, reference } => run_error(image, reference),
+        Command::Metrics(a) => run_metrics(a),
+        Command::Reference(a) => run_reference(a),
+        Command::Compare(a) => run_compare(a),
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,

@@ -219,7 +219,7 @@ fn write_gltf(scene: &Scene, out: &Path) -> Result<(), String> {
         .ok_or("bad output path")?;
     let mut used = vec!["KHR_materials_emissive_strength", "KHR_materials_specular"];
     let mut doc = json!({
-        "asset": {"version": "2.0", "generator": "lodestar examples/export_scene.rs"},
+        "asset": {"version": "2.0", "generator": "lodestar scenes/export_scene.rs"},
         "scene": 0,
         "scenes": [{"nodes": (0..nodes.len()).collect::<Vec<_>>()}],
         "nodes": nodes,
