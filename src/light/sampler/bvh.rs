@@ -37,15 +37,16 @@
 //!
 //! # Sampling
 //!
-//! The tree is 4 wide (a binary tree with every other level collapsed), each node's children
-//! stored side by side so that their four importances are computed at once with SIMD. From
-//! the root, a child is chosen in proportion to its importance with one uniform number that
-//! is rescaled to [0, 1) after every choice; a leaf holds up to 8 lights, chosen among in
-//! proportion to their own importances. The probability of the light reached is the product
-//! of the choices.
-//! [`LightBvh::pmf`] retraces the same path from a light's *bit trail* (2 bits per level: the
-//! child taken; stored per light, terminated by a 1 bit) and multiplies the same numbers in
-//! the same order, so it returns exactly the probability `sample` returned.
+//! The tree is 8 wide (a binary tree collapsed three levels at a time), each node's children
+//! stored side by side in one block of plain `f32` arrays, so that their eight importances
+//! are computed at once with SIMD; a leaf holds up to 8 lights, stored the same way. From the
+//! root, a child is chosen in proportion to its importance with one uniform number that is
+//! rescaled to [0, 1) after every choice, down to a light of a leaf, chosen among in
+//! proportion to the lights' own importances. The probability of the light reached is the
+//! product of the choices. [`LightBvh::pmf`] retraces the same path from a light's *bit
+//! trail* (3 bits per level: the child taken; stored per light, terminated by a 1 bit) and
+//! multiplies the same numbers in the same order, so it returns exactly the probability
+//! `sample` returned.
 //!
 //! If no child of the root has positive importance, no light can reach the receiver:
 //! `sample` gives `None` and `pmf` 0. If deeper down all children of a node (or all lights of
@@ -68,13 +69,13 @@
 //! mean normal, computed without trigonometry; the cones of interior nodes are exact unions
 //! of their children's. Coincident lights are split by count; the depth is capped at 63 (bit
 //! trails fit a `u64`) by switching to balanced splits when a subtree would go deeper. The two
-//! halves of the top levels are built in parallel. The binary tree is then collapsed to 4
+//! halves of the top levels are built in parallel. The binary tree is then collapsed to 8
 //! wide.
 
 use crate::light::{Light, LightSet};
 use crate::scene::Scene;
 use crate::scene::environment::luminance;
-use glam::{BVec4A, Vec3, Vec3A, Vec4};
+use glam::{Vec3, Vec3A};
 use rayon::prelude::*;
 use std::f32::consts::{FRAC_PI_2, PI};
 use std::time::{Duration, Instant};
@@ -103,8 +104,9 @@ const SAOH_MAX_DEPTH: u32 = MAX_DEPTH - CLUSTER_SIZE.ilog2() - 1;
 /// Nodes with more lights estimate the split heuristic from a regular subsample of about this
 /// many (the partition itself is exact).
 const BIN_SAMPLES: usize = 1024;
-/// Deepest leaf of the binary tree: after collapsing to 4 wide that is at most 31 levels, whose
-/// bit trail (2 bits per level plus a terminating 1) fits a `u64`.
+/// Deepest leaf of the binary tree: after collapsing to 8 wide (at least three binary levels
+/// per level) that is at most 21 levels, whose bit trail (3 bits per level plus a
+/// terminating 1) fits a `u64`.
 const MAX_DEPTH: u32 = 61;
 
 /// Bounds of one emitter or of a group of emitters (see the module docs).
@@ -435,6 +437,7 @@ impl Node {
 }
 
 /// A shading point as the importance reads it.
+#[derive(Clone, Copy, Debug)]
 struct Receiver {
     p: Vec3,
     n: Vec3,
@@ -454,44 +457,62 @@ impl Receiver {
     }
 }
 
-/// Four nodes side by side (structure of arrays) whose importances are computed together:
-/// the 2–4 children of an interior node, or up to four lights of a leaf. Unused lanes have no
-/// power. 256 bytes.
+/// Lanes per block: the children of a node of the 8-wide tree, or the lights of a leaf.
+const LANES: usize = 8;
+
+/// Eight nodes side by side (structure of arrays) whose importances are computed together:
+/// the 2–8 children of an interior node, or the 1–8 lights of a leaf. Unused lanes have no
+/// power and so no importance. Plain arrays, which LLVM vectorises: two SSE operations per
+/// step in the baseline build, one AVX operation where the CPU has AVX2 (see
+/// [`LightBvh::query`]). 512 bytes.
 #[derive(Clone, Copy, Debug)]
 #[repr(C, align(64))]
 struct Block {
-    cx: Vec4,
-    cy: Vec4,
-    cz: Vec4,
-    hx: Vec4,
-    hy: Vec4,
-    hz: Vec4,
-    radius: Vec4,
-    phi: Vec4,
-    ax: Vec4,
-    ay: Vec4,
-    az: Vec4,
-    cos_o: Vec4,
-    sin_o: Vec4,
-    cos_e: Vec4,
-    /// Per lane: an interior node's children block; a leaf's
-    /// `LEAF | (count − 1) << COUNT_SHIFT | first` light block; a light's index.
-    child: [u32; 4],
-    /// Lanes in use.
-    count: u32,
+    cx: [f32; LANES],
+    cy: [f32; LANES],
+    cz: [f32; LANES],
+    hx: [f32; LANES],
+    hy: [f32; LANES],
+    hz: [f32; LANES],
+    radius: [f32; LANES],
+    phi: [f32; LANES],
+    ax: [f32; LANES],
+    ay: [f32; LANES],
+    az: [f32; LANES],
+    cos_o: [f32; LANES],
+    sin_o: [f32; LANES],
+    cos_e: [f32; LANES],
+    /// h·|axis| (h: half the box's extent): how far the box reaches along the axis.
+    front_reach: [f32; LANES],
+    /// Per lane: what lies below a child — its children or its lights, as a reference
+    /// ([`LEAF`] flag, `(count − 1) << COUNT_SHIFT`, block index) — or, in a leaf's block,
+    /// the light's index.
+    child: [u32; LANES],
+}
+
+/// `a > b ? a : b` — one `maxps` (`f32::max` also orders NaN, which costs more).
+#[inline(always)]
+fn max_f(a: f32, b: f32) -> f32 {
+    if a > b { a } else { b }
+}
+
+/// `a < b ? a : b` — one `minps`.
+#[inline(always)]
+fn min_f(a: f32, b: f32) -> f32 {
+    if a < b { a } else { b }
 }
 
 impl Block {
-    /// The block of `nodes` (at most four), with their `child` fields.
+    /// The block of `nodes` (at most eight), with their `child` fields.
     fn of(nodes: &[Node]) -> Self {
         let lane = |f: &dyn Fn(&Node) -> f32| {
-            let mut v = [0.0f32; 4];
+            let mut v = [0.0f32; LANES];
             for (x, n) in v.iter_mut().zip(nodes) {
                 *x = f(n);
             }
-            Vec4::from_array(v)
+            v
         };
-        let mut child = [0u32; 4];
+        let mut child = [0u32; LANES];
         for (c, n) in child.iter_mut().zip(nodes) {
             *c = n.child;
         }
@@ -510,101 +531,169 @@ impl Block {
             cos_o: lane(&|n| n.cos_o),
             sin_o: lane(&|n| n.sin_o),
             cos_e: lane(&|n| n.cos_e),
+            front_reach: lane(&|n| Vec3::from(n.half).dot(Vec3::from(n.axis).abs())),
             child,
-            count: nodes.len().min(4) as u32,
         }
     }
 
-    /// The importances of the four lanes at receiver `r`: [`Node::importance_for`], four at
-    /// once and without branches.
-    #[inline]
-    fn importance(&self, r: &Receiver) -> Vec4 {
-        let zero = Vec4::ZERO;
-        let one = Vec4::ONE;
-        let (dx, dy, dz) = (
-            Vec4::splat(r.p.x) - self.cx,
-            Vec4::splat(r.p.y) - self.cy,
-            Vec4::splat(r.p.z) - self.cz,
-        );
-        let (nx, ny, nz) = (Vec4::splat(r.n.x), Vec4::splat(r.n.y), Vec4::splat(r.n.z));
-        let dist2 = dx * dx + dy * dy + dz * dz;
-        let dist = sqrt4(dist2);
-        let d_dot_n = dx * nx + dy * ny + dz * nz;
-        let has_normal = BVec4A::splat(r.has_normal);
-        // The whole box behind the receiver's tangent plane?
-        let reach_n = self.hx * Vec4::splat(r.n_abs.x)
-            + self.hy * Vec4::splat(r.n_abs.y)
-            + self.hz * Vec4::splat(r.n_abs.z);
-        let behind_receiver = has_normal & reach_n.cmple(d_dot_n);
-        // The receiver behind every emitter's front half-space?
-        let d_dot_a = dx * self.ax + dy * self.ay + dz * self.az;
-        let front =
-            d_dot_a + self.hx * self.ax.abs() + self.hy * self.ay.abs() + self.hz * self.az.abs();
-        let behind_emitter = self.cos_o.cmpgt(zero)
-            & front.cmple(zero)
-            & (front * self.cos_o + (dist + self.radius) * self.sin_o).cmple(zero);
-        let r2 = self.radius * self.radius;
-        let inside = dist2.cmple(r2);
-
-        let inv_dist2 = one / dist2;
-        let inv_dist = dist * inv_dist2;
-        let sin_b = (self.radius * inv_dist).min(one);
-        let cos_b = sqrt4((one - r2 * inv_dist2).max(zero));
-        let cos_w = (d_dot_a * inv_dist).max(-one).min(one);
-        let sin_w = sqrt4((one - cos_w * cos_w).max(zero));
-        let within_o = cos_w.cmpge(self.cos_o);
-        let cos_x = Vec4::select(within_o, one, cos_w * self.cos_o + sin_w * self.sin_o);
-        let sin_x = Vec4::select(within_o, zero, sin_w * self.cos_o - cos_w * self.sin_o);
-        let cos_p = Vec4::select(cos_x.cmpge(cos_b), one, cos_x * cos_b + sin_x * sin_b);
-        let cos_i = (-d_dot_n * inv_dist).max(-one).min(one);
-        let sin_i = sqrt4((one - cos_i * cos_i).max(zero));
-        let cos_ip = Vec4::select(
-            cos_i.cmpge(cos_b) | !has_normal,
-            one,
-            cos_i * cos_b + sin_i * sin_b,
-        );
-        let outside =
-            self.phi * cos_p.max(zero) * cos_ip * inv_dist2.min(Vec4::splat(1.0 / MIN_DIST2));
-        let within = self.phi / r2.max(Vec4::splat(MIN_DIST2));
-        let importance = Vec4::select(inside, within, outside);
-        let cone_fails = !inside & (cos_p.cmplt(self.cos_e) | !cos_ip.cmpgt(zero));
-        let void = !self.phi.cmpgt(zero)
-            | !dist2.cmplt(Vec4::splat(f32::INFINITY))
-            | behind_receiver
-            | behind_emitter
-            | cone_fails
-            | !importance.cmpgt(zero);
-        Vec4::select(void, zero, importance.min(Vec4::splat(MAX_IMPORTANCE)))
+    /// The importances of the eight lanes at receiver `r`: [`Node::importance_for`], eight
+    /// at once and without branches.
+    ///
+    /// It works with lengths scaled by the distance d instead of unit cosines: with
+    /// D = p − centre, d·cos θw = axis·D, d·sin θw = √(d² − (axis·D)²), d·cos θb =
+    /// √(d² − r²) and d·sin θb = r, and likewise for the receiver's angle, so the four square
+    /// roots are independent of each other (not a chain of normalise-then-complement) and the
+    /// angle differences are products and sums of those: d²·cos θ' and d²·cos θ'_i. One
+    /// division (1/d²) turns the product into the importance.
+    #[inline(always)]
+    fn importance(&self, r: &Receiver) -> [f32; LANES] {
+        let mut out = [0.0f32; LANES];
+        let (p, n, na, has_normal) = (r.p, r.n, r.n_abs, r.has_normal);
+        for (k, o) in out.iter_mut().enumerate() {
+            let (dx, dy, dz) = (p.x - self.cx[k], p.y - self.cy[k], p.z - self.cz[k]);
+            let dist2 = dx * dx + dy * dy + dz * dz;
+            let ad = dx * self.ax[k] + dy * self.ay[k] + dz * self.az[k];
+            let nd = dx * n.x + dy * n.y + dz * n.z;
+            let radius = self.radius[k];
+            let r2 = radius * radius;
+            let (cos_o, sin_o) = (self.cos_o[k], self.sin_o[k]);
+            // Independent square roots and the one division.
+            let dist = dist2.sqrt();
+            let s_w = max_f(dist2 - ad * ad, 0.0).sqrt();
+            let c_b = max_f(dist2 - r2, 0.0).sqrt();
+            let s_i = max_f(dist2 - nd * nd, 0.0).sqrt();
+            let inv_dist2 = 1.0 / dist2;
+            // Emitter orientation: d·cos(θw − θo), d·sin(θw − θo) (θw ≤ θo: the cone holds
+            // the direction), then d²·cos θ' with θ' = max(0, θw − θo − θb).
+            let within_o = ad >= cos_o * dist;
+            let x_c = if within_o {
+                dist
+            } else {
+                ad * cos_o + s_w * sin_o
+            };
+            let x_s = if within_o {
+                0.0
+            } else {
+                s_w * cos_o - ad * sin_o
+            };
+            let p_e = if x_c >= c_b {
+                dist2
+            } else {
+                x_c * c_b + x_s * radius
+            };
+            // Receiver: d²·cos θ'_i with θ'_i = max(0, θi − θb) and d·cos θi = −n·D.
+            let c_i = -nd;
+            let p_i = if (c_i >= c_b) | !has_normal {
+                dist2
+            } else {
+                c_i * c_b + s_i * radius
+            };
+            let falloff = min_f(inv_dist2, 1.0 / MIN_DIST2);
+            let phi = self.phi[k];
+            let outside = (phi * falloff) * (max_f(p_e, 0.0) * inv_dist2) * (p_i * inv_dist2);
+            // Inside the bounding sphere no angle can be bounded.
+            let inside = dist2 <= r2;
+            let within = phi / max_f(r2, MIN_DIST2);
+            let importance = if inside { within } else { outside };
+            // The whole box behind the receiver's tangent plane?
+            let reach_n = self.hx[k] * na.x + self.hy[k] * na.y + self.hz[k] * na.z;
+            let behind_receiver = has_normal & (reach_n <= nd);
+            // The receiver behind every emitter's front half-space? (See `importance_for`.)
+            let front = ad + self.front_reach[k];
+            let behind_emitter =
+                (cos_o > 0.0) & (front <= 0.0) & (front * cos_o + (dist + radius) * sin_o <= 0.0);
+            let cone_fails = !inside & ((p_e < self.cos_e[k] * dist2) | !(p_i > 0.0));
+            // (A receiver far enough away to overflow d² gets 0 or NaN, both void.)
+            let void = behind_receiver | behind_emitter | cone_fails | !(importance > 0.0);
+            *o = if void {
+                0.0
+            } else {
+                min_f(importance, MAX_IMPORTANCE)
+            };
+        }
+        out
     }
 }
 
-/// Lane-wise square root.
-#[inline]
-fn sqrt4(v: Vec4) -> Vec4 {
-    #[cfg(target_arch = "x86_64")]
-    {
-        use std::arch::x86_64::{__m128, _mm_sqrt_ps};
-        let m: __m128 = v.into();
-        // SSE is part of the x86_64 baseline.
-        #[allow(unused_unsafe)]
-        let r = unsafe { _mm_sqrt_ps(m) };
-        r.into()
+/// The weights of the 1–8 entries below a node (children or lights) and their inclusive
+/// prefix sums. The sums use a fixed tree of additions, so `sample` and `pmf` get the same
+/// numbers bit for bit, and they are monotone: an entry of weight zero has the same prefix
+/// sum as the one before it and can never be chosen.
+#[derive(Clone, Copy, Debug)]
+pub struct Weights {
+    w: [f32; LANES],
+    /// `c[k] = w[0] + … + w[k]`; `c[7]` is the total. Lanes past the count weigh nothing.
+    c: [f32; LANES],
+}
+
+impl Weights {
+    #[inline(always)]
+    fn new(w: [f32; LANES]) -> Self {
+        let (p01, p23, p45, p67) = (w[0] + w[1], w[2] + w[3], w[4] + w[5], w[6] + w[7]);
+        let c3 = p01 + p23;
+        let c = [
+            w[0],
+            p01,
+            p01 + w[2],
+            c3,
+            c3 + w[4],
+            c3 + p45,
+            c3 + (p45 + w[6]),
+            c3 + (p45 + p67),
+        ];
+        Self { w, c }
     }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        Vec4::new(v.x.sqrt(), v.y.sqrt(), v.z.sqrt(), v.w.sqrt())
+
+    #[inline(always)]
+    fn sum(&self) -> f32 {
+        self.c[LANES - 1]
     }
+
+    /// Chooses an entry in proportion to its weight with `u` in [0, 1): (entry, its
+    /// probability, `u` rescaled to [0, 1) within the entry). The sum must be positive.
+    #[inline(always)]
+    fn pick(&self, u: f32) -> Option<(usize, f32, f32)> {
+        let sum = self.sum();
+        let t = u * sum;
+        // The first entry whose prefix sum exceeds t: count the prefix sums ≤ t (the last
+        // one is the total, and not counted).
+        let mut j = self.c[..LANES - 1]
+            .iter()
+            .map(|&c| (c <= t) as usize)
+            .sum::<usize>();
+        if !(self.w[j] > 0.0) {
+            // Rounding carried t to the total: take the last entry with weight.
+            j = (0..LANES).rev().find(|&k| self.w[k] > 0.0)?;
+        }
+        let before = if j == 0 { 0.0 } else { self.c[j - 1] };
+        let wj = self.w[j];
+        Some((
+            j,
+            wj / sum,
+            ((t - before) / wj).clamp(0.0, ONE_MINUS_EPSILON),
+        ))
+    }
+}
+
+/// A reference to what lies below a node: its children (interior) or its lights (leaf), as
+/// `[LEAF |] (count − 1) << COUNT_SHIFT | block`.
+#[inline(always)]
+fn decode(node: u32) -> (usize, usize) {
+    (
+        (node & FIRST_MASK) as usize,
+        (((node & !LEAF) >> COUNT_SHIFT) + 1) as usize,
+    )
 }
 
 /// The light hierarchy. Built once per scene, read-only while rendering.
 #[derive(Clone, Debug, Default)]
 pub struct LightBvh {
-    /// `blocks[0]` holds the root alone; every interior node's children are one block.
+    /// The children of every interior node and the lights of every leaf, one block each, in
+    /// breadth-first order.
     blocks: Vec<Block>,
-    /// The lights in Morton (= leaf) order, four to a block (`child` = light index); a leaf's
-    /// lights are a range of them, within one to three blocks.
-    lights: Vec<Block>,
-    /// Per light index: the path from the root to its leaf (bits 2k..2k+2: the lane taken at
+    /// What lies below the root (a reference as in [`Block::child`]).
+    root: u32,
+    /// Per light index: the path from the root to its leaf (bits 3k..3k+3: the entry taken at
     /// level k), terminated by a 1 bit; 0 for lights the hierarchy does not hold.
     trails: Vec<u64>,
     nodes: usize,
@@ -707,10 +796,15 @@ impl LightBvh {
         let nodes = collapse(&tree.nodes);
         bvh.nodes = nodes.len();
         bvh.light_count = lights.len();
-        bvh.blocks = into_blocks(&nodes);
-        bvh.lights = light_blocks(&lights);
+        (bvh.blocks, bvh.root) = into_blocks(&nodes, &lights);
         bvh.set_trails();
         bvh
+    }
+
+    /// The `j`-th entry below `node`: a child's reference, or (below a leaf) a light index.
+    #[inline]
+    fn entry(&self, node: u32, j: usize) -> u32 {
+        self.blocks[decode(node).0].child[j]
     }
 
     /// Records every light's path from the root.
@@ -718,19 +812,19 @@ impl LightBvh {
         if self.blocks.is_empty() {
             return;
         }
-        let mut stack = vec![(0usize, 0usize, 0u32, 0u64)];
-        while let Some((b, lane, level, trail)) = stack.pop() {
-            let child = self.blocks[b].child[lane];
-            if child & LEAF != 0 {
-                for j in 0..leaf_range(child).1 {
-                    let light = self.below(child, j);
-                    self.trails[light as usize] = trail | (1u64 << (2 * level));
+        let mut stack = vec![(self.root, 0u32, 0u64)];
+        while let Some((node, level, trail)) = stack.pop() {
+            let (_, n) = decode(node);
+            if node & LEAF != 0 {
+                for j in 0..n {
+                    let light = self.entry(node, j);
+                    self.trails[light as usize] = trail | (1u64 << (3 * level));
                 }
                 self.depth = self.depth.max(level);
             } else {
-                let c = child as usize;
-                for k in 0..self.blocks[c].count as usize {
-                    stack.push((c, k, level + 1, trail | ((k as u64) << (2 * level))));
+                for j in 0..n {
+                    let trail = trail | ((j as u64) << (3 * level));
+                    stack.push((self.entry(node, j), level + 1, trail));
                 }
             }
         }
@@ -741,7 +835,7 @@ impl LightBvh {
         self.blocks.is_empty()
     }
 
-    /// Number of nodes of the 4-wide tree, interior and leaves.
+    /// Number of nodes of the 8-wide tree, interior and leaves.
     pub fn node_count(&self) -> usize {
         self.nodes
     }
@@ -751,7 +845,7 @@ impl LightBvh {
         self.light_count
     }
 
-    /// Depth of the deepest leaf in levels of the 4-wide tree (the root is depth 0).
+    /// Depth of the deepest leaf in levels of the 8-wide tree (the root is depth 0).
     pub fn depth(&self) -> u32 {
         self.depth
     }
@@ -762,7 +856,7 @@ impl LightBvh {
 
     /// Heap memory of the hierarchy: node and light blocks and bit trails.
     pub fn memory_bytes(&self) -> usize {
-        (self.blocks.capacity() + self.lights.capacity()) * std::mem::size_of::<Block>()
+        self.blocks.capacity() * std::mem::size_of::<Block>()
             + self.trails.capacity() * std::mem::size_of::<u64>()
     }
 
@@ -775,13 +869,19 @@ impl LightBvh {
     /// Prepares the choice of a light for a receiver at `p` with normal `n` (zero: no
     /// receiver term): weighs the root's children once for [`Self::sample_query`] and
     /// [`Self::pmf_query`].
+    ///
+    /// The traversals (`query`, `sample_query`, `pmf_query`) are compiled twice, for the
+    /// x86-64 baseline and for AVX2 (eight lanes per instruction), and the CPU picks one at
+    /// run time (the `multiversion` crate; its dispatch is safe code for us). AVX2 without
+    /// FMA: the same IEEE operations in the same order, so both give identical numbers.
     #[inline]
     pub fn query(&self, p: Vec3, n: Vec3) -> Query {
         let r = Receiver::new(p, n);
-        let top = self.blocks.first().and_then(|root| {
-            let (w, count, sum, lit) = self.weights(root.child[0], &r);
-            lit.then_some((w, count, sum))
-        });
+        let top = if self.blocks.is_empty() || !p.is_finite() {
+            None
+        } else {
+            root_weights(&self.blocks, self.root, &r)
+        };
         Query { r, top }
     }
 
@@ -790,56 +890,6 @@ impl LightBvh {
     #[inline]
     pub fn reaches(&self, p: Vec3, n: Vec3) -> bool {
         self.query(p, n).reaches()
-    }
-
-    /// The weights of what lies below `child` (an interior node's 2–4 children, or a leaf's
-    /// 1–8 lights) at a receiver — their importances; their powers if none has any; 1 each if
-    /// none has power either (see the module docs) — with their count and the weights' sum,
-    /// which is positive.
-    /// The last value says whether any importance was positive.
-    #[inline]
-    fn weights(&self, child: u32, r: &Receiver) -> ([f32; LEAF_SIZE], usize, f32, bool) {
-        // Lanes: up to three light blocks (a leaf's range need not start a block).
-        let mut lanes = [0.0f32; LEAF_SIZE + 4];
-        let (blocks, skip, n): (&[Block], usize, usize) = if child & LEAF != 0 {
-            let (first, n) = leaf_range(child);
-            let (b0, b1) = (first / 4, (first + n - 1) / 4);
-            (&self.lights[b0..=b1], first % 4, n)
-        } else {
-            let b = &self.blocks[child as usize..child as usize + 1];
-            (b, 0, b[0].count as usize)
-        };
-        for (k, b) in blocks.iter().enumerate() {
-            lanes[4 * k..4 * k + 4].copy_from_slice(&b.importance(r).to_array());
-        }
-        let mut w = [0.0f32; LEAF_SIZE];
-        w[..n].copy_from_slice(&lanes[skip..skip + n]);
-        let mut sum: f32 = w[..n].iter().sum();
-        let lit = sum > 0.0;
-        if !lit {
-            for (k, b) in blocks.iter().enumerate() {
-                lanes[4 * k..4 * k + 4].copy_from_slice(&b.phi.to_array());
-            }
-            w[..n].copy_from_slice(&lanes[skip..skip + n]);
-            sum = w[..n].iter().sum();
-        }
-        if !(sum > 0.0) {
-            w = [1.0; LEAF_SIZE];
-            sum = n as f32;
-        }
-        (w, n, sum, lit)
-    }
-
-    /// What the `j`-th node below `child` refers to: its children block (interior), its
-    /// leaf encoding, or (below a leaf) a light index.
-    #[inline]
-    fn below(&self, child: u32, j: usize) -> u32 {
-        if child & LEAF != 0 {
-            let i = leaf_range(child).0 + j;
-            self.lights[i / 4].child[i % 4]
-        } else {
-            self.blocks[child as usize].child[j]
-        }
     }
 
     /// Picks a light for a receiver at `p` with normal `n` (zero: no receiver term) with one
@@ -853,40 +903,8 @@ impl LightBvh {
     /// [`Self::sample`] for a prepared query.
     #[inline]
     pub fn sample_query(&self, u: f32, q: &Query) -> Option<(u32, f32)> {
-        let (mut w, mut n, mut sum) = q.top?;
-        let mut u = u.clamp(0.0, ONE_MINUS_EPSILON);
-        let mut prob = 1.0f32;
-        let mut child = self.blocks[0].child[0];
-        loop {
-            // Choose by the running sum before dividing: the next node waits on this.
-            let t = u * sum;
-            let mut pick = None;
-            let mut acc = 0.0;
-            for (j, &wj) in w.iter().enumerate().take(n) {
-                let next = acc + wj;
-                if t < next && wj > 0.0 {
-                    pick = Some((j, acc));
-                    break;
-                }
-                acc = next;
-            }
-            // Rounding can carry `t` past the total: take the last one with weight.
-            let (j, before) = match pick {
-                Some(x) => x,
-                None => {
-                    let j = (0..n).rev().find(|&j| w[j] > 0.0)?;
-                    (j, w[..j].iter().sum())
-                }
-            };
-            prob *= w[j] / sum;
-            u = ((t - before) / w[j]).clamp(0.0, ONE_MINUS_EPSILON);
-            let below = self.below(child, j);
-            if child & LEAF != 0 {
-                return (prob > 0.0).then_some((below, prob));
-            }
-            child = below;
-            (w, n, sum, _) = self.weights(child, &q.r);
-        }
+        let top = q.top?;
+        sample_below(&self.blocks, self.root, top, &q.r, u)
     }
 
     /// The probability that [`Self::sample`] picks `light` for a receiver at `p` with normal
@@ -902,42 +920,122 @@ impl LightBvh {
     /// [`Self::pmf`] for a prepared query.
     #[inline]
     pub fn pmf_query(&self, light: u32, q: &Query) -> f32 {
-        let Some((mut w, mut n, mut sum)) = q.top else {
+        let Some(top) = q.top else {
             return 0.0;
         };
         let trail = self.trails.get(light as usize).copied().unwrap_or(0);
         if trail == 0 {
             return 0.0;
         }
-        let mut bits = trail;
-        let mut prob = 1.0f32;
-        let mut child = self.blocks[0].child[0];
-        while child & LEAF == 0 {
-            let j = (bits & 3) as usize;
-            if bits < 4 || j >= n {
-                return 0.0; // the trail ended early or is not this tree's
-            }
-            prob *= w[j] / sum;
-            child = self.blocks[child as usize].child[j];
-            bits >>= 2;
-            (w, n, sum, _) = self.weights(child, &q.r);
+        pmf_below(&self.blocks, self.root, top, &q.r, light, trail)
+    }
+}
+
+/// The weights of what lies below `node` (an interior node's 2–8 children, or a leaf's 1–8
+/// lights) at a receiver — their importances; their powers if none has any; 1 each if none
+/// has power either (see the module docs) — whose sum is positive, and whether any
+/// importance was positive.
+#[inline(always)]
+fn weights(blocks: &[Block], node: u32, r: &Receiver) -> (Weights, bool) {
+    let (b, n) = decode(node);
+    let w = Weights::new(blocks[b].importance(r));
+    if w.sum() > 0.0 {
+        (w, true)
+    } else {
+        (unlit_weights(&blocks[b], n), false)
+    }
+}
+
+/// [`weights`] where no entry has importance: powers, or 1 each.
+#[cold]
+fn unlit_weights(block: &Block, n: usize) -> Weights {
+    let w = Weights::new(block.phi);
+    if w.sum() > 0.0 {
+        return w;
+    }
+    let mut ones = [0.0; LANES];
+    ones[..n].fill(1.0);
+    Weights::new(ones)
+}
+
+/// The weights of the root's children, if any of them can reach the receiver.
+#[cfg_attr(
+    target_arch = "x86_64",
+    multiversion::multiversion(targets("x86_64+avx+avx2"))
+)]
+fn root_weights(blocks: &[Block], root: u32, r: &Receiver) -> Option<Weights> {
+    let (w, lit) = weights(blocks, root, r);
+    lit.then_some(w)
+}
+
+/// Descends from `node`, whose entries weigh `w`, with `u`: (light, probability).
+#[cfg_attr(
+    target_arch = "x86_64",
+    multiversion::multiversion(targets("x86_64+avx+avx2"))
+)]
+fn sample_below(
+    blocks: &[Block],
+    mut node: u32,
+    mut w: Weights,
+    r: &Receiver,
+    u: f32,
+) -> Option<(u32, f32)> {
+    let mut u = u.clamp(0.0, ONE_MINUS_EPSILON);
+    let mut prob = 1.0f32;
+    loop {
+        let (j, p, next_u) = w.pick(u)?;
+        prob *= p;
+        u = next_u;
+        let below = blocks[decode(node).0].child[j];
+        if node & LEAF != 0 {
+            return (prob > 0.0).then_some((below, prob));
         }
-        if bits != 1 {
-            return 0.0;
+        node = below;
+        w = weights(blocks, node, r).0;
+    }
+}
+
+/// Retraces `light`'s `trail` from `node`, whose entries weigh `w`: the product of the same
+/// probabilities [`sample_below`] multiplies.
+#[cfg_attr(
+    target_arch = "x86_64",
+    multiversion::multiversion(targets("x86_64+avx+avx2"))
+)]
+fn pmf_below(
+    blocks: &[Block],
+    mut node: u32,
+    mut w: Weights,
+    r: &Receiver,
+    light: u32,
+    trail: u64,
+) -> f32 {
+    let mut bits = trail;
+    let mut prob = 1.0f32;
+    while node & LEAF == 0 {
+        let j = (bits & 7) as usize;
+        if bits < 8 || j >= decode(node).1 {
+            return 0.0; // the trail ended early or is not this tree's
         }
-        match (0..n).find(|&j| self.below(child, j) == light) {
-            Some(j) => prob * (w[j] / sum),
-            None => 0.0,
-        }
+        prob *= w.w[j] / w.sum();
+        node = blocks[decode(node).0].child[j];
+        bits >>= 3;
+        w = weights(blocks, node, r).0;
+    }
+    if bits != 1 {
+        return 0.0;
+    }
+    let (b, n) = decode(node);
+    match blocks[b].child[..n].iter().position(|&l| l == light) {
+        Some(j) => prob * (w.w[j] / w.sum()),
+        None => 0.0,
     }
 }
 
 /// A receiver prepared for the hierarchy: see [`LightBvh::query`].
 pub struct Query {
     r: Receiver,
-    /// The weights of the root's children, their count and sum; `None` when none of them can
-    /// light the receiver.
-    top: Option<([f32; LEAF_SIZE], usize, f32)>,
+    /// The weights of the root's children; `None` when none of them can light the receiver.
+    top: Option<Weights>,
 }
 
 impl Query {
@@ -948,51 +1046,45 @@ impl Query {
     }
 }
 
-/// A leaf's lights: (first light block, count).
-#[inline]
-fn leaf_range(child: u32) -> (usize, usize) {
-    (
-        (child & FIRST_MASK) as usize,
-        (((child & !LEAF) >> COUNT_SHIFT) + 1) as usize,
-    )
-}
-
-/// Lays the 4-wide tree (`nodes`, root first; leaves refer to ranges of the sorted lights)
-/// out in blocks: `blocks[0]` holds the root, each interior node's children become one block.
-fn into_blocks(nodes: &[Node]) -> Vec<Block> {
-    let interior = nodes.iter().filter(|n| !n.is_leaf()).count();
-    let mut blocks = Vec::with_capacity(interior + 1);
-    blocks.push(Block::of(&nodes[..1]));
-    let mut queue = std::collections::VecDeque::from([(0usize, 0usize, 0usize)]);
-    while let Some((b, lane, i)) = queue.pop_front() {
+/// Lays the 8-wide tree (`nodes`, root first; leaves refer to ranges of the sorted `lights`)
+/// out in blocks, breadth first: the children of each interior node become one block, the
+/// lights of each leaf likewise (so a leaf's lights sit near its siblings). Returns the
+/// blocks and the reference to what lies below the root.
+fn into_blocks(nodes: &[Node], lights: &[Prim]) -> (Vec<Block>, u32) {
+    type Queue = std::collections::VecDeque<(usize, usize, usize)>;
+    fn place(
+        i: usize,
+        nodes: &[Node],
+        lights: &[Prim],
+        blocks: &mut Vec<Block>,
+        q: &mut Queue,
+    ) -> u32 {
         let node = &nodes[i];
+        let (first, count) = node.range();
+        let at = blocks.len();
         if node.is_leaf() {
-            blocks[b].child[lane] = node.child;
-        } else {
-            let (first, count) = node.range();
-            let at = blocks.len();
-            blocks.push(Block::of(&nodes[first..first + count]));
-            blocks[b].child[lane] = at as u32;
-            for k in 0..count {
-                queue.push_back((at, k, first + k));
-            }
-        }
-    }
-    blocks
-}
-
-/// The sorted lights four to a block.
-fn light_blocks(lights: &[Prim]) -> Vec<Block> {
-    lights
-        .par_chunks(4)
-        .map(|chunk| {
-            let mut lanes = [Node::interior(&LightBounds::default(), 0); 4];
-            for (l, p) in lanes.iter_mut().zip(chunk) {
+            let mut lanes = [Node::interior(&LightBounds::default(), 0); LANES];
+            for (l, p) in lanes.iter_mut().zip(&lights[first..first + count]) {
                 *l = p.node(p.light);
             }
-            Block::of(&lanes[..chunk.len()])
-        })
-        .collect()
+            blocks.push(Block::of(&lanes[..count]));
+            LEAF | ((count - 1) as u32) << COUNT_SHIFT | at as u32
+        } else {
+            blocks.push(Block::of(&nodes[first..first + count]));
+            for k in 0..count {
+                q.push_back((at, k, first + k));
+            }
+            ((count - 1) as u32) << COUNT_SHIFT | at as u32
+        }
+    }
+    let mut blocks = Vec::with_capacity(nodes.len());
+    let mut queue = Queue::new();
+    let root = place(0, nodes, lights, &mut blocks, &mut queue);
+    while let Some((b, lane, i)) = queue.pop_front() {
+        let r = place(i, nodes, lights, &mut blocks, &mut queue);
+        blocks[b].child[lane] = r;
+    }
+    (blocks, root)
 }
 
 /// An emitter (or a cluster of emitters) during the build: everything a node needs, with the
@@ -1414,16 +1506,20 @@ fn fast_acos(x: f32) -> f32 {
     if x < 0.0 { PI - r } else { r }
 }
 
-/// Turns the binary tree (children of `nodes[i]` at `child` and `child + 1`) into a 4-wide
-/// one: the children of a node are its grandchildren, or a child itself where that is a leaf
-/// (2 to 4 of them, stored together, `child = first | (count − 1) << COUNT_SHIFT`). Each
-/// level then weighs up to four independent bounds, and a traversal takes half the dependent
-/// steps. Breadth-first order keeps the top levels together in memory.
+/// Turns the binary tree (children of `nodes[i]` at `child` and `child + 1`) into an 8-wide
+/// one: the children of a node are its descendants three binary levels down, or a nearer
+/// descendant where that is a leaf, and then, while there is room for 8, the children of the
+/// first of those that are interior (2 to 8 in all, stored together,
+/// `child = first | (count − 1) << COUNT_SHIFT`). Each level then weighs up to eight
+/// independent bounds (two blocks side by side), and a traversal takes a third of the
+/// dependent steps. Every interior node of the result lies at least three binary levels
+/// below its parent, which bounds the depth and so the bit trails. Breadth-first order keeps
+/// the top levels together in memory.
 fn collapse(binary: &[Node]) -> Vec<Node> {
     if binary.is_empty() {
         return Vec::new();
     }
-    let mut out = Vec::with_capacity(binary.len() / 2 + 1);
+    let mut out = Vec::with_capacity(binary.len() / 4 + 1);
     out.push(binary[0]);
     let mut queue = vec![(0usize, 0usize)];
     let mut head = 0;
@@ -1435,21 +1531,33 @@ fn collapse(binary: &[Node]) -> Vec<Node> {
             continue;
         }
         let k = node.child as usize;
-        let mut kids = [0usize; 4];
-        let mut count = 0;
-        for x in [k, k + 1] {
-            if binary[x].is_leaf() {
-                kids[count] = x;
-                count += 1;
-            } else {
-                let g = binary[x].child as usize;
-                kids[count] = g;
-                kids[count + 1] = g + 1;
-                count += 2;
+        // (binary index, binary depth below `node`)
+        let mut kids = [(0usize, 0u32); 8];
+        kids[0] = (k, 1);
+        kids[1] = (k + 1, 1);
+        let mut count = 2;
+        let mut level = 1;
+        loop {
+            let mut grew = false;
+            // Entries appended in this sweep are one level deeper and wait for the next.
+            let level_end = count;
+            for i in 0..level_end {
+                let (x, d) = kids[i];
+                if d == level && !binary[x].is_leaf() && count < 8 {
+                    let g = binary[x].child as usize;
+                    kids[i] = (g, d + 1);
+                    kids[count] = (g + 1, d + 1);
+                    count += 1;
+                    grew = true;
+                }
             }
+            if !grew || count == 8 {
+                break;
+            }
+            level += 1;
         }
         let first = out.len();
-        for (j, &kid) in kids[..count].iter().enumerate() {
+        for (j, &(kid, _)) in kids[..count].iter().enumerate() {
             out.push(binary[kid]);
             queue.push((first + j, kid));
         }
@@ -1931,7 +2039,7 @@ mod tests {
         let c = Vec3::new(1.0, 2.0, 3.0);
         let bounds: Vec<_> = (1..=40).map(|i| point(c, i as f32)).collect();
         let bvh = LightBvh::from_bounds(&bounds);
-        assert!(bvh.depth() <= MAX_DEPTH.div_ceil(2));
+        assert!(bvh.depth() <= MAX_DEPTH.div_ceil(3));
         let total: f32 = (1..=40).map(|i| i as f32).sum();
         let p = Vec3::ZERO;
         for l in 0..40u32 {
@@ -2132,7 +2240,7 @@ mod tests {
             .collect();
         let bvh = LightBvh::from_bounds(&bounds);
         assert!(
-            bvh.depth() <= MAX_DEPTH.div_ceil(2),
+            bvh.depth() <= MAX_DEPTH.div_ceil(3),
             "depth {}",
             bvh.depth()
         );
@@ -2180,17 +2288,43 @@ mod tests {
         // Following each light's trail from the root ends in the leaf that holds it.
         for l in 0..set.len() as u32 {
             let mut bits = bvh.trails[l as usize];
-            let mut child = bvh.blocks[0].child[0];
-            while child & LEAF == 0 {
-                let block = &bvh.blocks[child as usize];
-                assert!((2..=4).contains(&block.count));
-                child = block.child[(bits & 3) as usize];
-                bits >>= 2;
+            let mut node = bvh.root;
+            while node & LEAF == 0 {
+                let (_, n) = decode(node);
+                assert!((2..=8).contains(&n));
+                node = bvh.entry(node, (bits & 7) as usize);
+                bits >>= 3;
             }
             assert_eq!(bits, 1, "light {l}: the trail is longer than the path");
-            let (_, n) = leaf_range(child);
-            assert!((0..n).any(|j| bvh.below(child, j) == l));
+            let (first, n) = decode(node);
+            assert!((0..n).any(|j| bvh.entry(node, j) == l));
+            // Lanes past a leaf's lights are empty.
+            assert!(bvh.blocks[first].phi[n..].iter().all(|&phi| phi == 0.0));
         }
+    }
+
+    #[test]
+    fn weights_pick_in_proportion() {
+        // Zero weights are never picked, whatever u; the rescaled u stays in [0, 1).
+        let w = Weights::new([0.0, 2.0, 0.0, 0.0, 1.0, 0.0, 3.0, 0.0]);
+        assert_eq!(w.sum(), 6.0);
+        for i in 0..1000 {
+            let u = (i as f32 / 1000.0).min(ONE_MINUS_EPSILON);
+            let (j, p, v) = w.pick(u).unwrap();
+            assert!(w.w[j] > 0.0 && (0.0..1.0).contains(&v));
+            assert_eq!(p, w.w[j] / 6.0);
+            let expected = if u < 2.0 / 6.0 {
+                1
+            } else if u < 3.0 / 6.0 {
+                4
+            } else {
+                6
+            };
+            assert_eq!(j, expected, "u {u}");
+        }
+        assert_eq!(w.pick(ONE_MINUS_EPSILON).unwrap().0, 6);
+        let last = Weights::new([1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]);
+        assert_eq!(last.pick(ONE_MINUS_EPSILON).unwrap().0, 7);
     }
 
     #[test]
@@ -2208,14 +2342,14 @@ mod tests {
             k += 1;
             to_unit_f32(mix64(k)) * 2.0 - 1.0
         };
-        for chunk in nodes.chunks(4) {
+        for chunk in nodes.chunks(LANES) {
             let block = Block::of(chunk);
             for i in 0..50 {
                 let p = Vec3::new(8.0 * rand(), 2.0 * rand() + 1.0, 8.0 * rand());
                 let n = Vec3::new(rand(), rand(), rand()).normalize_or_zero();
                 let n = if i % 2 == 0 { Vec3::ZERO } else { n };
                 let r = Receiver::new(p, n);
-                let simd = block.importance(&r).to_array();
+                let simd = block.importance(&r);
                 for (j, node) in chunk.iter().enumerate() {
                     let scalar = node.importance_for(&r);
                     assert!(
