@@ -148,6 +148,7 @@ fn load_inner(path: &Path, options: &LoadOptions) -> Result<Scene, String> {
     };
     let unshift = DMat4::from_translation(-shift);
     // Pass 2: everything in scene space.
+    let mut vertex_cache = VertexCache::new();
     for (node, world) in &nodes {
         let world = (unshift * *world).as_mat4();
         if let Some(m) = node.mesh() {
@@ -160,6 +161,7 @@ fn load_inner(path: &Path, options: &LoadOptions) -> Result<Scene, String> {
                     &materials,
                     default_material,
                     &mut mesh,
+                    &mut vertex_cache,
                     &mut report,
                 )?;
             }
@@ -533,6 +535,21 @@ fn load_material(
     Ok(mat)
 }
 
+/// The accessors a primitive's vertices come from (POSITION, NORMAL, TEXCOORD_0, and TANGENT
+/// where its material uses it) and the bits of its world transform.
+type VertexKey = (
+    usize,
+    Option<usize>,
+    Option<usize>,
+    Option<usize>,
+    [u32; 16],
+);
+
+/// Vertices already in the mesh: (first vertex, count, attribute flags). Primitives that share
+/// their accessors under the same transform (one big vertex buffer indexed by many
+/// primitives, as exporters often write it) share the vertices instead of copying them each.
+type VertexCache = HashMap<VertexKey, (u32, usize, u32)>;
+
 #[allow(clippy::too_many_arguments)]
 fn load_primitive(
     p: &gltf::Primitive,
@@ -542,6 +559,7 @@ fn load_primitive(
     materials: &[Material],
     default_material: u32,
     mesh: &mut Mesh,
+    vertex_cache: &mut VertexCache,
     report: &mut LoadReport,
 ) -> Result<(), String> {
     let label = format!(
@@ -558,34 +576,115 @@ fn load_primitive(
         return Ok(());
     }
     let reader = p.reader(|b| buffers.get(b.index()).map(|d| d.0.as_slice()));
-    let positions: Vec<Vec3> = reader
-        .read_positions()
-        .ok_or_else(|| format!("{label}: no POSITION attribute"))?
-        .map(Vec3::from)
-        .collect();
-    if let Some(i) = positions.iter().position(|p| !p.is_finite()) {
-        return Err(format!(
-            "{label}: POSITION accessor has a non-finite value at vertex {i}"
-        ));
-    }
-    let n = positions.len();
-    let normals: Option<Vec<Vec3>> = reader.read_normals().map(|r| r.map(Vec3::from).collect());
-    let uvs: Option<Vec<Vec2>> = reader
-        .read_tex_coords(0)
-        .map(|r| r.into_f32().map(Vec2::from).collect());
-    let tangents: Option<Vec<Vec4>> = reader.read_tangents().map(|r| r.map(Vec4::from).collect());
-    for (what, len) in [
-        ("NORMAL", normals.as_ref().map(Vec::len)),
-        ("TEXCOORD_0", uvs.as_ref().map(Vec::len)),
-        ("TANGENT", tangents.as_ref().map(Vec::len)),
-    ] {
-        if let Some(l) = len
-            && l != n
-        {
-            return Err(format!(
-                "{label}: {what} has {l} elements but POSITION has {n}"
-            ));
+    let material = match p.material().index() {
+        Some(i) if i < materials.len() => i as u32,
+        Some(i) => return Err(format!("{label}: material {i} does not exist")),
+        None => default_material,
+    };
+    let mat = &materials[material as usize];
+
+    // Transform into world space. Normals by the inverse transpose; a mirroring transform
+    // flips the winding, which is undone so front faces stay front faces.
+    let m3 = Mat3::from_mat4(world);
+    let normal_matrix = m3.inverse().transpose();
+    let mirrored = m3.determinant() < 0.0;
+    let uses_tangents = mat.normal_texture.is_some();
+    let key: VertexKey = (
+        p.get(&gltf::Semantic::Positions)
+            .ok_or_else(|| format!("{label}: no POSITION attribute"))?
+            .index(),
+        p.get(&gltf::Semantic::Normals).map(|a| a.index()),
+        p.get(&gltf::Semantic::TexCoords(0)).map(|a| a.index()),
+        p.get(&gltf::Semantic::Tangents)
+            .filter(|_| uses_tangents)
+            .map(|a| a.index()),
+        world.to_cols_array().map(f32::to_bits),
+    );
+    let (base, n, mut tri_flags) = match vertex_cache.get(&key) {
+        Some(&cached) => cached,
+        None => {
+            let positions: Vec<Vec3> = reader
+                .read_positions()
+                .ok_or_else(|| format!("{label}: no POSITION attribute"))?
+                .map(Vec3::from)
+                .collect();
+            if let Some(i) = positions.iter().position(|p| !p.is_finite()) {
+                return Err(format!(
+                    "{label}: POSITION accessor has a non-finite value at vertex {i}"
+                ));
+            }
+            let n = positions.len();
+            let normals: Option<Vec<Vec3>> =
+                reader.read_normals().map(|r| r.map(Vec3::from).collect());
+            let uvs: Option<Vec<Vec2>> = reader
+                .read_tex_coords(0)
+                .map(|r| r.into_f32().map(Vec2::from).collect());
+            let tangents: Option<Vec<Vec4>> =
+                reader.read_tangents().map(|r| r.map(Vec4::from).collect());
+            for (what, len) in [
+                ("NORMAL", normals.as_ref().map(Vec::len)),
+                ("TEXCOORD_0", uvs.as_ref().map(Vec::len)),
+                ("TANGENT", tangents.as_ref().map(Vec::len)),
+            ] {
+                if let Some(l) = len
+                    && l != n
+                {
+                    return Err(format!(
+                        "{label}: {what} has {l} elements but POSITION has {n}"
+                    ));
+                }
+            }
+            let base = mesh.positions.len() as u32;
+            let mut tri_flags = 0u32;
+            mesh.positions
+                .extend(positions.iter().map(|&p| world.transform_point3(p)));
+            match &normals {
+                Some(ns) => {
+                    tri_flags |= flags::NORMALS;
+                    mesh.normals.extend(ns.iter().map(|&nn| {
+                        let w = normal_matrix * nn;
+                        if w.is_finite() {
+                            w.normalize_or_zero()
+                        } else {
+                            Vec3::ZERO
+                        }
+                    }));
+                }
+                None => mesh.normals.extend(std::iter::repeat_n(Vec3::ZERO, n)),
+            }
+            match &uvs {
+                Some(uv) => {
+                    tri_flags |= flags::UVS;
+                    mesh.uvs.extend(
+                        uv.iter()
+                            .map(|&u| if u.is_finite() { u } else { Vec2::ZERO }),
+                    );
+                }
+                None => mesh.uvs.extend(std::iter::repeat_n(Vec2::ZERO, n)),
+            }
+            match &tangents {
+                Some(ts) if mat.normal_texture.is_some() => {
+                    tri_flags |= flags::TANGENTS;
+                    let sign = if mirrored { -1.0 } else { 1.0 };
+                    mesh.tangents.extend(ts.iter().map(|t| {
+                        let xyz = m3 * t.truncate();
+                        if xyz.is_finite() {
+                            xyz.normalize_or_zero().extend(t.w.signum() * sign)
+                        } else {
+                            Vec4::ZERO
+                        }
+                    }));
+                }
+                _ => mesh.tangents.extend(std::iter::repeat_n(Vec4::ZERO, n)),
+            }
+            vertex_cache.insert(key, (base, n, tri_flags));
+            (base, n, tri_flags)
         }
+    };
+    if uses_tangents && key.2.is_none() {
+        report.warnings.push(format!(
+            "{label}: a normal map without TEXCOORD_0 is ignored"
+        ));
     }
     let indices: Vec<u32> = match reader.read_indices() {
         Some(r) => r.into_u32().collect(),
@@ -600,66 +699,6 @@ fn load_primitive(
         report.warnings.push(format!(
             "{label}: {} indices is not a multiple of 3; the remainder is ignored",
             indices.len()
-        ));
-    }
-    let material = match p.material().index() {
-        Some(i) if i < materials.len() => i as u32,
-        Some(i) => return Err(format!("{label}: material {i} does not exist")),
-        None => default_material,
-    };
-    let mat = &materials[material as usize];
-
-    // Transform into world space. Normals by the inverse transpose; a mirroring transform
-    // flips the winding, which is undone so front faces stay front faces.
-    let m3 = Mat3::from_mat4(world);
-    let normal_matrix = m3.inverse().transpose();
-    let mirrored = m3.determinant() < 0.0;
-    let base = mesh.positions.len() as u32;
-    let mut tri_flags = 0;
-    mesh.positions
-        .extend(positions.iter().map(|&p| world.transform_point3(p)));
-    match &normals {
-        Some(ns) => {
-            tri_flags |= flags::NORMALS;
-            mesh.normals.extend(ns.iter().map(|&nn| {
-                let w = normal_matrix * nn;
-                if w.is_finite() {
-                    w.normalize_or_zero()
-                } else {
-                    Vec3::ZERO
-                }
-            }));
-        }
-        None => mesh.normals.extend(std::iter::repeat_n(Vec3::ZERO, n)),
-    }
-    match &uvs {
-        Some(uv) => {
-            tri_flags |= flags::UVS;
-            mesh.uvs.extend(
-                uv.iter()
-                    .map(|&u| if u.is_finite() { u } else { Vec2::ZERO }),
-            );
-        }
-        None => mesh.uvs.extend(std::iter::repeat_n(Vec2::ZERO, n)),
-    }
-    match &tangents {
-        Some(ts) if mat.normal_texture.is_some() => {
-            tri_flags |= flags::TANGENTS;
-            let sign = if mirrored { -1.0 } else { 1.0 };
-            mesh.tangents.extend(ts.iter().map(|t| {
-                let xyz = m3 * t.truncate();
-                if xyz.is_finite() {
-                    xyz.normalize_or_zero().extend(t.w.signum() * sign)
-                } else {
-                    Vec4::ZERO
-                }
-            }));
-        }
-        _ => mesh.tangents.extend(std::iter::repeat_n(Vec4::ZERO, n)),
-    }
-    if mat.normal_texture.is_some() && uvs.is_none() {
-        report.warnings.push(format!(
-            "{label}: a normal map without TEXCOORD_0 is ignored"
         ));
     }
     if matches!(mat.alpha_mode, AlphaMode::Mask(_))
@@ -687,4 +726,80 @@ fn load_primitive(
         });
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Four quads' worth of vertices in one POSITION accessor, indexed by four primitives (as
+    /// exporters write one buffer per mesh), under two nodes with different transforms.
+    #[test]
+    fn primitives_that_share_an_accessor_share_its_vertices() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut bin = Vec::new();
+        for q in 0..4 {
+            for (x, y) in [(0.0f32, 0.0f32), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0)] {
+                for f in [x + 2.0 * q as f32, y, 0.0] {
+                    bin.extend(f.to_le_bytes());
+                }
+            }
+        }
+        let positions_len = bin.len();
+        for q in 0..4u16 {
+            for i in [0u16, 1, 2, 0, 2, 3] {
+                bin.extend((4 * q + i).to_le_bytes());
+            }
+        }
+        std::fs::write(dir.path().join("quads.bin"), &bin).unwrap();
+        let primitives: Vec<String> = (0..4)
+            .map(|q| {
+                format!(
+                    r#"{{"attributes": {{"POSITION": 0}}, "indices": {}}}"#,
+                    q + 1
+                )
+            })
+            .collect();
+        let index_accessors: Vec<String> = (0..4)
+            .map(|q| {
+                format!(
+                    r#"{{"bufferView": 1, "byteOffset": {}, "componentType": 5123, "count": 6, "type": "SCALAR"}}"#,
+                    12 * q
+                )
+            })
+            .collect();
+        let text = format!(
+            r#"{{"asset": {{"version": "2.0"}}, "scene": 0, "scenes": [{{"nodes": [0, 1]}}],
+  "nodes": [{{"mesh": 0}}, {{"mesh": 0, "translation": [0, 0, 5]}}],
+  "meshes": [{{"primitives": [{}]}}],
+  "buffers": [{{"byteLength": {}, "uri": "quads.bin"}}],
+  "bufferViews": [{{"buffer": 0, "byteLength": {positions_len}}},
+                  {{"buffer": 0, "byteOffset": {positions_len}, "byteLength": 48}}],
+  "accessors": [{{"bufferView": 0, "componentType": 5126, "count": 16, "type": "VEC3",
+                  "min": [0, 0, 0], "max": [7, 1, 0]}}, {}]}}"#,
+            primitives.join(", "),
+            bin.len(),
+            index_accessors.join(", ")
+        );
+        let path = dir.path().join("quads.gltf");
+        std::fs::write(&path, text).unwrap();
+        let scene = load(&path, &LoadOptions::default()).unwrap();
+        // 16 vertices per node, not 16 per primitive; every triangle kept.
+        assert_eq!(scene.mesh.positions.len(), 32);
+        assert_eq!(scene.mesh.triangles.len(), 16);
+        // Each node's triangles index its own copy, each primitive its own quad.
+        let first_copy = |t: &Triangle| t.v.iter().all(|&i| i < 16);
+        assert_eq!(
+            scene
+                .mesh
+                .triangles
+                .iter()
+                .filter(|t| first_copy(t))
+                .count(),
+            8
+        );
+        let mut quads: Vec<u32> = scene.mesh.triangles.iter().map(|t| t.v[0] / 4).collect();
+        quads.dedup();
+        assert_eq!(quads, (0..8).collect::<Vec<u32>>());
+    }
 }
