@@ -56,8 +56,10 @@
 //!
 //! # Build
 //!
-//! In the manner of HLBVH (Pantaleoni & Luebke 2010): the lights are sorted along a 63-bit
-//! Morton curve of their centroids (radix sort) and cut at the highest differing code bit
+//! In the manner of HLBVH (Pantaleoni & Luebke 2010): the lights are sorted (radix sort) by
+//! the way they face (6 classes: the dominant axis of the normal and its sign; a 7th for
+//! omnidirectional emitters) and then along a 60-bit Morton curve of their centroids, and
+//! cut at the highest differing bit of that key
 //! into cells of at most 64 lights. The top of the tree arranges these clusters top-down by
 //! the surface-area-orientation heuristic (SAOH) of Conty Estevez & Kulla §4.4, choosing the
 //! lowest cost among 12 buckets per axis of the cluster centroids: cost = Σ over both sides
@@ -1241,7 +1243,7 @@ impl Prim {
     }
 }
 
-/// The 63-bit Morton code of a point quantised to 2²¹ steps per axis.
+/// The Morton code of a point quantised to 2²¹ steps per axis (63 bits; 60 for 2²⁰ steps).
 #[inline]
 fn morton(q: [u32; 3]) -> u64 {
     #[inline]
@@ -1257,7 +1259,30 @@ fn morton(q: [u32; 3]) -> u64 {
     spread(q[0]) << 2 | spread(q[1]) << 1 | spread(q[2])
 }
 
-/// Sorts `lights` along the Morton curve of their centroids and returns their codes.
+/// Which way an emitter faces, for the top bits of its sort key: the dominant axis of its
+/// normal and that axis's sign (0–5), or 6 for emitters that face every way (two-sided
+/// triangles, point lights).
+#[inline]
+fn facing_class(p: &Prim) -> u64 {
+    if p.cos_o <= 0.0 {
+        return 6;
+    }
+    let a = p.axis.abs();
+    let axis = if a.x >= a.y && a.x >= a.z {
+        0
+    } else if a.y >= a.z {
+        1
+    } else {
+        2
+    };
+    2 * axis + (p.axis[axis as usize] < 0.0) as u64
+}
+
+/// Sorts `lights` by the way they face ([`facing_class`], the top 3 bits of the key) and then
+/// along the Morton curve of their centroids (60 bits), and returns their keys. Cutting at
+/// the highest differing bit then separates emitters that face different ways before it
+/// splits space: walls of windows that face apart, or lamps that face down beside windows
+/// that face sideways, end up in clusters of their own, with tight orientation cones.
 fn morton_order(lights: &mut [Prim]) -> Vec<u64> {
     let (mut lo, mut hi) = (Vec3A::splat(f32::INFINITY), Vec3A::splat(f32::NEG_INFINITY));
     for p in lights.iter() {
@@ -1265,7 +1290,7 @@ fn morton_order(lights: &mut [Prim]) -> Vec<u64> {
         hi = hi.max(p.centroid2());
     }
     let extent = hi - lo;
-    let steps = ((1u32 << 21) - 1) as f32;
+    let steps = ((1u32 << 20) - 1) as f32;
     let scale = Vec3A::select(
         extent.cmpgt(Vec3A::ZERO),
         Vec3A::splat(steps) / extent,
@@ -1276,7 +1301,8 @@ fn morton_order(lights: &mut [Prim]) -> Vec<u64> {
         .enumerate()
         .map(|(i, p)| {
             let q = ((p.centroid2() - lo) * scale).clamp(Vec3A::ZERO, Vec3A::splat(steps));
-            (morton([q.x as u32, q.y as u32, q.z as u32]), i as u32)
+            let code = morton([q.x as u32, q.y as u32, q.z as u32]);
+            (facing_class(p) << 60 | code, i as u32)
         })
         .collect();
     radix_sort(&mut keys);
