@@ -58,7 +58,7 @@
 //!
 //! In the manner of HLBVH (Pantaleoni & Luebke 2010): the lights are sorted (radix sort) by
 //! the way they face (6 classes: the dominant axis of the normal and its sign; a 7th for
-//! omnidirectional emitters) and then along a 60-bit Morton curve of their centroids, and
+//! omnidirectional emitters) and then along a 39-bit Morton curve of their centroids, and
 //! cut at the highest differing bit of that key
 //! into cells of at most 64 lights. The top of the tree arranges these clusters top-down by
 //! the surface-area-orientation heuristic (SAOH) of Conty Estevez & Kulla §4.4, choosing the
@@ -505,37 +505,48 @@ fn min_f(a: f32, b: f32) -> f32 {
 }
 
 impl Block {
+    /// A block of empty lanes (no power).
+    const EMPTY: Block = Block {
+        cx: [0.0; LANES],
+        cy: [0.0; LANES],
+        cz: [0.0; LANES],
+        hx: [0.0; LANES],
+        hy: [0.0; LANES],
+        hz: [0.0; LANES],
+        radius: [0.0; LANES],
+        phi: [0.0; LANES],
+        ax: [0.0; LANES],
+        ay: [0.0; LANES],
+        az: [0.0; LANES],
+        cos_o: [0.0; LANES],
+        sin_o: [0.0; LANES],
+        cos_e: [0.0; LANES],
+        front_reach: [0.0; LANES],
+        child: [0; LANES],
+    };
+
+    /// Puts `node` (with its `child` field) in lane `k`.
+    fn set(&mut self, k: usize, node: &Node) {
+        [self.cx[k], self.cy[k], self.cz[k]] = node.centre;
+        [self.hx[k], self.hy[k], self.hz[k]] = node.half;
+        [self.ax[k], self.ay[k], self.az[k]] = node.axis;
+        self.radius[k] = node.radius;
+        self.phi[k] = node.phi;
+        self.cos_o[k] = node.cos_o;
+        self.sin_o[k] = node.sin_o;
+        self.cos_e[k] = node.cos_e;
+        self.front_reach[k] = Vec3::from(node.half).dot(Vec3::from(node.axis).abs());
+        self.child[k] = node.child;
+    }
+
     /// The block of `nodes` (at most eight), with their `child` fields.
+    #[cfg(test)]
     fn of(nodes: &[Node]) -> Self {
-        let lane = |f: &dyn Fn(&Node) -> f32| {
-            let mut v = [0.0f32; LANES];
-            for (x, n) in v.iter_mut().zip(nodes) {
-                *x = f(n);
-            }
-            v
-        };
-        let mut child = [0u32; LANES];
-        for (c, n) in child.iter_mut().zip(nodes) {
-            *c = n.child;
+        let mut block = Self::EMPTY;
+        for (k, n) in nodes.iter().enumerate() {
+            block.set(k, n);
         }
-        Self {
-            cx: lane(&|n| n.centre[0]),
-            cy: lane(&|n| n.centre[1]),
-            cz: lane(&|n| n.centre[2]),
-            hx: lane(&|n| n.half[0]),
-            hy: lane(&|n| n.half[1]),
-            hz: lane(&|n| n.half[2]),
-            radius: lane(&|n| n.radius),
-            phi: lane(&|n| n.phi),
-            ax: lane(&|n| n.axis[0]),
-            ay: lane(&|n| n.axis[1]),
-            az: lane(&|n| n.axis[2]),
-            cos_o: lane(&|n| n.cos_o),
-            sin_o: lane(&|n| n.sin_o),
-            cos_e: lane(&|n| n.cos_e),
-            front_reach: lane(&|n| Vec3::from(n.half).dot(Vec3::from(n.axis).abs())),
-            child,
-        }
+        block
     }
 
     /// The importances of the eight lanes at receiver `r`: [`Node::importance_for`], eight
@@ -719,7 +730,10 @@ impl LightBvh {
             .lights
             .par_iter()
             .enumerate()
-            .filter_map(|(i, l)| match *l {
+            // `map`, not `filter_map`: an indexed iterator collects straight into place.
+            // Lights at infinity become entries with an out-of-range index, which
+            // `from_prims` drops.
+            .map(|(i, l)| match *l {
                 // The common case, without the detour through `LightBounds`.
                 Light::Triangle {
                     triangle,
@@ -734,7 +748,7 @@ impl LightBvh {
                     let sides = if two_sided { 2.0 } else { 1.0 };
                     let phi = material_power[mesh.triangles[t].material as usize] * area * sides;
                     let oriented = len > 0.0 && len.is_finite();
-                    Some(Prim {
+                    Prim {
                         lo: a.min(b).min(c),
                         hi: a.max(b).max(c),
                         axis: if oriented { n / len } else { Vec3A::Z },
@@ -747,9 +761,12 @@ impl LightBvh {
                         sin_o: 0.0,
                         cos_e: 0.0,
                         light: i as u32,
-                    })
+                    }
                 }
-                _ => LightBounds::of_light(set, l, scene).map(|b| Prim::new(&b, i as u32)),
+                _ => match LightBounds::of_light(set, l, scene) {
+                    Some(b) => Prim::new(&b, i as u32),
+                    None => Prim::new(&LightBounds::default(), u32::MAX),
+                },
             })
             .collect();
         let mut bvh = Self::from_prims(lights, set.lights.len());
@@ -782,15 +799,19 @@ impl LightBvh {
         if lights.is_empty() {
             return bvh;
         }
-        let codes = morton_order(&mut lights);
+        let (order, codes) = morton_order(&lights);
         let ranges = clusters(&codes, CLUSTER_SIZE);
         let mut prims: Vec<Prim> = ranges
             .par_iter()
             .enumerate()
-            .map(|(i, &(s, n))| Prim::union_of(&lights[s as usize..(s + n) as usize], i as u32))
+            .map(|(i, &(s, n))| {
+                let members = &order[s as usize..(s + n) as usize];
+                Prim::union_of(members.iter().map(|&l| &lights[l as usize]), i as u32)
+            })
             .collect();
         let ctx = Context {
             lights: &lights,
+            order: &order,
             codes: &codes,
             ranges: &ranges,
         };
@@ -798,7 +819,7 @@ impl LightBvh {
         let nodes = collapse(&tree.nodes);
         bvh.nodes = nodes.len();
         bvh.light_count = lights.len();
-        (bvh.blocks, bvh.root) = into_blocks(&nodes, &lights);
+        (bvh.blocks, bvh.root) = into_blocks(&nodes, &lights, &order);
         bvh.set_trails();
         bvh
     }
@@ -1048,45 +1069,39 @@ impl Query {
     }
 }
 
-/// Lays the 8-wide tree (`nodes`, root first; leaves refer to ranges of the sorted `lights`)
-/// out in blocks, breadth first: the children of each interior node become one block, the
-/// lights of each leaf likewise (so a leaf's lights sit near its siblings). Returns the
-/// blocks and the reference to what lies below the root.
-fn into_blocks(nodes: &[Node], lights: &[Prim]) -> (Vec<Block>, u32) {
-    type Queue = std::collections::VecDeque<(usize, usize, usize)>;
-    fn place(
-        i: usize,
-        nodes: &[Node],
-        lights: &[Prim],
-        blocks: &mut Vec<Block>,
-        q: &mut Queue,
-    ) -> u32 {
+/// Lays the 8-wide tree (`nodes`, in breadth-first order, root first, each node's children
+/// side by side; leaves refer to ranges of `order`, the sorted `lights`) out in blocks: block `i` holds
+/// what lies below node `i` — its children, or its lights. Siblings' blocks are therefore
+/// neighbours too. Every block depends only on its own node, so they are filled in parallel.
+/// Returns the blocks and the reference to what lies below the root.
+fn into_blocks(nodes: &[Node], lights: &[Prim], order: &[u32]) -> (Vec<Block>, u32) {
+    let reference = |i: usize| {
         let node = &nodes[i];
-        let (first, count) = node.range();
-        let at = blocks.len();
-        if node.is_leaf() {
-            let mut lanes = [Node::interior(&LightBounds::default(), 0); LANES];
-            for (l, p) in lanes.iter_mut().zip(&lights[first..first + count]) {
-                *l = p.node(p.light);
+        let (_, count) = node.range();
+        (node.child & LEAF) | ((count - 1) as u32) << COUNT_SHIFT | i as u32
+    };
+    let blocks = (0..nodes.len())
+        .into_par_iter()
+        .map(|i| {
+            let node = &nodes[i];
+            let (first, count) = node.range();
+            let mut block = Block::EMPTY;
+            if node.is_leaf() {
+                for (k, &l) in order[first..first + count].iter().enumerate() {
+                    let p = &lights[l as usize];
+                    block.set(k, &p.node(p.light));
+                }
+            } else {
+                for k in 0..count {
+                    let mut child = nodes[first + k];
+                    child.child = reference(first + k);
+                    block.set(k, &child);
+                }
             }
-            blocks.push(Block::of(&lanes[..count]));
-            LEAF | ((count - 1) as u32) << COUNT_SHIFT | at as u32
-        } else {
-            blocks.push(Block::of(&nodes[first..first + count]));
-            for k in 0..count {
-                q.push_back((at, k, first + k));
-            }
-            ((count - 1) as u32) << COUNT_SHIFT | at as u32
-        }
-    }
-    let mut blocks = Vec::with_capacity(nodes.len());
-    let mut queue = Queue::new();
-    let root = place(0, nodes, lights, &mut blocks, &mut queue);
-    while let Some((b, lane, i)) = queue.pop_front() {
-        let r = place(i, nodes, lights, &mut blocks, &mut queue);
-        blocks[b].child[lane] = r;
-    }
-    (blocks, root)
+            block
+        })
+        .collect();
+    (blocks, reference(0))
 }
 
 /// An emitter (or a cluster of emitters) during the build: everything a node needs, with the
@@ -1156,8 +1171,9 @@ impl Prim {
     /// θo (a little wider than the tightest cone when the members' θo differ), from the
     /// largest chord |A − axis| so that it costs two or three trigonometric calls in all.
     /// Members without power are ignored (as by [`LightBounds::union`]) unless all lack it.
-    fn union_of(ps: &[Prim], id: u32) -> Prim {
-        let powered = ps.iter().filter(|p| p.phi > 0.0);
+    fn union_of<'a>(ps: impl Iterator<Item = &'a Prim> + Clone, id: u32) -> Prim {
+        let first = ps.clone().next().copied();
+        let powered = ps.filter(|p| p.phi > 0.0);
         let mut u = Prim {
             lo: Vec3A::splat(f32::INFINITY),
             hi: Vec3A::splat(f32::NEG_INFINITY),
@@ -1181,7 +1197,10 @@ impl Prim {
             }
         }
         if !(u.phi > 0.0) {
-            return Prim { light: id, ..ps[0] };
+            return Prim {
+                light: id,
+                ..first.expect("a union of at least one emitter")
+            };
         }
         let len = axis_sum.length();
         if !(len > 1e-6 * u.phi && len.is_finite()) || widest_cos <= -1.0 {
@@ -1243,7 +1262,7 @@ impl Prim {
     }
 }
 
-/// The Morton code of a point quantised to 2²¹ steps per axis (63 bits; 60 for 2²⁰ steps).
+/// The Morton code of a point quantised to at most 2²¹ steps per axis (3 bits per step bit).
 #[inline]
 fn morton(q: [u32; 3]) -> u64 {
     #[inline]
@@ -1258,6 +1277,10 @@ fn morton(q: [u32; 3]) -> u64 {
     }
     spread(q[0]) << 2 | spread(q[1]) << 1 | spread(q[2])
 }
+
+/// Bits per axis of the Morton code: 2¹³ steps over the lights' extent, and with the 3 bits
+/// of [`facing_class`] on top, 42-bit keys — four passes of the radix sort.
+const MORTON_BITS: u32 = 13;
 
 /// Which way an emitter faces, for the top bits of its sort key: the dominant axis of its
 /// normal and that axis's sign (0–5), or 6 for emitters that face every way (two-sided
@@ -1278,19 +1301,21 @@ fn facing_class(p: &Prim) -> u64 {
     2 * axis + (p.axis[axis as usize] < 0.0) as u64
 }
 
-/// Sorts `lights` by the way they face ([`facing_class`], the top 3 bits of the key) and then
-/// along the Morton curve of their centroids (60 bits), and returns their keys. Cutting at
+/// Orders `lights` by the way they face ([`facing_class`], the top 3 bits of the key) and
+/// then along the Morton curve of their centroids (39 bits): returns the light indices in
+/// that order (the lights themselves stay put: moving them costs more than reading them
+/// through the order) and their keys. Cutting at
 /// the highest differing bit then separates emitters that face different ways before it
 /// splits space: walls of windows that face apart, or lamps that face down beside windows
 /// that face sideways, end up in clusters of their own, with tight orientation cones.
-fn morton_order(lights: &mut [Prim]) -> Vec<u64> {
+fn morton_order(lights: &[Prim]) -> (Vec<u32>, Vec<u64>) {
     let (mut lo, mut hi) = (Vec3A::splat(f32::INFINITY), Vec3A::splat(f32::NEG_INFINITY));
     for p in lights.iter() {
         lo = lo.min(p.centroid2());
         hi = hi.max(p.centroid2());
     }
     let extent = hi - lo;
-    let steps = ((1u32 << 20) - 1) as f32;
+    let steps = ((1u32 << MORTON_BITS) - 1) as f32;
     let scale = Vec3A::select(
         extent.cmpgt(Vec3A::ZERO),
         Vec3A::splat(steps) / extent,
@@ -1302,41 +1327,26 @@ fn morton_order(lights: &mut [Prim]) -> Vec<u64> {
         .map(|(i, p)| {
             let q = ((p.centroid2() - lo) * scale).clamp(Vec3A::ZERO, Vec3A::splat(steps));
             let code = morton([q.x as u32, q.y as u32, q.z as u32]);
-            (facing_class(p) << 60 | code, i as u32)
+            (facing_class(p) << (3 * MORTON_BITS) | code, i as u32)
         })
         .collect();
     radix_sort(&mut keys);
-    // Apply the permutation in place, cycle by cycle (no second copy of the lights).
-    let mut done = vec![false; lights.len()];
-    for start in 0..lights.len() {
-        if done[start] {
-            continue;
-        }
-        let first = lights[start];
-        let mut at = start;
-        loop {
-            done[at] = true;
-            let from = keys[at].1 as usize;
-            if from == start {
-                lights[at] = first;
-                break;
-            }
-            lights[at] = lights[from];
-            at = from;
-        }
-    }
-    keys.into_iter().map(|(k, _)| k).collect()
+    let (codes, order) = keys.into_iter().unzip();
+    (order, codes)
 }
 
-/// Sorts (63-bit key, index) pairs by key, ties in index order (LSD radix, 11-bit digits).
+/// Sorts (key, index) pairs by key, ties in index order (LSD radix, 11-bit digits, as many
+/// passes as the largest key needs).
 fn radix_sort(keys: &mut Vec<(u64, u32)>) {
     let n = keys.len();
     if n < 512 {
         keys.sort_unstable();
         return;
     }
+    let top = keys.iter().map(|k| k.0).max().unwrap_or(0);
+    let passes = (u64::BITS - top.leading_zeros()).div_ceil(11);
     let mut tmp = vec![(0u64, 0u32); n];
-    for pass in 0..6 {
+    for pass in 0..passes {
         let shift = 11 * pass;
         let mut count = [0usize; 2048];
         for k in keys.iter() {
@@ -1604,9 +1614,11 @@ struct Subtree {
     bounds: LightBounds,
 }
 
-/// The lights in Morton order and the clusters the SAOH arranges.
+/// The lights, their Morton order and keys, and the clusters the SAOH arranges.
 struct Context<'a> {
     lights: &'a [Prim],
+    /// The lights in Morton order (indices into `lights`).
+    order: &'a [u32],
     codes: &'a [u64],
     ranges: &'a [(u32, u32)],
 }
@@ -1698,9 +1710,9 @@ fn build_cluster(
     index: usize,
     depth: u32,
 ) -> LightBounds {
-    let lights = &ctx.lights[start..start + n];
+    let members = &ctx.order[start..start + n];
     if n <= LEAF_SIZE {
-        let union = Prim::union_of(lights, 0);
+        let union = Prim::union_of(members.iter().map(|&l| &ctx.lights[l as usize]), 0);
         let child = LEAF | (((n - 1) as u32) << COUNT_SHIFT) | start as u32;
         t.nodes[index] = union.node(child);
         return union.bounds();
