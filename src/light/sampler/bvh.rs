@@ -56,10 +56,10 @@
 //!
 //! # Build
 //!
-//! In the manner of HLBVH (Pantaleoni & Luebke 2010): the lights are sorted (radix sort) by
-//! the way they face (6 classes: the dominant axis of the normal and its sign; a 7th for
-//! omnidirectional emitters) and then along a 39-bit Morton curve of their centroids, and
-//! cut at the highest differing bit of that key
+//! In the manner of HLBVH (Pantaleoni & Luebke 2010): the lights are sorted (radix sort)
+//! along a 39-bit Morton curve of their centroids with the way they face (6 classes: the
+//! dominant axis of the normal and its sign; a 7th for omnidirectional emitters) inserted
+//! below the top octree level, and cut at the highest differing bit of that key
 //! into cells of at most 64 lights. The top of the tree arranges these clusters top-down by
 //! the surface-area-orientation heuristic (SAOH) of Conty Estevez & Kulla §4.4, choosing the
 //! lowest cost among 12 buckets per axis of the cluster centroids: cost = Σ over both sides
@@ -1282,6 +1282,13 @@ fn morton(q: [u32; 3]) -> u64 {
 /// of [`facing_class`] on top, 42-bit keys — four passes of the radix sort.
 const MORTON_BITS: u32 = 13;
 
+/// Octree levels above the facing class in the sort key (see [`morton_order`]). With the
+/// class on top, a sphere of emitters splits into six caps whose bounds are loose at its
+/// centre (the shared `furnace` scene: relMSE +16%); one octree level first (octants of
+/// space, then the way they face) keeps the sphere as good as without classes and the city
+/// as good as with them on top.
+const CLASS_LEVEL: u32 = 1;
+
 /// Which way an emitter faces, for the top bits of its sort key: the dominant axis of its
 /// normal and that axis's sign (0–5), or 6 for emitters that face every way (two-sided
 /// triangles, point lights).
@@ -1301,13 +1308,13 @@ fn facing_class(p: &Prim) -> u64 {
     2 * axis + (p.axis[axis as usize] < 0.0) as u64
 }
 
-/// Orders `lights` by the way they face ([`facing_class`], the top 3 bits of the key) and
-/// then along the Morton curve of their centroids (39 bits): returns the light indices in
-/// that order (the lights themselves stay put: moving them costs more than reading them
-/// through the order) and their keys. Cutting at
-/// the highest differing bit then separates emitters that face different ways before it
-/// splits space: walls of windows that face apart, or lamps that face down beside windows
-/// that face sideways, end up in clusters of their own, with tight orientation cones.
+/// Orders `lights` by a key that interleaves the way they face ([`facing_class`], 3 bits)
+/// into their Morton code (39 bits), below its top [`CLASS_LEVEL`] octree levels: returns the
+/// light indices in that order (the lights themselves stay put: moving them costs more than
+/// reading them through the order) and their keys. Cutting at the highest differing bit then
+/// separates emitters that face different ways right after the octants of space: walls of
+/// windows that face apart, or lamps that face down beside windows that face sideways, end up
+/// in subtrees of their own, with tight orientation cones.
 fn morton_order(lights: &[Prim]) -> (Vec<u32>, Vec<u64>) {
     let (mut lo, mut hi) = (Vec3A::splat(f32::INFINITY), Vec3A::splat(f32::NEG_INFINITY));
     for p in lights.iter() {
@@ -1327,7 +1334,11 @@ fn morton_order(lights: &[Prim]) -> (Vec<u32>, Vec<u64>) {
         .map(|(i, p)| {
             let q = ((p.centroid2() - lo) * scale).clamp(Vec3A::ZERO, Vec3A::splat(steps));
             let code = morton([q.x as u32, q.y as u32, q.z as u32]);
-            (facing_class(p) << (3 * MORTON_BITS) | code, i as u32)
+            // The facing class sits below the top CLASS_LEVEL levels of the octree.
+            let fine = 3 * (MORTON_BITS - CLASS_LEVEL);
+            let key =
+                (code >> fine) << (fine + 3) | facing_class(p) << fine | (code & ((1 << fine) - 1));
+            (key, i as u32)
         })
         .collect();
     radix_sort(&mut keys);
