@@ -829,6 +829,6 @@ fn normal_mapped_normals_below_the_horizon() {
         let mut s = scene_with(mesh, vec![normal_mapped(common::lambert(Vec3::ONE))], cam);
         s.textures.push(wild_normal_map());
         s.environment = Some(Environment::Constant(Vec3::splat(0.5)));
-        check(name, &render_scene(s, &c), 0.42, 0.25);
+        check(name, &render_scene(s, &c), 0.42, 0.2);
     }
 }

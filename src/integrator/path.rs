@@ -301,7 +301,15 @@ impl<'a> PathTracer<'a> {
                 ns = -ns;
             }
             if m.transmission <= 0.0 {
-                ns = bend_shading_normal(ng, wo, ns);
+                if m.metallic > 0.0 || m.specular_factor > 0.0 {
+                    // A specular lobe: keep the view's mirror reflection above the surface.
+                    ns = bend_shading_normal(ng, wo, ns);
+                } else if wo.dot(ns) <= 1e-4 {
+                    // Purely diffuse: only a normal that hides wo falls back to the geometric
+                    // one (bending would change the diffuse look at every silhouette, which
+                    // Mitsuba and Cycles do not).
+                    ns = ng;
+                }
             }
             let frame = Frame::from_normal(ns);
             let bsdf = Bsdf::new(&m, frame, ng, wo);

@@ -1,4 +1,4 @@
-//! The light hierarchy behind `light_sampler = "bvh"`: a binary bounding-volume hierarchy over
+//! The light hierarchy behind `light_sampler = "bvh"`: a bounding-volume hierarchy over
 //! every emitter with a position (emissive triangles, point and spot lights) that picks a light
 //! with a probability that follows an upper bound on its contribution to the shading point.
 //!
@@ -37,24 +37,29 @@
 //!
 //! # Sampling
 //!
-//! The tree is 4 wide (a binary tree with every other level collapsed). From the root, a
-//! child is chosen in proportion to its importance with one uniform number that is rescaled
-//! to [0, 1) after every choice; a leaf holds up to 8 lights, chosen among in proportion to
-//! their own importances. The probability of the light reached is the product of the choices.
-//! [`LightBvh::pmf`] retraces the same path from a light's *bit trail* (2 bits per level: the
-//! child taken; stored per light, terminated by a 1 bit) and multiplies the same numbers in
-//! the same order, so it returns exactly the probability `sample` returned.
+//! The tree is 8 wide (a binary tree collapsed three levels at a time), each node's children
+//! stored side by side in one block of plain `f32` arrays, so that their eight importances
+//! are computed at once with SIMD; a leaf holds up to 8 lights, stored the same way. From the
+//! root, a child is chosen in proportion to its importance with one uniform number that is
+//! rescaled to [0, 1) after every choice, down to a light of a leaf, chosen among in
+//! proportion to the lights' own importances. The probability of the light reached is the
+//! product of the choices. [`LightBvh::pmf`] retraces the same path from a light's *bit
+//! trail* (3 bits per level: the child taken; stored per light, terminated by a 1 bit) and
+//! multiplies the same numbers in the same order, so it returns exactly the probability
+//! `sample` returned.
 //!
-//! A zero root importance means no light can reach the receiver: `sample` gives `None` and
-//! `pmf` 0. If deeper down both children of a node (or all lights of a leaf) have zero
-//! importance — the parent's looser bound let the receiver in — the choice falls back to
-//! power, so that the probabilities of all lights still sum to one; such lights cannot
-//! contribute, so this costs a wasted sample but no bias.
+//! If no child of the root has positive importance, no light can reach the receiver:
+//! `sample` gives `None` and `pmf` 0. If deeper down all children of a node (or all lights of
+//! a leaf) have zero importance — the parent's looser bound let the receiver in — the choice
+//! falls back to power, so that the probabilities of all lights still sum to one; such lights
+//! cannot contribute, so this costs a wasted sample but no bias.
 //!
 //! # Build
 //!
-//! In the manner of HLBVH (Pantaleoni & Luebke 2010): the lights are sorted along a 63-bit
-//! Morton curve of their centroids (radix sort) and cut at the highest differing code bit
+//! In the manner of HLBVH (Pantaleoni & Luebke 2010): the lights are sorted (radix sort)
+//! along a 39-bit Morton curve of their centroids with the way they face (6 classes: the
+//! dominant axis of the normal and its sign; a 7th for omnidirectional emitters) inserted
+//! below the top octree level, and cut at the highest differing bit of that key
 //! into cells of at most 64 lights. The top of the tree arranges these clusters top-down by
 //! the surface-area-orientation heuristic (SAOH) of Conty Estevez & Kulla §4.4, choosing the
 //! lowest cost among 12 buckets per axis of the cluster centroids: cost = Σ over both sides
@@ -66,7 +71,7 @@
 //! mean normal, computed without trigonometry; the cones of interior nodes are exact unions
 //! of their children's. Coincident lights are split by count; the depth is capped at 63 (bit
 //! trails fit a `u64`) by switching to balanced splits when a subtree would go deeper. The two
-//! halves of the top levels are built in parallel. The binary tree is then collapsed to 4
+//! halves of the top levels are built in parallel. The binary tree is then collapsed to 8
 //! wide.
 
 use crate::light::{Light, LightSet};
@@ -101,8 +106,9 @@ const SAOH_MAX_DEPTH: u32 = MAX_DEPTH - CLUSTER_SIZE.ilog2() - 1;
 /// Nodes with more lights estimate the split heuristic from a regular subsample of about this
 /// many (the partition itself is exact).
 const BIN_SAMPLES: usize = 1024;
-/// Deepest leaf of the binary tree: after collapsing to 4 wide that is at most 31 levels, whose
-/// bit trail (2 bits per level plus a terminating 1) fits a `u64`.
+/// Deepest leaf of the binary tree: after collapsing to 8 wide (at least three binary levels
+/// per level) that is at most 21 levels, whose bit trail (3 bits per level plus a
+/// terminating 1) fits a `u64`.
 const MAX_DEPTH: u32 = 61;
 
 /// Bounds of one emitter or of a group of emitters (see the module docs).
@@ -281,7 +287,8 @@ fn angle_between(a: Vec3, b: Vec3) -> f32 {
     }
 }
 
-/// One node of the hierarchy as traversal reads it: one 64-byte cache line.
+/// One node of the hierarchy while it is built (and the scalar reference of the importance
+/// that [`Block`] computes four at a time): one 64-byte cache line.
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[repr(C, align(64))]
 struct Node {
@@ -297,8 +304,8 @@ struct Node {
     cos_e: f32,
     /// Interior: `(count − 1) << COUNT_SHIFT | first`, its 2–4 children `nodes[first..]`
     /// (while building, binary: the first of two children, the second following it). Leaf:
-    /// `LEAF | (count − 1) << COUNT_SHIFT | first`, its lights `emitters[first..]`. A light's
-    /// own bounds in `emitters`: its index.
+    /// `LEAF | (count − 1) << COUNT_SHIFT | first`, its lights the sorted lights from
+    /// `first` (in a light's own node: its index).
     child: u32,
 }
 
@@ -344,7 +351,7 @@ impl Node {
         self.child & LEAF != 0
     }
 
-    /// A leaf's lights: (first index in `emitters`, count).
+    /// An interior node's children or a leaf's lights: (first index, count).
     #[inline]
     fn range(&self) -> (usize, usize) {
         (
@@ -432,6 +439,7 @@ impl Node {
 }
 
 /// A shading point as the importance reads it.
+#[derive(Clone, Copy, Debug)]
 struct Receiver {
     p: Vec3,
     n: Vec3,
@@ -451,16 +459,258 @@ impl Receiver {
     }
 }
 
+/// Lanes per block: the children of a node of the 8-wide tree, or the lights of a leaf.
+const LANES: usize = 8;
+
+/// Eight nodes side by side (structure of arrays) whose importances are computed together:
+/// the 2–8 children of an interior node, or the 1–8 lights of a leaf. Unused lanes have no
+/// power and so no importance. Plain arrays, which LLVM vectorises: two SSE operations per
+/// step in the baseline build, one AVX operation where the CPU has AVX2 (see
+/// [`LightBvh::query`]). 512 bytes.
+#[derive(Clone, Copy, Debug)]
+#[repr(C, align(64))]
+struct Block {
+    cx: [f32; LANES],
+    cy: [f32; LANES],
+    cz: [f32; LANES],
+    hx: [f32; LANES],
+    hy: [f32; LANES],
+    hz: [f32; LANES],
+    radius: [f32; LANES],
+    phi: [f32; LANES],
+    ax: [f32; LANES],
+    ay: [f32; LANES],
+    az: [f32; LANES],
+    cos_o: [f32; LANES],
+    sin_o: [f32; LANES],
+    cos_e: [f32; LANES],
+    /// h·|axis| (h: half the box's extent): how far the box reaches along the axis.
+    front_reach: [f32; LANES],
+    /// Per lane: what lies below a child — its children or its lights, as a reference
+    /// ([`LEAF`] flag, `(count − 1) << COUNT_SHIFT`, block index) — or, in a leaf's block,
+    /// the light's index.
+    child: [u32; LANES],
+}
+
+/// `a > b ? a : b` — one `maxps` (`f32::max` also orders NaN, which costs more).
+#[inline(always)]
+fn max_f(a: f32, b: f32) -> f32 {
+    if a > b { a } else { b }
+}
+
+/// `a < b ? a : b` — one `minps`.
+#[inline(always)]
+fn min_f(a: f32, b: f32) -> f32 {
+    if a < b { a } else { b }
+}
+
+impl Block {
+    /// A block of empty lanes (no power).
+    const EMPTY: Block = Block {
+        cx: [0.0; LANES],
+        cy: [0.0; LANES],
+        cz: [0.0; LANES],
+        hx: [0.0; LANES],
+        hy: [0.0; LANES],
+        hz: [0.0; LANES],
+        radius: [0.0; LANES],
+        phi: [0.0; LANES],
+        ax: [0.0; LANES],
+        ay: [0.0; LANES],
+        az: [0.0; LANES],
+        cos_o: [0.0; LANES],
+        sin_o: [0.0; LANES],
+        cos_e: [0.0; LANES],
+        front_reach: [0.0; LANES],
+        child: [0; LANES],
+    };
+
+    /// Puts `node` (with its `child` field) in lane `k`.
+    fn set(&mut self, k: usize, node: &Node) {
+        [self.cx[k], self.cy[k], self.cz[k]] = node.centre;
+        [self.hx[k], self.hy[k], self.hz[k]] = node.half;
+        [self.ax[k], self.ay[k], self.az[k]] = node.axis;
+        self.radius[k] = node.radius;
+        self.phi[k] = node.phi;
+        self.cos_o[k] = node.cos_o;
+        self.sin_o[k] = node.sin_o;
+        self.cos_e[k] = node.cos_e;
+        self.front_reach[k] = Vec3::from(node.half).dot(Vec3::from(node.axis).abs());
+        self.child[k] = node.child;
+    }
+
+    /// The block of `nodes` (at most eight), with their `child` fields.
+    #[cfg(test)]
+    fn of(nodes: &[Node]) -> Self {
+        let mut block = Self::EMPTY;
+        for (k, n) in nodes.iter().enumerate() {
+            block.set(k, n);
+        }
+        block
+    }
+
+    /// The importances of the eight lanes at receiver `r`: [`Node::importance_for`], eight
+    /// at once and without branches.
+    ///
+    /// It works with lengths scaled by the distance d instead of unit cosines: with
+    /// D = p − centre, d·cos θw = axis·D, d·sin θw = √(d² − (axis·D)²), d·cos θb =
+    /// √(d² − r²) and d·sin θb = r, and likewise for the receiver's angle, so the four square
+    /// roots are independent of each other (not a chain of normalise-then-complement) and the
+    /// angle differences are products and sums of those: d²·cos θ' and d²·cos θ'_i. One
+    /// division (1/d²) turns the product into the importance.
+    #[inline(always)]
+    fn importance(&self, r: &Receiver) -> [f32; LANES] {
+        let mut out = [0.0f32; LANES];
+        let (p, n, na, has_normal) = (r.p, r.n, r.n_abs, r.has_normal);
+        for (k, o) in out.iter_mut().enumerate() {
+            let (dx, dy, dz) = (p.x - self.cx[k], p.y - self.cy[k], p.z - self.cz[k]);
+            let dist2 = dx * dx + dy * dy + dz * dz;
+            let ad = dx * self.ax[k] + dy * self.ay[k] + dz * self.az[k];
+            let nd = dx * n.x + dy * n.y + dz * n.z;
+            let radius = self.radius[k];
+            let r2 = radius * radius;
+            let (cos_o, sin_o) = (self.cos_o[k], self.sin_o[k]);
+            // Independent square roots and the one division.
+            let dist = dist2.sqrt();
+            let s_w = max_f(dist2 - ad * ad, 0.0).sqrt();
+            let c_b = max_f(dist2 - r2, 0.0).sqrt();
+            let s_i = max_f(dist2 - nd * nd, 0.0).sqrt();
+            let inv_dist2 = 1.0 / dist2;
+            // Emitter orientation: d·cos(θw − θo), d·sin(θw − θo) (θw ≤ θo: the cone holds
+            // the direction), then d²·cos θ' with θ' = max(0, θw − θo − θb).
+            let within_o = ad >= cos_o * dist;
+            let x_c = if within_o {
+                dist
+            } else {
+                ad * cos_o + s_w * sin_o
+            };
+            let x_s = if within_o {
+                0.0
+            } else {
+                s_w * cos_o - ad * sin_o
+            };
+            let p_e = if x_c >= c_b {
+                dist2
+            } else {
+                x_c * c_b + x_s * radius
+            };
+            // Receiver: d²·cos θ'_i with θ'_i = max(0, θi − θb) and d·cos θi = −n·D.
+            let c_i = -nd;
+            let p_i = if (c_i >= c_b) | !has_normal {
+                dist2
+            } else {
+                c_i * c_b + s_i * radius
+            };
+            let falloff = min_f(inv_dist2, 1.0 / MIN_DIST2);
+            let phi = self.phi[k];
+            let outside = (phi * falloff) * (max_f(p_e, 0.0) * inv_dist2) * (p_i * inv_dist2);
+            // Inside the bounding sphere no angle can be bounded.
+            let inside = dist2 <= r2;
+            let within = phi / max_f(r2, MIN_DIST2);
+            let importance = if inside { within } else { outside };
+            // The whole box behind the receiver's tangent plane?
+            let reach_n = self.hx[k] * na.x + self.hy[k] * na.y + self.hz[k] * na.z;
+            let behind_receiver = has_normal & (reach_n <= nd);
+            // The receiver behind every emitter's front half-space? (See `importance_for`.)
+            let front = ad + self.front_reach[k];
+            let behind_emitter =
+                (cos_o > 0.0) & (front <= 0.0) & (front * cos_o + (dist + radius) * sin_o <= 0.0);
+            let cone_fails = !inside & ((p_e < self.cos_e[k] * dist2) | !(p_i > 0.0));
+            // (A receiver far enough away to overflow d² gets 0 or NaN, both void.)
+            let void = behind_receiver | behind_emitter | cone_fails | !(importance > 0.0);
+            *o = if void {
+                0.0
+            } else {
+                min_f(importance, MAX_IMPORTANCE)
+            };
+        }
+        out
+    }
+}
+
+/// The weights of the 1–8 entries below a node (children or lights) and their inclusive
+/// prefix sums. The sums use a fixed tree of additions, so `sample` and `pmf` get the same
+/// numbers bit for bit, and they are monotone: an entry of weight zero has the same prefix
+/// sum as the one before it and can never be chosen.
+#[derive(Clone, Copy, Debug)]
+pub struct Weights {
+    w: [f32; LANES],
+    /// `c[k] = w[0] + … + w[k]`; `c[7]` is the total. Lanes past the count weigh nothing.
+    c: [f32; LANES],
+}
+
+impl Weights {
+    #[inline(always)]
+    fn new(w: [f32; LANES]) -> Self {
+        let (p01, p23, p45, p67) = (w[0] + w[1], w[2] + w[3], w[4] + w[5], w[6] + w[7]);
+        let c3 = p01 + p23;
+        let c = [
+            w[0],
+            p01,
+            p01 + w[2],
+            c3,
+            c3 + w[4],
+            c3 + p45,
+            c3 + (p45 + w[6]),
+            c3 + (p45 + p67),
+        ];
+        Self { w, c }
+    }
+
+    #[inline(always)]
+    fn sum(&self) -> f32 {
+        self.c[LANES - 1]
+    }
+
+    /// Chooses an entry in proportion to its weight with `u` in [0, 1): (entry, its
+    /// probability, `u` rescaled to [0, 1) within the entry). The sum must be positive.
+    #[inline(always)]
+    fn pick(&self, u: f32) -> Option<(usize, f32, f32)> {
+        let sum = self.sum();
+        let t = u * sum;
+        // The first entry whose prefix sum exceeds t: count the prefix sums ≤ t (the last
+        // one is the total, and not counted).
+        let mut j = self.c[..LANES - 1]
+            .iter()
+            .map(|&c| (c <= t) as usize)
+            .sum::<usize>();
+        if !(self.w[j] > 0.0) {
+            // Rounding carried t to the total: take the last entry with weight.
+            j = (0..LANES).rev().find(|&k| self.w[k] > 0.0)?;
+        }
+        let before = if j == 0 { 0.0 } else { self.c[j - 1] };
+        let wj = self.w[j];
+        Some((
+            j,
+            wj / sum,
+            ((t - before) / wj).clamp(0.0, ONE_MINUS_EPSILON),
+        ))
+    }
+}
+
+/// A reference to what lies below a node: its children (interior) or its lights (leaf), as
+/// `[LEAF |] (count − 1) << COUNT_SHIFT | block`.
+#[inline(always)]
+fn decode(node: u32) -> (usize, usize) {
+    (
+        (node & FIRST_MASK) as usize,
+        (((node & !LEAF) >> COUNT_SHIFT) + 1) as usize,
+    )
+}
+
 /// The light hierarchy. Built once per scene, read-only while rendering.
 #[derive(Clone, Debug, Default)]
 pub struct LightBvh {
-    /// Interior nodes and leaves; the root is `nodes[0]`, siblings are adjacent.
-    nodes: Vec<Node>,
-    /// The bounds of every light, in leaf order (`child` = light index).
-    emitters: Vec<Node>,
-    /// Per light index: the path from the root to its leaf (bits 2k..2k+2: the child taken at
+    /// The children of every interior node and the lights of every leaf, one block each, in
+    /// breadth-first order.
+    blocks: Vec<Block>,
+    /// What lies below the root (a reference as in [`Block::child`]).
+    root: u32,
+    /// Per light index: the path from the root to its leaf (bits 3k..3k+3: the entry taken at
     /// level k), terminated by a 1 bit; 0 for lights the hierarchy does not hold.
     trails: Vec<u64>,
+    nodes: usize,
+    light_count: usize,
     depth: u32,
     build_time: Duration,
 }
@@ -480,7 +730,10 @@ impl LightBvh {
             .lights
             .par_iter()
             .enumerate()
-            .filter_map(|(i, l)| match *l {
+            // `map`, not `filter_map`: an indexed iterator collects straight into place.
+            // Lights at infinity become entries with an out-of-range index, which
+            // `from_prims` drops.
+            .map(|(i, l)| match *l {
                 // The common case, without the detour through `LightBounds`.
                 Light::Triangle {
                     triangle,
@@ -495,7 +748,7 @@ impl LightBvh {
                     let sides = if two_sided { 2.0 } else { 1.0 };
                     let phi = material_power[mesh.triangles[t].material as usize] * area * sides;
                     let oriented = len > 0.0 && len.is_finite();
-                    Some(Prim {
+                    Prim {
                         lo: a.min(b).min(c),
                         hi: a.max(b).max(c),
                         axis: if oriented { n / len } else { Vec3A::Z },
@@ -508,9 +761,12 @@ impl LightBvh {
                         sin_o: 0.0,
                         cos_e: 0.0,
                         light: i as u32,
-                    })
+                    }
                 }
-                _ => LightBounds::of_light(set, l, scene).map(|b| Prim::new(&b, i as u32)),
+                _ => match LightBounds::of_light(set, l, scene) {
+                    Some(b) => Prim::new(&b, i as u32),
+                    None => Prim::new(&LightBounds::default(), u32::MAX),
+                },
             })
             .collect();
         let mut bvh = Self::from_prims(lights, set.lights.len());
@@ -536,51 +792,62 @@ impl LightBvh {
     fn from_prims(mut lights: Vec<Prim>, count: usize) -> Self {
         let count = count.min(MAX_LIGHTS);
         lights.retain(|p| (p.light as usize) < count);
-        let tree = if lights.is_empty() {
-            Subtree::default()
-        } else {
-            let codes = morton_order(&mut lights);
-            let ranges = clusters(&codes, CLUSTER_SIZE);
-            let mut prims: Vec<Prim> = ranges
-                .par_iter()
-                .enumerate()
-                .map(|(i, &(s, n))| Prim::union_of(&lights[s as usize..(s + n) as usize], i as u32))
-                .collect();
-            let ctx = Context {
-                lights: &lights,
-                codes: &codes,
-                ranges: &ranges,
-            };
-            build(&mut prims, &ctx, 0)
-        };
         let mut bvh = Self {
-            nodes: collapse(&tree.nodes),
-            emitters: tree.emitters,
             trails: vec![0; count],
-            depth: 0,
-            build_time: Duration::ZERO,
+            ..Self::default()
         };
+        if lights.is_empty() {
+            return bvh;
+        }
+        let (order, codes) = morton_order(&lights);
+        let ranges = clusters(&codes, CLUSTER_SIZE);
+        let mut prims: Vec<Prim> = ranges
+            .par_iter()
+            .enumerate()
+            .map(|(i, &(s, n))| {
+                let members = &order[s as usize..(s + n) as usize];
+                Prim::union_of(members.iter().map(|&l| &lights[l as usize]), i as u32)
+            })
+            .collect();
+        let ctx = Context {
+            lights: &lights,
+            order: &order,
+            codes: &codes,
+            ranges: &ranges,
+        };
+        let tree = build(&mut prims, &ctx, 0);
+        let nodes = collapse(&tree.nodes);
+        bvh.nodes = nodes.len();
+        bvh.light_count = lights.len();
+        (bvh.blocks, bvh.root) = into_blocks(&nodes, &lights, &order);
         bvh.set_trails();
         bvh
     }
 
+    /// The `j`-th entry below `node`: a child's reference, or (below a leaf) a light index.
+    #[inline]
+    fn entry(&self, node: u32, j: usize) -> u32 {
+        self.blocks[decode(node).0].child[j]
+    }
+
     /// Records every light's path from the root.
     fn set_trails(&mut self) {
-        if self.nodes.is_empty() {
+        if self.blocks.is_empty() {
             return;
         }
-        let mut stack = vec![(0usize, 0u32, 0u64)];
-        while let Some((i, level, trail)) = stack.pop() {
-            let node = &self.nodes[i];
-            let (first, count) = node.range();
-            if node.is_leaf() {
-                for e in &self.emitters[first..first + count] {
-                    self.trails[e.child as usize] = trail | (1u64 << (2 * level));
+        let mut stack = vec![(self.root, 0u32, 0u64)];
+        while let Some((node, level, trail)) = stack.pop() {
+            let (_, n) = decode(node);
+            if node & LEAF != 0 {
+                for j in 0..n {
+                    let light = self.entry(node, j);
+                    self.trails[light as usize] = trail | (1u64 << (3 * level));
                 }
                 self.depth = self.depth.max(level);
             } else {
-                for j in 0..count {
-                    stack.push((first + j, level + 1, trail | ((j as u64) << (2 * level))));
+                for j in 0..n {
+                    let trail = trail | ((j as u64) << (3 * level));
+                    stack.push((self.entry(node, j), level + 1, trail));
                 }
             }
         }
@@ -588,20 +855,20 @@ impl LightBvh {
 
     /// Does the hierarchy hold any light?
     pub fn is_empty(&self) -> bool {
-        self.nodes.is_empty()
+        self.blocks.is_empty()
     }
 
-    /// Number of nodes of the 4-wide tree, interior and leaves.
+    /// Number of nodes of the 8-wide tree, interior and leaves.
     pub fn node_count(&self) -> usize {
-        self.nodes.len()
+        self.nodes
     }
 
     /// Number of lights held.
     pub fn light_count(&self) -> usize {
-        self.emitters.len()
+        self.light_count
     }
 
-    /// Depth of the deepest leaf in levels of the 4-wide tree (the root is depth 0).
+    /// Depth of the deepest leaf in levels of the 8-wide tree (the root is depth 0).
     pub fn depth(&self) -> u32 {
         self.depth
     }
@@ -610,9 +877,9 @@ impl LightBvh {
         self.build_time
     }
 
-    /// Heap memory of the hierarchy: nodes, per-light bounds and bit trails.
+    /// Heap memory of the hierarchy: node and light blocks and bit trails.
     pub fn memory_bytes(&self) -> usize {
-        (self.nodes.capacity() + self.emitters.capacity()) * std::mem::size_of::<Node>()
+        self.blocks.capacity() * std::mem::size_of::<Block>()
             + self.trails.capacity() * std::mem::size_of::<u64>()
     }
 
@@ -622,51 +889,30 @@ impl LightBvh {
         self.trails.get(light as usize).is_some_and(|&t| t != 0)
     }
 
-    /// Can any light of the hierarchy reach a receiver at `p` with normal `n`? (The root's
-    /// importance is positive.)
+    /// Prepares the choice of a light for a receiver at `p` with normal `n` (zero: no
+    /// receiver term): weighs the root's children once for [`Self::sample_query`] and
+    /// [`Self::pmf_query`].
+    ///
+    /// The traversals (`query`, `sample_query`, `pmf_query`) are compiled twice, for the
+    /// x86-64 baseline and for AVX2 (eight lanes per instruction), and the CPU picks one at
+    /// run time (the `multiversion` crate; its dispatch is safe code for us). AVX2 without
+    /// FMA: the same IEEE operations in the same order, so both give identical numbers.
+    #[inline]
+    pub fn query(&self, p: Vec3, n: Vec3) -> Query {
+        let r = Receiver::new(p, n);
+        let top = if self.blocks.is_empty() || !p.is_finite() {
+            None
+        } else {
+            root_weights(&self.blocks, self.root, &r)
+        };
+        Query { r, top }
+    }
+
+    /// Can any light of the hierarchy reach a receiver at `p` with normal `n`? (Some child of
+    /// the root has positive importance.)
     #[inline]
     pub fn reaches(&self, p: Vec3, n: Vec3) -> bool {
-        self.nodes
-            .first()
-            .is_some_and(|root| root.importance(p, n) > 0.0)
-    }
-
-    /// The weights of `nodes` (the children of a node, or the lights of a leaf) at a
-    /// receiver — their importances; their powers if none has any; 1 each if none has power
-    /// either (see the module docs) — and the weights' sum, which is positive.
-    #[inline]
-    fn weights(nodes: &[Node], r: &Receiver) -> ([f32; LEAF_SIZE], f32) {
-        let mut w = [0.0f32; LEAF_SIZE];
-        let mut sum = 0.0;
-        for (wj, e) in w.iter_mut().zip(nodes) {
-            *wj = e.importance_for(r);
-        }
-        for wj in &w[..nodes.len()] {
-            sum += *wj;
-        }
-        if !(sum > 0.0) {
-            sum = 0.0;
-            for (wj, e) in w.iter_mut().zip(nodes) {
-                *wj = e.phi;
-                sum += *wj;
-            }
-        }
-        if !(sum > 0.0) {
-            w = [1.0; LEAF_SIZE];
-            sum = nodes.len() as f32;
-        }
-        (w, sum)
-    }
-
-    /// The children of an interior node, or the lights of a leaf.
-    #[inline]
-    fn below(&self, node: &Node) -> &[Node] {
-        let (first, count) = node.range();
-        if node.is_leaf() {
-            &self.emitters[first..first + count]
-        } else {
-            &self.nodes[first..first + count]
-        }
+        self.query(p, n).reaches()
     }
 
     /// Picks a light for a receiver at `p` with normal `n` (zero: no receiver term) with one
@@ -674,95 +920,188 @@ impl LightBvh {
     /// reach the receiver.
     #[inline]
     pub fn sample(&self, u: f32, p: Vec3, n: Vec3) -> Option<(u32, f32)> {
-        if !self.reaches(p, n) {
-            return None;
-        }
-        self.sample_reaching(u, p, n)
+        self.sample_query(u, &self.query(p, n))
     }
 
-    /// [`Self::sample`] once [`Self::reaches`] said yes.
+    /// [`Self::sample`] for a prepared query.
     #[inline]
-    pub fn sample_reaching(&self, u: f32, p: Vec3, n: Vec3) -> Option<(u32, f32)> {
-        let r = Receiver::new(p, n);
-        let mut u = u.clamp(0.0, ONE_MINUS_EPSILON);
-        let mut prob = 1.0f32;
-        let mut node = self.nodes.first()?;
-        loop {
-            let below = self.below(node);
-            let (w, sum) = Self::weights(below, &r);
-            // Choose by the running sum before dividing: the next node waits on this.
-            let t = u * sum;
-            let mut pick = None;
-            let mut acc = 0.0;
-            for (j, &wj) in w.iter().enumerate().take(below.len()) {
-                let next = acc + wj;
-                if t < next && wj > 0.0 {
-                    pick = Some((j, acc));
-                    break;
-                }
-                acc = next;
-            }
-            // Rounding can carry `t` past the total: take the last one with weight.
-            let (j, before) = match pick {
-                Some(x) => x,
-                None => {
-                    let j = (0..below.len()).rev().find(|&j| w[j] > 0.0)?;
-                    (j, w[..j].iter().sum())
-                }
-            };
-            prob *= w[j] / sum;
-            u = ((t - before) / w[j]).clamp(0.0, ONE_MINUS_EPSILON);
-            if node.is_leaf() {
-                return (prob > 0.0).then_some((below[j].child, prob));
-            }
-            node = &below[j];
-        }
+    pub fn sample_query(&self, u: f32, q: &Query) -> Option<(u32, f32)> {
+        let top = q.top?;
+        sample_below(&self.blocks, self.root, top, &q.r, u)
     }
 
     /// The probability that [`Self::sample`] picks `light` for a receiver at `p` with normal
     /// `n`: exactly the number `sample` returns with it.
     #[inline]
     pub fn pmf(&self, light: u32, p: Vec3, n: Vec3) -> f32 {
-        if !self.contains(light) || !self.reaches(p, n) {
+        if !self.contains(light) {
             return 0.0;
         }
-        self.pmf_reaching(light, p, n)
+        self.pmf_query(light, &self.query(p, n))
     }
 
-    /// [`Self::pmf`] once [`Self::reaches`] said yes.
+    /// [`Self::pmf`] for a prepared query.
     #[inline]
-    pub fn pmf_reaching(&self, light: u32, p: Vec3, n: Vec3) -> f32 {
-        let r = Receiver::new(p, n);
-        let Some(&trail) = self.trails.get(light as usize) else {
+    pub fn pmf_query(&self, light: u32, q: &Query) -> f32 {
+        let Some(top) = q.top else {
             return 0.0;
         };
+        let trail = self.trails.get(light as usize).copied().unwrap_or(0);
         if trail == 0 {
             return 0.0;
         }
-        let mut bits = trail;
-        let mut prob = 1.0f32;
-        let mut node = &self.nodes[0];
-        while !node.is_leaf() {
-            let below = self.below(node);
-            let j = (bits & 3) as usize;
-            if bits < 4 || j >= below.len() {
-                return 0.0; // the trail ended early or is not this tree's
-            }
-            let (w, sum) = Self::weights(below, &r);
-            prob *= w[j] / sum;
-            node = &below[j];
-            bits >>= 2;
-        }
-        if bits != 1 {
-            return 0.0;
-        }
-        let below = self.below(node);
-        let (w, sum) = Self::weights(below, &r);
-        match below.iter().position(|e| e.child == light) {
-            Some(j) => prob * (w[j] / sum),
-            None => 0.0,
-        }
+        pmf_below(&self.blocks, self.root, top, &q.r, light, trail)
     }
+}
+
+/// The weights of what lies below `node` (an interior node's 2–8 children, or a leaf's 1–8
+/// lights) at a receiver — their importances; their powers if none has any; 1 each if none
+/// has power either (see the module docs) — whose sum is positive, and whether any
+/// importance was positive.
+#[inline(always)]
+fn weights(blocks: &[Block], node: u32, r: &Receiver) -> (Weights, bool) {
+    let (b, n) = decode(node);
+    let w = Weights::new(blocks[b].importance(r));
+    if w.sum() > 0.0 {
+        (w, true)
+    } else {
+        (unlit_weights(&blocks[b], n), false)
+    }
+}
+
+/// [`weights`] where no entry has importance: powers, or 1 each.
+#[cold]
+fn unlit_weights(block: &Block, n: usize) -> Weights {
+    let w = Weights::new(block.phi);
+    if w.sum() > 0.0 {
+        return w;
+    }
+    let mut ones = [0.0; LANES];
+    ones[..n].fill(1.0);
+    Weights::new(ones)
+}
+
+/// The weights of the root's children, if any of them can reach the receiver.
+#[cfg_attr(
+    target_arch = "x86_64",
+    multiversion::multiversion(targets("x86_64+avx+avx2"))
+)]
+fn root_weights(blocks: &[Block], root: u32, r: &Receiver) -> Option<Weights> {
+    let (w, lit) = weights(blocks, root, r);
+    lit.then_some(w)
+}
+
+/// Descends from `node`, whose entries weigh `w`, with `u`: (light, probability).
+#[cfg_attr(
+    target_arch = "x86_64",
+    multiversion::multiversion(targets("x86_64+avx+avx2"))
+)]
+fn sample_below(
+    blocks: &[Block],
+    mut node: u32,
+    mut w: Weights,
+    r: &Receiver,
+    u: f32,
+) -> Option<(u32, f32)> {
+    let mut u = u.clamp(0.0, ONE_MINUS_EPSILON);
+    let mut prob = 1.0f32;
+    loop {
+        let (j, p, next_u) = w.pick(u)?;
+        prob *= p;
+        u = next_u;
+        let below = blocks[decode(node).0].child[j];
+        if node & LEAF != 0 {
+            return (prob > 0.0).then_some((below, prob));
+        }
+        node = below;
+        w = weights(blocks, node, r).0;
+    }
+}
+
+/// Retraces `light`'s `trail` from `node`, whose entries weigh `w`: the product of the same
+/// probabilities [`sample_below`] multiplies.
+#[cfg_attr(
+    target_arch = "x86_64",
+    multiversion::multiversion(targets("x86_64+avx+avx2"))
+)]
+fn pmf_below(
+    blocks: &[Block],
+    mut node: u32,
+    mut w: Weights,
+    r: &Receiver,
+    light: u32,
+    trail: u64,
+) -> f32 {
+    let mut bits = trail;
+    let mut prob = 1.0f32;
+    while node & LEAF == 0 {
+        let j = (bits & 7) as usize;
+        if bits < 8 || j >= decode(node).1 {
+            return 0.0; // the trail ended early or is not this tree's
+        }
+        prob *= w.w[j] / w.sum();
+        node = blocks[decode(node).0].child[j];
+        bits >>= 3;
+        w = weights(blocks, node, r).0;
+    }
+    if bits != 1 {
+        return 0.0;
+    }
+    let (b, n) = decode(node);
+    match blocks[b].child[..n].iter().position(|&l| l == light) {
+        Some(j) => prob * (w.w[j] / w.sum()),
+        None => 0.0,
+    }
+}
+
+/// A receiver prepared for the hierarchy: see [`LightBvh::query`].
+pub struct Query {
+    r: Receiver,
+    /// The weights of the root's children; `None` when none of them can light the receiver.
+    top: Option<Weights>,
+}
+
+impl Query {
+    /// Can any light of the hierarchy reach the receiver?
+    #[inline]
+    pub fn reaches(&self) -> bool {
+        self.top.is_some()
+    }
+}
+
+/// Lays the 8-wide tree (`nodes`, in breadth-first order, root first, each node's children
+/// side by side; leaves refer to ranges of `order`, the sorted `lights`) out in blocks: block `i` holds
+/// what lies below node `i` — its children, or its lights. Siblings' blocks are therefore
+/// neighbours too. Every block depends only on its own node, so they are filled in parallel.
+/// Returns the blocks and the reference to what lies below the root.
+fn into_blocks(nodes: &[Node], lights: &[Prim], order: &[u32]) -> (Vec<Block>, u32) {
+    let reference = |i: usize| {
+        let node = &nodes[i];
+        let (_, count) = node.range();
+        (node.child & LEAF) | ((count - 1) as u32) << COUNT_SHIFT | i as u32
+    };
+    let blocks = (0..nodes.len())
+        .into_par_iter()
+        .map(|i| {
+            let node = &nodes[i];
+            let (first, count) = node.range();
+            let mut block = Block::EMPTY;
+            if node.is_leaf() {
+                for (k, &l) in order[first..first + count].iter().enumerate() {
+                    let p = &lights[l as usize];
+                    block.set(k, &p.node(p.light));
+                }
+            } else {
+                for k in 0..count {
+                    let mut child = nodes[first + k];
+                    child.child = reference(first + k);
+                    block.set(k, &child);
+                }
+            }
+            block
+        })
+        .collect();
+    (blocks, reference(0))
 }
 
 /// An emitter (or a cluster of emitters) during the build: everything a node needs, with the
@@ -832,8 +1171,9 @@ impl Prim {
     /// θo (a little wider than the tightest cone when the members' θo differ), from the
     /// largest chord |A − axis| so that it costs two or three trigonometric calls in all.
     /// Members without power are ignored (as by [`LightBounds::union`]) unless all lack it.
-    fn union_of(ps: &[Prim], id: u32) -> Prim {
-        let powered = ps.iter().filter(|p| p.phi > 0.0);
+    fn union_of<'a>(ps: impl Iterator<Item = &'a Prim> + Clone, id: u32) -> Prim {
+        let first = ps.clone().next().copied();
+        let powered = ps.filter(|p| p.phi > 0.0);
         let mut u = Prim {
             lo: Vec3A::splat(f32::INFINITY),
             hi: Vec3A::splat(f32::NEG_INFINITY),
@@ -857,7 +1197,10 @@ impl Prim {
             }
         }
         if !(u.phi > 0.0) {
-            return Prim { light: id, ..ps[0] };
+            return Prim {
+                light: id,
+                ..first.expect("a union of at least one emitter")
+            };
         }
         let len = axis_sum.length();
         if !(len > 1e-6 * u.phi && len.is_finite()) || widest_cos <= -1.0 {
@@ -919,7 +1262,7 @@ impl Prim {
     }
 }
 
-/// The 63-bit Morton code of a point quantised to 2²¹ steps per axis.
+/// The Morton code of a point quantised to at most 2²¹ steps per axis (3 bits per step bit).
 #[inline]
 fn morton(q: [u32; 3]) -> u64 {
     #[inline]
@@ -935,15 +1278,51 @@ fn morton(q: [u32; 3]) -> u64 {
     spread(q[0]) << 2 | spread(q[1]) << 1 | spread(q[2])
 }
 
-/// Sorts `lights` along the Morton curve of their centroids and returns their codes.
-fn morton_order(lights: &mut [Prim]) -> Vec<u64> {
+/// Bits per axis of the Morton code: 2¹³ steps over the lights' extent, and with the 3 bits
+/// of [`facing_class`] on top, 42-bit keys — four passes of the radix sort.
+const MORTON_BITS: u32 = 13;
+
+/// Octree levels above the facing class in the sort key (see [`morton_order`]). With the
+/// class on top, a sphere of emitters splits into six caps whose bounds are loose at its
+/// centre (the shared `furnace` scene: relMSE +16%); one octree level first (octants of
+/// space, then the way they face) keeps the sphere as good as without classes and the city
+/// as good as with them on top.
+const CLASS_LEVEL: u32 = 1;
+
+/// Which way an emitter faces, for the top bits of its sort key: the dominant axis of its
+/// normal and that axis's sign (0–5), or 6 for emitters that face every way (two-sided
+/// triangles, point lights).
+#[inline]
+fn facing_class(p: &Prim) -> u64 {
+    if p.cos_o <= 0.0 {
+        return 6;
+    }
+    let a = p.axis.abs();
+    let axis = if a.x >= a.y && a.x >= a.z {
+        0
+    } else if a.y >= a.z {
+        1
+    } else {
+        2
+    };
+    2 * axis + (p.axis[axis as usize] < 0.0) as u64
+}
+
+/// Orders `lights` by a key that interleaves the way they face ([`facing_class`], 3 bits)
+/// into their Morton code (39 bits), below its top [`CLASS_LEVEL`] octree levels: returns the
+/// light indices in that order (the lights themselves stay put: moving them costs more than
+/// reading them through the order) and their keys. Cutting at the highest differing bit then
+/// separates emitters that face different ways right after the octants of space: walls of
+/// windows that face apart, or lamps that face down beside windows that face sideways, end up
+/// in subtrees of their own, with tight orientation cones.
+fn morton_order(lights: &[Prim]) -> (Vec<u32>, Vec<u64>) {
     let (mut lo, mut hi) = (Vec3A::splat(f32::INFINITY), Vec3A::splat(f32::NEG_INFINITY));
     for p in lights.iter() {
         lo = lo.min(p.centroid2());
         hi = hi.max(p.centroid2());
     }
     let extent = hi - lo;
-    let steps = ((1u32 << 21) - 1) as f32;
+    let steps = ((1u32 << MORTON_BITS) - 1) as f32;
     let scale = Vec3A::select(
         extent.cmpgt(Vec3A::ZERO),
         Vec3A::splat(steps) / extent,
@@ -954,41 +1333,31 @@ fn morton_order(lights: &mut [Prim]) -> Vec<u64> {
         .enumerate()
         .map(|(i, p)| {
             let q = ((p.centroid2() - lo) * scale).clamp(Vec3A::ZERO, Vec3A::splat(steps));
-            (morton([q.x as u32, q.y as u32, q.z as u32]), i as u32)
+            let code = morton([q.x as u32, q.y as u32, q.z as u32]);
+            // The facing class sits below the top CLASS_LEVEL levels of the octree.
+            let fine = 3 * (MORTON_BITS - CLASS_LEVEL);
+            let key =
+                (code >> fine) << (fine + 3) | facing_class(p) << fine | (code & ((1 << fine) - 1));
+            (key, i as u32)
         })
         .collect();
     radix_sort(&mut keys);
-    // Apply the permutation in place, cycle by cycle (no second copy of the lights).
-    let mut done = vec![false; lights.len()];
-    for start in 0..lights.len() {
-        if done[start] {
-            continue;
-        }
-        let first = lights[start];
-        let mut at = start;
-        loop {
-            done[at] = true;
-            let from = keys[at].1 as usize;
-            if from == start {
-                lights[at] = first;
-                break;
-            }
-            lights[at] = lights[from];
-            at = from;
-        }
-    }
-    keys.into_iter().map(|(k, _)| k).collect()
+    let (codes, order) = keys.into_iter().unzip();
+    (order, codes)
 }
 
-/// Sorts (63-bit key, index) pairs by key, ties in index order (LSD radix, 11-bit digits).
+/// Sorts (key, index) pairs by key, ties in index order (LSD radix, 11-bit digits, as many
+/// passes as the largest key needs).
 fn radix_sort(keys: &mut Vec<(u64, u32)>) {
     let n = keys.len();
     if n < 512 {
         keys.sort_unstable();
         return;
     }
+    let top = keys.iter().map(|k| k.0).max().unwrap_or(0);
+    let passes = (u64::BITS - top.leading_zeros()).div_ceil(11);
     let mut tmp = vec![(0u64, 0u32); n];
-    for pass in 0..6 {
+    for pass in 0..passes {
         let shift = 11 * pass;
         let mut count = [0usize; 2048];
         for k in keys.iter() {
@@ -1184,16 +1553,20 @@ fn fast_acos(x: f32) -> f32 {
     if x < 0.0 { PI - r } else { r }
 }
 
-/// Turns the binary tree (children of `nodes[i]` at `child` and `child + 1`) into a 4-wide
-/// one: the children of a node are its grandchildren, or a child itself where that is a leaf
-/// (2 to 4 of them, stored together, `child = first | (count − 1) << COUNT_SHIFT`). Each
-/// level then weighs up to four independent bounds, and a traversal takes half the dependent
-/// steps. Breadth-first order keeps the top levels together in memory.
+/// Turns the binary tree (children of `nodes[i]` at `child` and `child + 1`) into an 8-wide
+/// one: the children of a node are its descendants three binary levels down, or a nearer
+/// descendant where that is a leaf, and then, while there is room for 8, the children of the
+/// first of those that are interior (2 to 8 in all, stored together,
+/// `child = first | (count − 1) << COUNT_SHIFT`). Each level then weighs up to eight
+/// independent bounds (two blocks side by side), and a traversal takes a third of the
+/// dependent steps. Every interior node of the result lies at least three binary levels
+/// below its parent, which bounds the depth and so the bit trails. Breadth-first order keeps
+/// the top levels together in memory.
 fn collapse(binary: &[Node]) -> Vec<Node> {
     if binary.is_empty() {
         return Vec::new();
     }
-    let mut out = Vec::with_capacity(binary.len() / 2 + 1);
+    let mut out = Vec::with_capacity(binary.len() / 4 + 1);
     out.push(binary[0]);
     let mut queue = vec![(0usize, 0usize)];
     let mut head = 0;
@@ -1205,21 +1578,33 @@ fn collapse(binary: &[Node]) -> Vec<Node> {
             continue;
         }
         let k = node.child as usize;
-        let mut kids = [0usize; 4];
-        let mut count = 0;
-        for x in [k, k + 1] {
-            if binary[x].is_leaf() {
-                kids[count] = x;
-                count += 1;
-            } else {
-                let g = binary[x].child as usize;
-                kids[count] = g;
-                kids[count + 1] = g + 1;
-                count += 2;
+        // (binary index, binary depth below `node`)
+        let mut kids = [(0usize, 0u32); 8];
+        kids[0] = (k, 1);
+        kids[1] = (k + 1, 1);
+        let mut count = 2;
+        let mut level = 1;
+        loop {
+            let mut grew = false;
+            // Entries appended in this sweep are one level deeper and wait for the next.
+            let level_end = count;
+            for i in 0..level_end {
+                let (x, d) = kids[i];
+                if d == level && !binary[x].is_leaf() && count < 8 {
+                    let g = binary[x].child as usize;
+                    kids[i] = (g, d + 1);
+                    kids[count] = (g + 1, d + 1);
+                    count += 1;
+                    grew = true;
+                }
             }
+            if !grew || count == 8 {
+                break;
+            }
+            level += 1;
         }
         let first = out.len();
-        for (j, &kid) in kids[..count].iter().enumerate() {
+        for (j, &(kid, _)) in kids[..count].iter().enumerate() {
             out.push(binary[kid]);
             queue.push((first + j, kid));
         }
@@ -1237,13 +1622,14 @@ fn ceil_log2(n: usize) -> u32 {
 #[derive(Default)]
 struct Subtree {
     nodes: Vec<Node>,
-    emitters: Vec<Node>,
     bounds: LightBounds,
 }
 
-/// The lights in Morton order and the clusters the SAOH arranges.
+/// The lights, their Morton order and keys, and the clusters the SAOH arranges.
 struct Context<'a> {
     lights: &'a [Prim],
+    /// The lights in Morton order (indices into `lights`).
+    order: &'a [u32],
     codes: &'a [u64],
     ranges: &'a [(u32, u32)],
 }
@@ -1262,7 +1648,6 @@ fn build(prims: &mut [Prim], ctx: &Context, depth: u32) -> Subtree {
             .sum();
         let mut t = Subtree {
             nodes: Vec::with_capacity(lights / 3 + 1),
-            emitters: Vec::with_capacity(lights),
             ..Subtree::default()
         };
         t.nodes.push(Node::interior(&LightBounds::default(), 0));
@@ -1276,29 +1661,25 @@ fn build(prims: &mut [Prim], ctx: &Context, depth: u32) -> Subtree {
         || build(right, ctx, depth + 1),
     );
     // Root, the two subtree roots, then the rest of each subtree: a child index j ≥ 1 of the
-    // first subtree moves to j + 2, of the second to j + 1 + |first|.
+    // first subtree moves to j + 2, of the second to j + 1 + |first|. (Leaves index the
+    // sorted lights, which do not move.)
     let union = a.bounds.union(&b.bounds);
-    let (na, ne) = (a.nodes.len(), a.emitters.len());
+    let na = a.nodes.len();
     let mut nodes = Vec::with_capacity(1 + na + b.nodes.len());
     nodes.push(Node::interior(&union, 1));
-    let relocate = |n: &Node, shift: usize, emitter_shift: usize| {
+    let relocate = |n: &Node, shift: usize| {
         let mut n = *n;
-        n.child = if n.is_leaf() {
-            n.child + emitter_shift as u32
-        } else {
-            n.child + shift as u32
-        };
+        if !n.is_leaf() {
+            n.child += shift as u32;
+        }
         n
     };
-    nodes.push(relocate(&a.nodes[0], 2, 0));
-    nodes.push(relocate(&b.nodes[0], na + 1, ne));
-    nodes.extend(a.nodes[1..].iter().map(|n| relocate(n, 2, 0)));
-    nodes.extend(b.nodes[1..].iter().map(|n| relocate(n, na + 1, ne)));
-    let mut emitters = a.emitters;
-    emitters.extend(b.emitters);
+    nodes.push(relocate(&a.nodes[0], 2));
+    nodes.push(relocate(&b.nodes[0], na + 1));
+    nodes.extend(a.nodes[1..].iter().map(|n| relocate(n, 2)));
+    nodes.extend(b.nodes[1..].iter().map(|n| relocate(n, na + 1)));
     Subtree {
         nodes,
-        emitters,
         bounds: union,
     }
 }
@@ -1314,8 +1695,7 @@ fn build_serial(
 ) -> LightBounds {
     if prims.len() == 1 {
         let (s, n) = ctx.ranges[prims[0].light as usize];
-        let (s, n) = (s as usize, n as usize);
-        return build_cluster(t, &ctx.lights[s..s + n], &ctx.codes[s..s + n], index, depth);
+        return build_cluster(t, ctx, s as usize, n as usize, index, depth);
     }
     let mid = split(prims, depth, SAOH_MAX_DEPTH);
     let k = t.nodes.len();
@@ -1330,21 +1710,21 @@ fn build_serial(
     union
 }
 
-/// Builds the subtree of one cluster (Morton-sorted `lights` with their `codes`) into
-/// `t.nodes[index]` by Morton splits, down to leaves of at most `LEAF_SIZE` lights.
+/// Builds the subtree of the `n` Morton-sorted lights from `start` (one cluster) into
+/// `t.nodes[index]` by Morton splits, down to leaves of at most `LEAF_SIZE` lights, which
+/// refer to their range of the sorted lights.
 fn build_cluster(
     t: &mut Subtree,
-    lights: &[Prim],
-    codes: &[u64],
+    ctx: &Context,
+    start: usize,
+    n: usize,
     index: usize,
     depth: u32,
 ) -> LightBounds {
-    let n = lights.len();
+    let members = &ctx.order[start..start + n];
     if n <= LEAF_SIZE {
-        let first = t.emitters.len();
-        t.emitters.extend(lights.iter().map(|p| p.node(p.light)));
-        let union = Prim::union_of(lights, 0);
-        let child = LEAF | (((n - 1) as u32) << COUNT_SHIFT) | first as u32;
+        let union = Prim::union_of(members.iter().map(|&l| &ctx.lights[l as usize]), 0);
+        let child = LEAF | (((n - 1) as u32) << COUNT_SHIFT) | start as u32;
         t.nodes[index] = union.node(child);
         return union.bounds();
     }
@@ -1352,14 +1732,14 @@ fn build_cluster(
     let m = if depth + 1 + ceil_log2(n - 1) > MAX_DEPTH {
         n / 2
     } else {
-        morton_split(codes)
+        morton_split(&ctx.codes[start..start + n])
     };
     let k = t.nodes.len();
     let placeholder = t.nodes[index];
     t.nodes.push(placeholder);
     t.nodes.push(placeholder);
-    let a = build_cluster(t, &lights[..m], &codes[..m], k, depth + 1);
-    let b = build_cluster(t, &lights[m..], &codes[m..], k + 1, depth + 1);
+    let a = build_cluster(t, ctx, start, m, k, depth + 1);
+    let b = build_cluster(t, ctx, start + m, n - m, k + 1, depth + 1);
     let union = a.union(&b);
     t.nodes[index] = Node::interior(&union, k as u32);
     union
@@ -1708,7 +2088,7 @@ mod tests {
         let c = Vec3::new(1.0, 2.0, 3.0);
         let bounds: Vec<_> = (1..=40).map(|i| point(c, i as f32)).collect();
         let bvh = LightBvh::from_bounds(&bounds);
-        assert!(bvh.depth() <= MAX_DEPTH.div_ceil(2));
+        assert!(bvh.depth() <= MAX_DEPTH.div_ceil(3));
         let total: f32 = (1..=40).map(|i| i as f32).sum();
         let p = Vec3::ZERO;
         for l in 0..40u32 {
@@ -1909,7 +2289,7 @@ mod tests {
             .collect();
         let bvh = LightBvh::from_bounds(&bounds);
         assert!(
-            bvh.depth() <= MAX_DEPTH.div_ceil(2),
+            bvh.depth() <= MAX_DEPTH.div_ceil(3),
             "depth {}",
             bvh.depth()
         );
@@ -1957,20 +2337,77 @@ mod tests {
         // Following each light's trail from the root ends in the leaf that holds it.
         for l in 0..set.len() as u32 {
             let mut bits = bvh.trails[l as usize];
-            let mut node = &bvh.nodes[0];
-            while !node.is_leaf() {
-                let (first, count) = node.range();
-                assert!((2..=4).contains(&count));
-                node = &bvh.nodes[first + (bits & 3) as usize];
-                bits >>= 2;
+            let mut node = bvh.root;
+            while node & LEAF == 0 {
+                let (_, n) = decode(node);
+                assert!((2..=8).contains(&n));
+                node = bvh.entry(node, (bits & 7) as usize);
+                bits >>= 3;
             }
             assert_eq!(bits, 1, "light {l}: the trail is longer than the path");
-            let (first, count) = node.range();
-            assert!(
-                bvh.emitters[first..first + count]
-                    .iter()
-                    .any(|e| e.child == l)
-            );
+            let (first, n) = decode(node);
+            assert!((0..n).any(|j| bvh.entry(node, j) == l));
+            // Lanes past a leaf's lights are empty.
+            assert!(bvh.blocks[first].phi[n..].iter().all(|&phi| phi == 0.0));
+        }
+    }
+
+    #[test]
+    fn weights_pick_in_proportion() {
+        // Zero weights are never picked, whatever u; the rescaled u stays in [0, 1).
+        let w = Weights::new([0.0, 2.0, 0.0, 0.0, 1.0, 0.0, 3.0, 0.0]);
+        assert_eq!(w.sum(), 6.0);
+        for i in 0..1000 {
+            let u = (i as f32 / 1000.0).min(ONE_MINUS_EPSILON);
+            let (j, p, v) = w.pick(u).unwrap();
+            assert!(w.w[j] > 0.0 && (0.0..1.0).contains(&v));
+            assert_eq!(p, w.w[j] / 6.0);
+            let expected = if u < 2.0 / 6.0 {
+                1
+            } else if u < 3.0 / 6.0 {
+                4
+            } else {
+                6
+            };
+            assert_eq!(j, expected, "u {u}");
+        }
+        assert_eq!(w.pick(ONE_MINUS_EPSILON).unwrap().0, 6);
+        let last = Weights::new([1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]);
+        assert_eq!(last.pick(ONE_MINUS_EPSILON).unwrap().0, 7);
+    }
+
+    #[test]
+    fn block_importance_matches_the_scalar_one() {
+        let scene = mixed_scene();
+        let set = LightSet::build(&scene);
+        let nodes: Vec<Node> = set
+            .lights
+            .iter()
+            .filter_map(|l| LightBounds::of_light(&set, l, &scene))
+            .map(|b| Node::interior(&b, 0))
+            .collect();
+        let mut k = 0u64;
+        let mut rand = || {
+            k += 1;
+            to_unit_f32(mix64(k)) * 2.0 - 1.0
+        };
+        for chunk in nodes.chunks(LANES) {
+            let block = Block::of(chunk);
+            for i in 0..50 {
+                let p = Vec3::new(8.0 * rand(), 2.0 * rand() + 1.0, 8.0 * rand());
+                let n = Vec3::new(rand(), rand(), rand()).normalize_or_zero();
+                let n = if i % 2 == 0 { Vec3::ZERO } else { n };
+                let r = Receiver::new(p, n);
+                let simd = block.importance(&r);
+                for (j, node) in chunk.iter().enumerate() {
+                    let scalar = node.importance_for(&r);
+                    assert!(
+                        (simd[j] - scalar).abs() <= 1e-4 * scalar.max(1e-6),
+                        "{p} {n}: {} vs {scalar}",
+                        simd[j]
+                    );
+                }
+            }
         }
     }
 
