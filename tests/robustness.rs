@@ -264,7 +264,7 @@ fn microfacet_extremes_are_finite() {
 }
 
 /// Degenerate and extreme emitters: zero-area emissive triangles (dropped at load), a tiny
-/// very bright emitter, a zero-power point light, back faces of one-sided emitters.
+/// very bright emitter, a 1e6 W/sr pinhole light, a zero-power point light.
 #[test]
 fn extreme_emitters() {
     let mut s = cornell();
@@ -314,6 +314,12 @@ fn extreme_emitters() {
         .push(lodestar::scene::PunctualLight::Point {
             position: Vec3::new(0.0, 1.5, 0.0),
             intensity: Vec3::ZERO,
+        });
+    // A 1e6 W/sr pinhole light inside the box, close to a wall.
+    s.punctual_lights
+        .push(lodestar::scene::PunctualLight::Point {
+            position: Vec3::new(-0.5, -0.5, 0.2),
+            intensity: Vec3::splat(1e6),
         });
     let f = render_scene(s, &small(64));
     assert_eq!(f.invalid_samples(), 0);
