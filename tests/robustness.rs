@@ -618,29 +618,12 @@ fn add_quad(mesh: &mut lodestar::scene::Mesh, corners: [Vec3; 4], facing: Vec3, 
 /// the emitter, and the camera sees the ceiling, at grazing angles.
 fn corridor(facing: Vec3) -> Scene {
     let mut mesh = lodestar::scene::Mesh::default();
-    let c = |x: f32, y: f32, z: f32| Vec3::new(x, y, z);
-    add_quad(
-        &mut mesh,
-        [
-            c(-1., 0., 1.),
-            c(1., 0., 1.),
-            c(1., 0., -200.),
-            c(-1., 0., -200.),
-        ],
-        Vec3::Y,
-        0,
-    );
-    add_quad(
-        &mut mesh,
-        [
-            c(-1., 1., 1.),
-            c(1., 1., 1.),
-            c(1., 1., -200.),
-            c(-1., 1., -200.),
-        ],
-        facing,
-        1,
-    );
+    // The floor (material 0, facing up) and the ceiling (material 1, facing `facing`).
+    for (y, normal, material) in [(0.0f32, Vec3::Y, 0u32), (1.0, facing, 1)] {
+        let c = |x: f32, z: f32| Vec3::new(x, y, z);
+        let corners = [c(-1., 1.), c(1., 1.), c(1., -200.), c(-1., -200.)];
+        add_quad(&mut mesh, corners, normal, material);
+    }
     let cam = lodestar::scene::Camera::look_at(
         "c".into(),
         Vec3::new(0.0, 0.5, 0.9),

@@ -437,6 +437,39 @@ mod tests {
         ]
     }
 
+    /// Chi-square test of `b`'s sampling from `wo` against its `pdf` (400k samples, 64 × 128
+    /// cells); the lobe choice takes its own stream (`lobe_key`), and every sample must be
+    /// finite with a positive pdf.
+    fn bsdf_chi2(
+        b: &Bsdf,
+        wo: Vec3,
+        lobe_key: u64,
+        seed: u64,
+        n_tests: usize,
+    ) -> crate::sampling::chi2::Chi2Result {
+        let counter = std::cell::Cell::new(0u32);
+        chi2_test_sphere(
+            |u| {
+                let c = counter.get();
+                counter.set(c + 1);
+                let ul = SampleStream::new(lobe_key, c, 1).next_1d();
+                let smp = b.sample(wo, ul, u)?;
+                assert!(
+                    smp.weight.is_finite() && smp.pdf.is_finite() && smp.pdf > 0.0,
+                    "wo {wo}: {smp:?}"
+                );
+                Some(smp.wi)
+            },
+            |wi| b.pdf(wo, wi),
+            400_000,
+            64,
+            128,
+            seed,
+            0.01,
+            n_tests,
+        )
+    }
+
     const WOS: [Vec3; 3] = [
         Vec3::new(0.0, 0.0, 1.0),
         Vec3::new(0.7, 0.2, 0.4),
@@ -458,23 +491,7 @@ mod tests {
                 }
                 let ng = Vec3::Z;
                 let b = Bsdf::new(m, frame, ng, wo);
-                // The lobe choice takes its own independent stream.
-                let counter = std::cell::Cell::new(0u32);
-                let r = chi2_test_sphere(
-                    |u| {
-                        let c = counter.get();
-                        counter.set(c + 1);
-                        let ul = SampleStream::new(k as u64, c, 1).next_1d();
-                        b.sample(wo, ul, u).map(|s| s.wi)
-                    },
-                    |wi| b.pdf(wo, wi),
-                    400_000,
-                    64,
-                    128,
-                    k as u64 + 100,
-                    0.01,
-                    n_tests,
-                );
+                let r = bsdf_chi2(&b, wo, k as u64, k as u64 + 100, n_tests);
                 assert!(r.passed, "{name}, wo = {wo}: {}", r.message);
                 k += 1;
             }
@@ -525,27 +542,7 @@ mod tests {
                 }
                 let wo = Vec3::new((1.0 - cos * cos).max(0.0).sqrt(), 0.0, cos);
                 let b = Bsdf::new(m, frame, Vec3::Z, wo);
-                let counter = std::cell::Cell::new(0u32);
-                let r = chi2_test_sphere(
-                    |u| {
-                        let c = counter.get();
-                        counter.set(c + 1);
-                        let ul = SampleStream::new(k as u64 + 50, c, 1).next_1d();
-                        let smp = b.sample(wo, ul, u)?;
-                        assert!(
-                            smp.weight.is_finite() && smp.pdf.is_finite() && smp.pdf > 0.0,
-                            "{name} cos {cos}: {smp:?}"
-                        );
-                        Some(smp.wi)
-                    },
-                    |wi| b.pdf(wo, wi),
-                    400_000,
-                    64,
-                    128,
-                    k as u64 + 900,
-                    0.01,
-                    n_tests,
-                );
+                let r = bsdf_chi2(&b, wo, k as u64 + 50, k as u64 + 900, n_tests);
                 assert!(r.passed, "{name}, cos {cos}: {}", r.message);
                 k += 1;
             }
