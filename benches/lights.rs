@@ -17,22 +17,8 @@ use lodestar::scene::procedural::city_lights_scene;
 use std::hint::black_box;
 use std::time::{Duration, Instant};
 
-fn env_usize(name: &str, default: usize) -> usize {
-    std::env::var(name)
-        .ok()
-        .and_then(|v| v.replace('_', "").parse().ok())
-        .unwrap_or(default)
-}
-
-/// CPU time this thread has run, or `None` where the kernel does not say.
-fn thread_cpu_time() -> Option<Duration> {
-    let s = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
-    s.split_whitespace()
-        .next()?
-        .parse()
-        .ok()
-        .map(Duration::from_nanos)
-}
+mod common;
+use common::{env_usize, thread_cpu_time};
 
 fn time<O>(iters: u64, wall_clock: bool, mut f: impl FnMut() -> O) -> Duration {
     let (wall, cpu) = (Instant::now(), thread_cpu_time());

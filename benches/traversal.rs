@@ -18,12 +18,8 @@ use rand::{RngExt, SeedableRng, rngs::SmallRng};
 use std::hint::black_box;
 use std::time::{Duration, Instant};
 
-fn env_usize(name: &str, default: usize) -> usize {
-    std::env::var(name)
-        .ok()
-        .and_then(|v| v.replace('_', "").parse().ok())
-        .unwrap_or(default)
-}
+mod common;
+use common::{env_usize, thread_cpu_time};
 
 /// A ray with the length the occlusion variants use.
 struct BenchRay {
@@ -50,16 +46,6 @@ fn random_rays(n: usize, lo: Vec3, hi: Vec3, seed: u64) -> Vec<BenchRay> {
             }
         })
         .collect()
-}
-
-/// CPU time this thread has run, or `None` where the kernel does not say.
-fn thread_cpu_time() -> Option<Duration> {
-    let s = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
-    s.split_whitespace()
-        .next()?
-        .parse()
-        .ok()
-        .map(Duration::from_nanos)
 }
 
 /// The clock the iterations are timed with.

@@ -197,7 +197,28 @@ pub fn peak_memory_bytes() -> u64 {
         .unwrap_or(0)
 }
 
-/// Renders one camera sample of pixel (x, y).
+/// Traces sample `index` of pixel (x, y): the camera jitter and every later dimension come from
+/// the sample's own stream, so the render and `--debug-pixel` trace the very same path.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn trace_sample<R: crate::integrator::PathRecorder>(
+    tracer: &PathTracer,
+    camera: &Camera,
+    (w, h): (u32, u32),
+    (x, y): (u32, u32),
+    index: u32,
+    seed: u64,
+    counts: &mut RayCounts,
+    recorder: &mut R,
+) -> crate::integrator::path::SampleResult {
+    let mut stream = SampleStream::new(seed, y * w + x, index);
+    let jitter = stream.next_2d();
+    let (o, d) = camera.generate_ray(Vec2::new(x as f32 + jitter.x, y as f32 + jitter.y), w, h);
+    let ray = crate::accel::Ray::new(o, d, f32::INFINITY);
+    tracer.li(ray, &mut stream, counts, recorder)
+}
+
+/// Renders one camera sample of pixel (x, y) into `px`.
 #[allow(clippy::too_many_arguments)]
 #[inline]
 fn render_sample(
@@ -212,11 +233,16 @@ fn render_sample(
     counts: &mut RayCounts,
     px: &mut Pixel,
 ) {
-    let mut stream = SampleStream::new(seed, y * w + x, index);
-    let jitter = stream.next_2d();
-    let (o, d) = camera.generate_ray(Vec2::new(x as f32 + jitter.x, y as f32 + jitter.y), w, h);
-    let ray = crate::accel::Ray::new(o, d, f32::INFINITY);
-    let r = tracer.li(ray, &mut stream, counts, &mut NoRecorder);
+    let r = trace_sample(
+        tracer,
+        camera,
+        (w, h),
+        (x, y),
+        index,
+        seed,
+        counts,
+        &mut NoRecorder,
+    );
     px.add(r.radiance, r.albedo, r.normal, r.depth);
 }
 
@@ -230,23 +256,20 @@ pub fn trace_pixel<R: crate::integrator::PathRecorder>(
     index: u32,
     recorder: &mut R,
 ) -> glam::Vec3 {
-    let (w, h) = (config.render.width, config.render.height);
+    let size = (config.render.width, config.render.height);
     let tracer = prepared.tracer(config);
-    let mut stream = SampleStream::new(config.render.seed, y * w + x, index);
-    let jitter = stream.next_2d();
-    let (o, d) =
-        prepared
-            .camera
-            .generate_ray(Vec2::new(x as f32 + jitter.x, y as f32 + jitter.y), w, h);
     let mut counts = RayCounts::default();
-    tracer
-        .li(
-            crate::accel::Ray::new(o, d, f32::INFINITY),
-            &mut stream,
-            &mut counts,
-            recorder,
-        )
-        .radiance
+    trace_sample(
+        &tracer,
+        &prepared.camera,
+        size,
+        (x, y),
+        index,
+        config.render.seed,
+        &mut counts,
+        recorder,
+    )
+    .radiance
 }
 
 /// Options of a render that are not part of the scene's config.
