@@ -223,6 +223,12 @@ fn rebase(table: &mut toml::Table, section: &str, key: &str, dir: &Path) {
     }
 }
 
+/// `s` as a TOML string value (quoted and escaped), for building `section.key=value`
+/// assignments from paths and names.
+pub fn toml_string(s: &str) -> String {
+    toml::Value::String(s.to_string()).to_string()
+}
+
 impl ConfigBuilder {
     pub fn new() -> Self {
         Self::default()
@@ -233,6 +239,26 @@ impl ConfigBuilder {
         let text = std::fs::read_to_string(path)
             .map_err(|e| format!("cannot read the config {}: {e}", path.display()))?;
         self.add_str(&text, path)
+    }
+
+    /// Adds SCENE as a layer: a render TOML, or a glTF (`.gltf`/`.glb`) whose path becomes
+    /// `scene.file`. The rule every command that takes a SCENE follows.
+    pub fn add_scene(&mut self, scene: &Path) -> Result<(), String> {
+        let ext = scene
+            .extension()
+            .map(|e| e.to_string_lossy().to_lowercase())
+            .unwrap_or_default();
+        match ext.as_str() {
+            "toml" => self.add_file(scene),
+            "gltf" | "glb" => self.set(&format!(
+                "scene.file={}",
+                toml_string(&scene.to_string_lossy())
+            )),
+            _ => Err(format!(
+                "{}: expected a render .toml or a .gltf/.glb scene",
+                scene.display()
+            )),
+        }
     }
 
     /// Adds TOML text that came from `origin` (a file, for messages and relative paths).
@@ -462,5 +488,26 @@ mod tests {
         assert!(c.validate().is_err());
         c.render.time = 2.0;
         assert!(c.validate().is_ok());
+    }
+
+    /// A SCENE argument: a glTF path of any spelling becomes `scene.file` verbatim; anything
+    /// but TOML or glTF is refused, naming the file.
+    #[test]
+    fn scene_layers_and_toml_strings() {
+        for odd in [
+            "a \"quoted\" name.gltf",
+            "C:\\scenes\\x.glb",
+            "line\nbreak.gltf",
+            "üñï.gltf",
+        ] {
+            let mut b = ConfigBuilder::new();
+            b.add_scene(Path::new(odd)).unwrap();
+            let c: Config = toml::Value::Table(b.table).try_into().unwrap();
+            assert_eq!(c.scene.file, odd);
+        }
+        let err = ConfigBuilder::new()
+            .add_scene(Path::new("model.obj"))
+            .unwrap_err();
+        assert!(err.contains("model.obj") && err.contains(".gltf"), "{err}");
     }
 }

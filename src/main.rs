@@ -24,9 +24,6 @@ struct RenderArgs {
     /// --resume).
     #[arg(required_unless_present = "resume")]
     scene: Option<PathBuf>,
-    /// An extra TOML layer applied over the scene's settings.
-    #[arg(long)]
-    config: Option<PathBuf>,
     /// Samples per pixel.
     #[arg(long)]
     spp: Option<u32>,
@@ -36,15 +33,6 @@ struct RenderArgs {
     /// Output EXR path (the PNG preview goes beside it).
     #[arg(long)]
     out: Option<PathBuf>,
-    #[arg(long)]
-    width: Option<u32>,
-    #[arg(long)]
-    height: Option<u32>,
-    /// Worker threads (0 = one per core).
-    #[arg(long)]
-    threads: Option<usize>,
-    #[arg(long)]
-    seed: Option<u64>,
     /// bsdf | nee | mis
     #[arg(long)]
     integrator: Option<String>,
@@ -73,12 +61,8 @@ struct RenderArgs {
     /// every path vertex: position, lobe, pdfs, throughput, MIS weights, light samples.
     #[arg(long, value_name = "X,Y")]
     debug_pixel: Option<String>,
-    /// Any config key: --set section.key=value (repeatable).
-    #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
-    set: Vec<String>,
-    /// No progress bar.
-    #[arg(long, short)]
-    quiet: bool,
+    #[command(flatten)]
+    common: CommonArgs,
 }
 
 #[derive(Subcommand)]
@@ -116,8 +100,8 @@ struct MetricsArgs {
     discard: f64,
 }
 
-/// Settings shared by `reference` and `compare`, turned into `--set` overrides.
-#[derive(clap::Args)]
+/// Settings shared by `render`, `reference` and `compare`, turned into `--set` overrides.
+#[derive(clap::Args, Clone, Default)]
 struct CommonArgs {
     /// An extra TOML layer applied over the scene's settings.
     #[arg(long)]
@@ -140,7 +124,8 @@ struct CommonArgs {
 }
 
 impl CommonArgs {
-    fn sets(&self) -> Vec<String> {
+    /// The overrides the named flags give, without the `--set` ones.
+    fn flag_sets(&self) -> Vec<String> {
         let mut v = Vec::new();
         if let Some(x) = self.width {
             v.push(format!("render.width={x}"));
@@ -154,6 +139,12 @@ impl CommonArgs {
         if let Some(x) = self.seed {
             v.push(format!("render.seed={x}"));
         }
+        v
+    }
+
+    /// All overrides: the named flags', then `--set`'s (which win).
+    fn sets(&self) -> Vec<String> {
+        let mut v = self.flag_sets();
         v.extend(self.set.iter().cloned());
         v
     }
@@ -217,13 +208,13 @@ fn build_config(args: &RenderArgs) -> Result<Config, String> {
             let text = lodestar::checkpoint::read_config_text(ckpt)?;
             b.add_str(&text, ckpt)?;
         }
-        (None, Some(scene)) => add_scene_layer(&mut b, scene)?,
+        (None, Some(scene)) => b.add_scene(scene)?,
         (None, None) => return Err("give a SCENE or --resume CHECKPOINT".into()),
     }
-    if let Some(c) = &args.config {
+    if let Some(c) = &args.common.config {
         b.add_file(c)?;
     }
-    let q = |s: &str| format!("\"{}\"", s.replace('\\', "\\\\").replace('"', "\\\""));
+    let q = lodestar::config::toml_string;
     if let Some(v) = args.spp {
         b.set(&format!("render.spp={v}"))?;
     }
@@ -237,17 +228,8 @@ fn build_config(args: &RenderArgs) -> Result<Config, String> {
     if let Some(v) = &args.out {
         b.set(&format!("output.file={}", q(&v.to_string_lossy())))?;
     }
-    if let Some(v) = args.width {
-        b.set(&format!("render.width={v}"))?;
-    }
-    if let Some(v) = args.height {
-        b.set(&format!("render.height={v}"))?;
-    }
-    if let Some(v) = args.threads {
-        b.set(&format!("render.threads={v}"))?;
-    }
-    if let Some(v) = args.seed {
-        b.set(&format!("render.seed={v}"))?;
+    for v in args.common.flag_sets() {
+        b.set(&v)?;
     }
     if let Some(v) = &args.integrator {
         b.set(&format!("integrator.kind={}", q(v)))?;
@@ -264,32 +246,10 @@ fn build_config(args: &RenderArgs) -> Result<Config, String> {
     if let Some(v) = &args.spp_map {
         b.set(&format!("output.spp_map={}", q(&v.to_string_lossy())))?;
     }
-    for s in &args.set {
+    for s in &args.common.set {
         b.set(s)?;
     }
     b.build()
-}
-
-/// SCENE is a TOML (a layer) or a glTF (its path becomes scene.file).
-fn add_scene_layer(b: &mut ConfigBuilder, scene: &Path) -> Result<(), String> {
-    let ext = scene
-        .extension()
-        .map(|e| e.to_string_lossy().to_lowercase())
-        .unwrap_or_default();
-    match ext.as_str() {
-        "toml" => b.add_file(scene),
-        "gltf" | "glb" => {
-            let q = scene
-                .to_string_lossy()
-                .replace('\\', "\\\\")
-                .replace('"', "\\\"");
-            b.set(&format!("scene.file=\"{q}\""))
-        }
-        _ => Err(format!(
-            "{}: expected a render .toml or a .gltf/.glb scene",
-            scene.display()
-        )),
-    }
 }
 
 /// Prints each vertex of the paths it is handed.
@@ -399,7 +359,7 @@ fn run_render(args: &RenderArgs) -> Result<(), String> {
         &prepared,
         &config,
         RenderControl {
-            progress: !args.quiet,
+            progress: !args.common.quiet,
             resume,
             checkpoint: args.checkpoint.clone().map(|p| (p, args.checkpoint_every)),
             ..Default::default()
@@ -461,7 +421,10 @@ fn run_render(args: &RenderArgs) -> Result<(), String> {
 fn run_info(scene: &Path) -> Result<(), String> {
     let args = RenderArgs {
         scene: Some(scene.to_path_buf()),
-        quiet: true,
+        common: CommonArgs {
+            quiet: true,
+            ..Default::default()
+        },
         ..Default::default()
     };
     let config = build_config(&args)?;

@@ -14,8 +14,7 @@
 //! comparison made with it.
 
 use super::metrics::REL_MSE_EPSILON;
-use super::runs::{add_scene_layer, toml_string};
-use crate::config::{Config, ConfigBuilder};
+use crate::config::{Config, ConfigBuilder, toml_string};
 use crate::film::Film;
 use crate::film::output::Aov;
 use crate::integrator::IntegratorKind;
@@ -56,7 +55,7 @@ pub fn reference_config(opts: &ReferenceOptions) -> Result<(Config, Vec<String>)
         return Err("reference: --spp must be at least 1".into());
     }
     let layers = |b: &mut ConfigBuilder| -> Result<(), String> {
-        add_scene_layer(b, &opts.scene)?;
+        b.add_scene(&opts.scene)?;
         if let Some(c) = &opts.config_file {
             b.add_file(c)?;
         }

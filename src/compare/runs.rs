@@ -227,31 +227,6 @@ pub struct Setup {
     pub budget: Budget,
 }
 
-/// Adds SCENE as a layer: a render TOML, or a glTF whose path becomes `scene.file` (the same
-/// rule as the `render` command's).
-pub fn add_scene_layer(b: &mut ConfigBuilder, scene: &Path) -> Result<(), String> {
-    let ext = scene
-        .extension()
-        .map(|e| e.to_string_lossy().to_lowercase())
-        .unwrap_or_default();
-    match ext.as_str() {
-        "toml" => b.add_file(scene),
-        "gltf" | "glb" => b.set(&format!(
-            "scene.file={}",
-            toml_string(&scene.to_string_lossy())
-        )),
-        _ => Err(format!(
-            "{}: expected a render .toml or a .gltf/.glb scene",
-            scene.display()
-        )),
-    }
-}
-
-/// A TOML basic string holding `s`.
-pub fn toml_string(s: &str) -> String {
-    format!("\"{}\"", s.replace('\\', "\\\\").replace('"', "\\\""))
-}
-
 /// The config of one variant: defaults, scene, `--config`, the reference's resolution, the
 /// shared overrides, the variant's overrides, then the budget (which a variant may not change).
 pub fn variant_config(setup: &Setup, variant: &Variant) -> Result<Config, String> {
@@ -265,7 +240,7 @@ pub fn variant_config(setup: &Setup, variant: &Variant) -> Result<Config, String
         }
     }
     let mut b = ConfigBuilder::new();
-    add_scene_layer(&mut b, &setup.scene)?;
+    b.add_scene(&setup.scene)?;
     if let Some(c) = &setup.config_file {
         b.add_file(c)?;
     }
