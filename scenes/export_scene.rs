@@ -40,12 +40,7 @@ fn main() {
         eprintln!("error: {e}");
         std::process::exit(1);
     }
-    let emissive = scene
-        .mesh
-        .triangles
-        .iter()
-        .filter(|t| scene.materials[t.material as usize].is_emissive())
-        .count();
+    let emissive = scene.emissive_triangles().len();
     eprintln!(
         "wrote {} ({} triangles, {emissive} emissive, {} punctual lights)",
         out.display(),

@@ -2,12 +2,12 @@
 
 mod common;
 use common::*;
-use glam::{Vec2, Vec3, Vec4};
+use glam::Vec3;
 use lodestar::compare::metrics;
 use lodestar::config::Config;
 use lodestar::film::Film;
 use lodestar::film::adaptive::ErrorEstimator;
-use lodestar::scene::{Camera, Environment, Material, Mesh, Scene, Triangle};
+use lodestar::scene::{Camera, Environment, Material, Mesh, Scene};
 
 /// A bright, a dark and a noisy region: a constant environment seen directly (bright,
 /// noiseless), a black quad (dark, noiseless) and a white sphere lit by the environment and
@@ -15,25 +15,13 @@ use lodestar::scene::{Camera, Environment, Material, Mesh, Scene, Triangle};
 fn three_regions() -> Scene {
     let mut mesh = Mesh::default();
     add_sphere(&mut mesh, Vec3::new(0.35, -0.1, 0.0), 0.45, 0, 32, 64);
-    let base = mesh.positions.len() as u32;
-    for p in [
+    let quad = [
         Vec3::new(-1.2, -0.9, 0.2),
         Vec3::new(-0.1, -0.9, 0.2),
         Vec3::new(-0.1, 0.9, 0.2),
         Vec3::new(-1.2, 0.9, 0.2),
-    ] {
-        mesh.positions.push(p);
-        mesh.normals.push(Vec3::Z);
-        mesh.uvs.push(Vec2::ZERO);
-        mesh.tangents.push(Vec4::ZERO);
-    }
-    for v in [[base, base + 1, base + 2], [base, base + 2, base + 3]] {
-        mesh.triangles.push(Triangle {
-            v,
-            material: 1,
-            flags: 0,
-        });
-    }
+    ];
+    add_quad(&mut mesh, quad, Vec3::Z, 1);
     let cam = Camera::look_at(
         "c".into(),
         Vec3::new(0.0, 0.0, 3.0),

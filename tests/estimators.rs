@@ -6,7 +6,7 @@ mod common;
 use common::*;
 use glam::Vec3;
 use lodestar::integrator::IntegratorKind;
-use lodestar::scene::{Camera, Environment, Material, Mesh};
+use lodestar::scene::Material;
 
 /// Renders with each estimator, each with its own seed so the three images are independent.
 fn three_ways(
@@ -113,21 +113,6 @@ fn estimators_agree_on_glossy_metal_and_glass() {
     three_ways(&small_config(1024), glossy, "glossy cornell");
 }
 
-fn furnace_scene(material: Material) -> lodestar::scene::Scene {
-    let mut mesh = Mesh::default();
-    add_sphere(&mut mesh, Vec3::ZERO, 1.0, 0, 48, 96);
-    let cam = Camera::look_at(
-        "c".into(),
-        Vec3::new(0.0, 0.0, 3.5),
-        Vec3::ZERO,
-        Vec3::Y,
-        0.7,
-    );
-    let mut s = scene_with(mesh, vec![material, Material::default()], cam);
-    s.environment = Some(Environment::Constant(Vec3::splat(0.5)));
-    s
-}
-
 /// White furnace: an albedo-1 Lambertian sphere (and a smooth and a rough clear glass sphere,
 /// which conserve energy too) in a uniform environment of radiance 0.5 is invisible: every
 /// pixel is 0.5.
@@ -158,7 +143,7 @@ fn white_furnace() {
         ("smooth glass", glass(0.0), 0.4975, 0.5025),
         ("rough glass", glass(0.3), 0.46, 0.5025),
     ] {
-        let film = render_scene(furnace_scene(m), &config);
+        let film = render_scene(sphere_in_furnace(m), &config);
         let mean = film.mean();
         let mut worst = 0.0f32;
         for p in &film.pixels {

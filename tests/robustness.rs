@@ -152,21 +152,6 @@ fn deep_transport_terminates_with_the_analytic_answer() {
     );
 }
 
-fn sphere_in_furnace(m: Material) -> Scene {
-    let mut mesh = lodestar::scene::Mesh::default();
-    add_sphere(&mut mesh, Vec3::ZERO, 1.0, 0, 32, 64);
-    let cam = lodestar::scene::Camera::look_at(
-        "c".into(),
-        Vec3::new(0.0, 0.0, 3.5),
-        Vec3::ZERO,
-        Vec3::Y,
-        0.8,
-    );
-    let mut s = scene_with(mesh, vec![m, Material::default()], cam);
-    s.environment = Some(Environment::Constant(Vec3::splat(0.5)));
-    s
-}
-
 /// Microfacet extremes render finite images with no invalid samples; an index-matched
 /// (IOR 1.0) clear sphere disappears exactly.
 #[test]
@@ -269,23 +254,9 @@ fn microfacet_extremes_are_finite() {
 fn extreme_emitters() {
     let mut s = cornell();
     // A zero-area emissive triangle: collinear vertices.
-    let base = s.mesh.positions.len() as u32;
-    for p in [
-        Vec3::new(0.0, 1.0, 0.0),
-        Vec3::new(0.1, 1.0, 0.0),
-        Vec3::new(0.2, 1.0, 0.0),
-    ] {
-        s.mesh.positions.push(p);
-        s.mesh.normals.push(Vec3::ZERO);
-        s.mesh.uvs.push(glam::Vec2::ZERO);
-        s.mesh.tangents.push(Vec4::ZERO);
-    }
     let light_mat = s.materials.iter().position(|m| m.is_emissive()).unwrap() as u32;
-    s.mesh.triangles.push(lodestar::scene::Triangle {
-        v: [base, base + 1, base + 2],
-        material: light_mat,
-        flags: 0,
-    });
+    let collinear = [0.0, 0.1, 0.2].map(|x| Vec3::new(x, 1.0, 0.0));
+    add_triangle(&mut s.mesh, collinear, light_mat);
     // A tiny, very bright emitter (1e-6 m², radiance 1e6) seen from both sides.
     let bright = Material {
         emissive: Vec3::splat(1e6),
@@ -294,22 +265,12 @@ fn extreme_emitters() {
     };
     s.materials.push(bright);
     let bm = (s.materials.len() - 1) as u32;
-    let b2 = s.mesh.positions.len() as u32;
-    for p in [
+    let tiny = [
         Vec3::new(0.3, 0.5, 0.3),
         Vec3::new(0.301, 0.5, 0.3),
         Vec3::new(0.3, 0.5, 0.302),
-    ] {
-        s.mesh.positions.push(p);
-        s.mesh.normals.push(Vec3::ZERO);
-        s.mesh.uvs.push(glam::Vec2::ZERO);
-        s.mesh.tangents.push(Vec4::ZERO);
-    }
-    s.mesh.triangles.push(lodestar::scene::Triangle {
-        v: [b2, b2 + 1, b2 + 2],
-        material: bm,
-        flags: 0,
-    });
+    ];
+    add_triangle(&mut s.mesh, tiny, bm);
     s.punctual_lights
         .push(lodestar::scene::PunctualLight::Point {
             position: Vec3::new(0.0, 1.5, 0.0),
@@ -588,31 +549,6 @@ fn shading_normals_below_the_horizon() {
     assert!(darkest > 0.25, "a black fringe: darkest pixel {darkest}");
 }
 
-/// Appends the quad `corners` (in order around it) to `mesh`, wound so that its geometric
-/// normal is `facing`.
-fn add_quad(mesh: &mut lodestar::scene::Mesh, corners: [Vec3; 4], facing: Vec3, material: u32) {
-    let base = mesh.positions.len() as u32;
-    for p in corners {
-        mesh.positions.push(p);
-        mesh.normals.push(Vec3::ZERO);
-        mesh.uvs.push(glam::Vec2::ZERO);
-        mesh.tangents.push(Vec4::ZERO);
-    }
-    let n = (corners[1] - corners[0]).cross(corners[2] - corners[0]);
-    let tris = if n.dot(facing) > 0.0 {
-        [[0, 1, 2], [0, 2, 3]]
-    } else {
-        [[0, 2, 1], [0, 3, 2]]
-    };
-    for t in tris {
-        mesh.triangles.push(lodestar::scene::Triangle {
-            v: t.map(|i| base + i),
-            material,
-            flags: 0,
-        });
-    }
-}
-
 /// A long corridor: a diffuse floor at y = 0 and a one-sided emitting ceiling strip at y = 1
 /// (radiance 2), facing `facing`; the camera looks down the corridor, so the far floor sees
 /// the emitter, and the camera sees the ceiling, at grazing angles.
@@ -794,16 +730,13 @@ fn normal_mapped_normals_below_the_horizon() {
     // A two-sided white sheet seen from above and from below.
     for (name, eye) in [("sheet from above", 2.0f32), ("sheet from below", -2.0)] {
         let mut mesh = lodestar::scene::Mesh::default();
-        let base = 0u32;
         for (x, z) in [(-1.0f32, -1.0f32), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)] {
-            mesh.positions.push(Vec3::new(x, 0.0, z));
-            mesh.normals.push(Vec3::Y);
-            mesh.uvs.push(glam::Vec2::new(x * 2.0, z * 2.0));
-            mesh.tangents.push(Vec4::ZERO);
+            let uv = glam::Vec2::new(x * 2.0, z * 2.0);
+            push_vertex(&mut mesh, Vec3::new(x, 0.0, z), Vec3::Y, uv);
         }
         for v in [[0, 2, 1], [0, 3, 2]] {
             mesh.triangles.push(lodestar::scene::Triangle {
-                v: v.map(|i| base + i),
+                v,
                 material: 0,
                 flags: lodestar::scene::mesh::flags::NORMALS | lodestar::scene::mesh::flags::UVS,
             });

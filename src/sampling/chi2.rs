@@ -133,25 +133,16 @@ pub fn chi2_test_sphere(
     let tally = draw_histogram(n_samples, res_theta * res_phi, seed, |u| {
         sample(u).map(|d| bin_direction(d, res_theta, res_phi))
     });
-    let cell_measure = 4.0 * PI / (res_theta * res_phi) as f64;
-    let tolerance = |mass: f64| cell_tolerance(mass, n_samples as f64, cell_measure);
     // Cells are parameterised by x = φ, y = cos θ.
     let integrand = |phi: f64, z: f64| pdf(direction(z, phi)) as f64;
+    let cell_measure = 4.0 * PI / (res_theta * res_phi) as f64;
     let grid = sphere_grid(res_theta, res_phi);
-    let required = |mass: f64| REQUIRED_NOISE_FRACTION * poisson_noise(mass, n_samples as f64);
-    let expectation = integrate_grid(
-        &checked(&integrand),
-        &grid,
-        &tally.points,
-        tolerance,
-        required,
-    );
-    evaluate(
+    finish_grid_test(
         tally,
-        expectation,
-        n_samples,
-        alpha,
-        test_count,
+        &grid,
+        cell_measure,
+        &integrand,
+        (n_samples, alpha, test_count),
         "directions",
     )
 }
@@ -176,19 +167,41 @@ pub fn chi2_test_square(
     let tally = draw_histogram(n_samples, res_x * res_y, seed, |u| {
         sample(u).map(|p| bin_square(p, res_x, res_y))
     });
-    let cell_measure = 1.0 / (res_x * res_y) as f64;
-    let tolerance = |mass: f64| cell_tolerance(mass, n_samples as f64, cell_measure);
     let integrand = |x: f64, y: f64| pdf(Vec2::new(x as f32, y as f32)) as f64;
-    let required = |mass: f64| REQUIRED_NOISE_FRACTION * poisson_noise(mass, n_samples as f64);
+    let cell_measure = 1.0 / (res_x * res_y) as f64;
     let grid = square_grid(res_x, res_y);
-    let expectation = integrate_grid(
-        &checked(&integrand),
+    finish_grid_test(
+        tally,
         &grid,
+        cell_measure,
+        &integrand,
+        (n_samples, alpha, test_count),
+        "points",
+    )
+}
+
+/// The part the continuous tests share: integrate the pdf over every cell (refined where the
+/// samples fell, to the accuracy the sample count needs) and evaluate the statistic.
+/// `(n_samples, alpha, test_count)` as the tests take them.
+fn finish_grid_test<F: Fn(f64, f64) -> f64>(
+    tally: Tally,
+    grid: &[Rect],
+    cell_measure: f64,
+    integrand: &F,
+    (n_samples, alpha, test_count): (usize, f64, usize),
+    what: &str,
+) -> Chi2Result {
+    let n = n_samples as f64;
+    let tolerance = |mass: f64| cell_tolerance(mass, n, cell_measure);
+    let required = |mass: f64| REQUIRED_NOISE_FRACTION * poisson_noise(mass, n);
+    let expectation = integrate_grid(
+        &checked(integrand),
+        grid,
         &tally.points,
         tolerance,
         required,
     );
-    evaluate(tally, expectation, n_samples, alpha, test_count, "points")
+    evaluate(tally, expectation, n_samples, alpha, test_count, what)
 }
 
 /// The same test for a discrete distribution: `observed[i]` picks of outcome `i` in

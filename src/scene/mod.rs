@@ -57,6 +57,13 @@ pub struct Scene {
 }
 
 impl Scene {
+    /// Indices of the triangles whose material emits.
+    pub fn emissive_triangles(&self) -> Vec<usize> {
+        (0..self.mesh.triangles.len())
+            .filter(|&i| self.materials[self.mesh.triangles[i].material as usize].is_emissive())
+            .collect()
+    }
+
     /// Picks a camera by name or index (`""` = the first one), or frames the scene bounds when
     /// the file has no camera.
     pub fn select_camera(&self, selector: &str) -> Result<Camera, String> {

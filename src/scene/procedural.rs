@@ -660,9 +660,7 @@ mod tests {
             for i in 0..mesh.triangles.len() {
                 assert!(mesh.area(i) > 0.0, "triangle {i} of {n} is degenerate");
             }
-            let emitters: Vec<usize> = (0..n)
-                .filter(|&i| scene.materials[mesh.triangles[i].material as usize].is_emissive())
-                .collect();
+            let emitters = scene.emissive_triangles();
             assert_eq!(emitters, vec![n - 2, n - 1]);
             for &i in &emitters {
                 assert!(
@@ -700,13 +698,9 @@ mod tests {
             assert_eq!(mesh.triangles.len(), n + 2);
             let (lo, hi) = mesh.bounds();
             assert!(lo.is_finite() && hi.is_finite());
-            assert!(
-                mesh.triangles[..2]
-                    .iter()
-                    .all(|t| !scene.materials[t.material as usize].is_emissive())
-            );
+            // The two floor triangles first, then exactly the n emitters.
+            assert_eq!(scene.emissive_triangles(), (2..n + 2).collect::<Vec<_>>());
             for i in 2..n + 2 {
-                assert!(scene.materials[mesh.triangles[i].material as usize].is_emissive());
                 assert!(mesh.area(i) > 0.0);
                 assert!(
                     normal(mesh, i).normalize().dot(Vec3::NEG_Y) > 0.99,
@@ -724,9 +718,7 @@ mod tests {
         for &n in &[10usize, 1001, 10_000] {
             let scene = city_lights_scene(n, 4);
             let mesh = &scene.mesh;
-            let emissive: Vec<usize> = (0..mesh.triangles.len())
-                .filter(|&i| scene.materials[mesh.triangles[i].material as usize].is_emissive())
-                .collect();
+            let emissive = scene.emissive_triangles();
             assert_eq!(emissive.len(), n.div_ceil(2) * 2, "n = {n}");
             for &i in &emissive {
                 assert!(mesh.area(i) > 0.0);
@@ -758,12 +750,7 @@ mod tests {
     #[test]
     fn mixed_lights_has_every_kind() {
         let scene = mixed_lights_scene(1);
-        let emissive = scene
-            .mesh
-            .triangles
-            .iter()
-            .filter(|t| scene.materials[t.material as usize].is_emissive())
-            .count();
+        let emissive = scene.emissive_triangles().len();
         assert_eq!(emissive, 96);
         let spots = scene
             .punctual_lights

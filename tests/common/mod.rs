@@ -42,6 +42,56 @@ pub fn render_scene(scene: Scene, config: &Config) -> Film {
     r.film
 }
 
+/// Appends one vertex (no tangent) to `mesh`; returns its index.
+pub fn push_vertex(mesh: &mut Mesh, p: Vec3, n: Vec3, uv: Vec2) -> u32 {
+    mesh.positions.push(p);
+    mesh.normals.push(n);
+    mesh.uvs.push(uv);
+    mesh.tangents.push(Vec4::ZERO);
+    (mesh.positions.len() - 1) as u32
+}
+
+/// Appends the triangle `corners` (no shading attributes) to `mesh`.
+pub fn add_triangle(mesh: &mut Mesh, corners: [Vec3; 3], material: u32) {
+    let v = corners.map(|p| push_vertex(mesh, p, Vec3::ZERO, Vec2::ZERO));
+    mesh.triangles.push(Triangle {
+        v,
+        material,
+        flags: 0,
+    });
+}
+
+/// Appends the quad `corners` (in order around it, no shading attributes) to `mesh`, wound so
+/// that its geometric normal is `facing`.
+pub fn add_quad(mesh: &mut Mesh, corners: [Vec3; 4], facing: Vec3, material: u32) {
+    let n = (corners[1] - corners[0]).cross(corners[2] - corners[0]);
+    let [a, b, c, d] = corners;
+    let (t0, t1) = if n.dot(facing) > 0.0 {
+        ([a, b, c], [a, c, d])
+    } else {
+        ([a, c, b], [a, d, c])
+    };
+    add_triangle(mesh, t0, material);
+    add_triangle(mesh, t1, material);
+}
+
+/// A unit sphere of material 0 (32 × 64 facets, smooth normals) in a uniform environment of
+/// radiance 0.5, seen from 3.5 away: a white furnace when the material conserves energy.
+pub fn sphere_in_furnace(m: Material) -> Scene {
+    let mut mesh = Mesh::default();
+    add_sphere(&mut mesh, Vec3::ZERO, 1.0, 0, 32, 64);
+    let cam = Camera::look_at(
+        "c".into(),
+        Vec3::new(0.0, 0.0, 3.5),
+        Vec3::ZERO,
+        Vec3::Y,
+        0.8,
+    );
+    let mut s = scene_with(mesh, vec![m, Material::default()], cam);
+    s.environment = Some(lodestar::scene::Environment::Constant(Vec3::splat(0.5)));
+    s
+}
+
 /// Appends a UV sphere to `mesh` with smooth normals.
 pub fn add_sphere(
     mesh: &mut Mesh,
@@ -61,13 +111,8 @@ pub fn add_sphere(
                 theta.cos(),
                 theta.sin() * phi.sin(),
             );
-            mesh.positions.push(centre + n * radius);
-            mesh.normals.push(n);
-            mesh.uvs.push(Vec2::new(
-                j as f32 / segments as f32,
-                i as f32 / rings as f32,
-            ));
-            mesh.tangents.push(Vec4::ZERO);
+            let uv = Vec2::new(j as f32 / segments as f32, i as f32 / rings as f32);
+            push_vertex(mesh, centre + n * radius, n, uv);
         }
     }
     let stride = segments + 1;
