@@ -662,6 +662,37 @@ mod tests {
         }
     }
 
+    /// The albedo scaling conserves energy exactly, not just within 1: a white layered
+    /// dielectric (ρ = 1) reflects E(μo) + ρ (1 − E(μo)) = 1 of the light at every angle and
+    /// roughness, so a too-dark (or too-bright) diffuse base fails here.
+    #[test]
+    fn white_layered_dielectric_reflects_everything() {
+        let frame = Frame::from_normal(Vec3::Z);
+        for roughness in [0.0f32, 0.2, 0.5, 1.0] {
+            for ior in [1.2f32, 1.5, 2.4] {
+                let m = material(Vec3::ONE, 0.0, roughness, 1.0, 0.0, ior);
+                for cos in [1.0f32, 0.5, 0.1, 0.01] {
+                    let wo = Vec3::new((1.0 - cos * cos).sqrt(), 0.0, cos);
+                    let b = Bsdf::new(&m, frame, Vec3::Z, wo);
+                    let n = 40_000;
+                    let mut sum = 0.0f64;
+                    for i in 0..n {
+                        let mut s = SampleStream::new(10, i, 0);
+                        if let Some(smp) = b.sample(wo, s.next_1d(), s.next_2d()) {
+                            sum += smp.weight.x as f64;
+                        }
+                    }
+                    let albedo = sum / n as f64;
+                    // Tabulation (32 × 32, bilinear) and Monte Carlo noise: 2%.
+                    assert!(
+                        (albedo - 1.0).abs() < 0.02,
+                        "roughness {roughness} ior {ior} cos {cos}: albedo {albedo}"
+                    );
+                }
+            }
+        }
+    }
+
     #[test]
     fn delta_lobes_are_finite() {
         let frame = Frame::from_normal(Vec3::Z);

@@ -407,23 +407,24 @@ fn encoded_dimensions(
     base: &Path,
     buffers: &[gltf::buffer::Data],
 ) -> Option<(u32, u32)> {
-    let dimensions = |bytes: &[u8]| {
-        image::ImageReader::new(std::io::Cursor::new(bytes))
-            .with_guessed_format()
-            .ok()?
-            .into_dimensions()
-            .ok()
-    };
     match image.source() {
+        // Only the header is read (the decoder reads the whole file later, once).
         gltf::image::Source::Uri { uri, .. } if !uri.starts_with("data:") => {
-            dimensions(&std::fs::read(base.join(uri)).ok()?)
+            header_dimensions(image::ImageReader::open(base.join(uri)).ok()?)
         }
         gltf::image::Source::View { view, .. } => {
             let b = buffers.get(view.buffer().index())?;
-            dimensions(b.0.get(view.offset()..view.offset() + view.length())?)
+            let bytes = b.0.get(view.offset()..view.offset() + view.length())?;
+            header_dimensions(image::ImageReader::new(std::io::Cursor::new(bytes)))
         }
         _ => None,
     }
+}
+
+fn header_dimensions<R: std::io::BufRead + std::io::Seek>(
+    reader: image::ImageReader<R>,
+) -> Option<(u32, u32)> {
+    reader.with_guessed_format().ok()?.into_dimensions().ok()
 }
 
 /// Converts decoded pixels to linear RGBA floats; 8- and 16-bit colour data is sRGB-decoded
