@@ -5,11 +5,11 @@
 //! its samples in sample-index order, a resumed render with a sample budget is bit-identical
 //! to an uninterrupted one.
 //!
-//! The format is hand-written (a magic line, a length-prefixed JSON header holding the config
-//! as TOML text, then the pixel
-//! records as little-endian numbers): the film is tens to hundreds of megabytes of plain
-//! numbers, which a text format would bloat tenfold, and no extra serialisation crate is
-//! needed for twelve fields.
+//! The format: a magic line, a length-prefixed JSON header (read with serde: a format
+//! version, the image size, the driver state, any learner's state, and the config as TOML
+//! text), then the pixel records as little-endian numbers — the film is tens to hundreds of
+//! megabytes of plain numbers, which a text format would bloat tenfold. A checkpoint of another
+//! format version, or from another program, is refused with a clear error.
 
 use crate::config::Config;
 use crate::film::{Film, Pixel};
@@ -20,8 +20,12 @@ use std::path::Path;
 const MAGIC: &[u8; 16] = b"LODESTAR-CKPT-1\n";
 const PIXEL_BYTES: usize = 12 * 8 + 2 * 4 + 7 * 4;
 
+/// The header's format version; bumped whenever the header or the pixel records change.
+pub const FORMAT_VERSION: u32 = 2;
+
 /// Driver state that a resumed render needs besides the film.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct DriverState {
     /// Adaptive passes completed (the allocation's rounding hash depends on it).
     pub passes: u32,
@@ -29,19 +33,34 @@ pub struct DriverState {
     pub last_active: u64,
     /// Render seconds spent so far.
     pub seconds: f64,
+    /// The learner's state (path guiding's field, …), if the render had one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub learner: Option<serde_json::Value>,
+}
+
+/// The JSON header.
+#[derive(serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Header {
+    version: u32,
+    width: u32,
+    height: u32,
+    driver: DriverState,
+    /// The render's settings as TOML text.
+    config: String,
 }
 
 /// Writes a checkpoint atomically.
 pub fn write(path: &Path, config: &Config, film: &Film, state: &DriverState) -> Result<(), String> {
-    let header = serde_json::json!({
-        "passes": state.passes,
-        "last_active": state.last_active,
-        "seconds": state.seconds,
-        "width": film.width,
-        "height": film.height,
-        "config": config.to_toml_string()?,
-    })
-    .to_string();
+    let header = Header {
+        version: FORMAT_VERSION,
+        width: film.width,
+        height: film.height,
+        driver: state.clone(),
+        config: config.to_toml_string()?,
+    };
+    let header = serde_json::to_string(&header)
+        .map_err(|e| format!("cannot write the checkpoint {}: {e}", path.display()))?;
     let mut bytes = Vec::with_capacity(64 + header.len() + film.pixels.len() * PIXEL_BYTES);
     bytes.extend_from_slice(MAGIC);
     bytes.extend_from_slice(&(header.len() as u64).to_le_bytes());
@@ -107,22 +126,21 @@ pub fn read(path: &Path) -> Result<(Config, Film, DriverState), String> {
         .get(24..24 + hlen)
         .ok_or_else(|| bad("truncated header"))?;
     let header = std::str::from_utf8(header).map_err(|_| bad("header is not UTF-8"))?;
-    let table: serde_json::Value =
-        serde_json::from_str(header).map_err(|_| bad("header is not JSON"))?;
-    let get_u = |k: &str| table.get(k).and_then(|v| v.as_u64()).ok_or_else(|| bad(k));
-    let state = DriverState {
-        passes: get_u("passes")? as u32,
-        last_active: get_u("last_active")?,
-        seconds: table
-            .get("seconds")
-            .and_then(|v| v.as_f64())
-            .ok_or_else(|| bad("seconds"))?,
-    };
-    let (w, h) = (get_u("width")? as u32, get_u("height")? as u32);
-    let config_text = table
-        .get("config")
-        .and_then(|v| v.as_str())
-        .ok_or_else(|| bad("config"))?;
+    // The version first, so an old or newer checkpoint says so rather than "bad header".
+    let version = serde_json::from_str::<serde_json::Value>(header)
+        .map_err(|_| bad("header is not JSON"))?
+        .get("version")
+        .and_then(|v| v.as_u64());
+    if version != Some(FORMAT_VERSION as u64) {
+        return Err(format!(
+            "{shown}: a checkpoint of format version {} — this lodestar reads version {FORMAT_VERSION}; resume it with the lodestar that wrote it, or start a new render",
+            version.map_or("1 (unversioned)".to_string(), |v| v.to_string())
+        ));
+    }
+    let header: Header = serde_json::from_str(header).map_err(|e| bad(&format!("header: {e}")))?;
+    let state = header.driver;
+    let (w, h) = (header.width, header.height);
+    let config_text = &header.config;
     let config = Config::from_toml_str(config_text, &shown.to_string())?;
     let n = w as usize * h as usize;
     let body = &bytes[24 + hlen..];
@@ -154,4 +172,63 @@ pub fn read(path: &Path) -> Result<(Config, Film, DriverState), String> {
         };
     }
     Ok((config, film, state))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn film() -> Film {
+        let mut f = Film::new(3, 2);
+        f.pixels[4].add(Vec3::new(0.5, 0.25, 1.0), Vec3::ONE, Vec3::Z, 2.0);
+        f
+    }
+
+    /// The driver and learner state round-trip through the serde header; the film too.
+    #[test]
+    fn state_round_trips() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("c.ckpt");
+        let state = DriverState {
+            passes: 7,
+            last_active: 42,
+            seconds: 1.5,
+            learner: Some(serde_json::json!({"field": [1, 2, 3]})),
+        };
+        write(&path, &Config::default(), &film(), &state).unwrap();
+        let (_, f, s) = read(&path).unwrap();
+        assert_eq!(s, state);
+        assert_eq!(f.pixels[4].sum, film().pixels[4].sum);
+        assert_eq!(f.pixels[4].count, 1);
+    }
+
+    /// A checkpoint of the unversioned first format, or of a future version, or with a header
+    /// that names unknown fields, is refused with an error that says what it is — no panic.
+    #[test]
+    fn foreign_versions_are_refused_clearly() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("old.ckpt");
+        let header = |h: &str| {
+            let mut b = MAGIC.to_vec();
+            b.extend_from_slice(&(h.len() as u64).to_le_bytes());
+            b.extend_from_slice(h.as_bytes());
+            b
+        };
+        let v1 = r#"{"passes":0,"last_active":0,"seconds":0.0,"width":1,"height":1,"config":""}"#;
+        std::fs::write(&path, header(v1)).unwrap();
+        let e = read(&path).unwrap_err();
+        assert!(
+            e.contains("format version 1") && e.contains("old.ckpt"),
+            "{e}"
+        );
+        std::fs::write(&path, header(r#"{"version":99}"#)).unwrap();
+        let e = read(&path).unwrap_err();
+        assert!(e.contains("format version 99"), "{e}");
+        let odd = format!(
+            r#"{{"version":{FORMAT_VERSION},"width":1,"height":1,"config":"","driver":{{"passes":0,"last_active":0,"seconds":0,"colour":1}}}}"#
+        );
+        std::fs::write(&path, header(&odd)).unwrap();
+        let e = read(&path).unwrap_err();
+        assert!(e.contains("colour"), "{e}");
+    }
 }

@@ -259,11 +259,12 @@ struct TracePrinter {
 
 impl lodestar::integrator::PathRecorder for TracePrinter {
     const ENABLED: bool = true;
-    fn record_vertex(&mut self, v: &lodestar::integrator::PathVertex) {
+    fn record_vertex(&mut self, parent: Option<u32>, v: &lodestar::integrator::PathVertex) -> u32 {
         let f = |a: glam::Vec3| format!("({:.4}, {:.4}, {:.4})", a.x, a.y, a.z);
         println!(
-            "  vertex {}: p {} n {} throughput {} radiance so far {}",
+            "  vertex {}{}: p {} n {} throughput {} radiance so far {}",
             self.vertex,
+            parent.map_or(String::new(), |p| format!(" (after vertex {p})")),
             f(v.position),
             f(v.normal),
             f(v.throughput),
@@ -287,14 +288,31 @@ impl lodestar::integrator::PathRecorder for TracePrinter {
             ),
             None => println!("    no light sample"),
         }
-        println!(
-            "    bsdf sample: lobe {:?}, wi {}, pdf {:.4e}, weight {}",
-            v.lobe,
-            f(v.wi),
-            v.pdf,
-            f(v.weight)
-        );
+        match v.decision {
+            lodestar::integrator::Decision::Continue { survival: 1.0 } => {}
+            d => println!("    termination at this vertex: {d:?}"),
+        }
+        if v.guide_probability > 0.0 {
+            println!(
+                "    guided vertex: guide selection probability {:.3}, {} sample",
+                v.guide_probability,
+                if v.guided { "guide" } else { "bsdf" }
+            );
+        }
+        if v.pdf > 0.0 {
+            println!(
+                "    {} sample: lobe {:?}, wi {}, pdf {:.4e}, weight {}",
+                if v.guided { "guide" } else { "bsdf" },
+                v.lobe,
+                f(v.wi),
+                v.pdf,
+                f(v.weight)
+            );
+        } else {
+            println!("    no scattering sample (the path ends here)");
+        }
         self.vertex += 1;
+        self.vertex - 1
     }
     fn end_path(&mut self, radiance: glam::Vec3) {
         println!(
@@ -346,8 +364,7 @@ fn run_render(args: &RenderArgs) -> Result<(), String> {
     for w in &prepared.scene.report.warnings {
         eprintln!("warning: {w}");
     }
-    let _ =
-        ctrlc::set_handler(|| render::INTERRUPTED.store(true, std::sync::atomic::Ordering::SeqCst));
+    let cancel = interrupt_token();
     let resume = match &args.resume {
         Some(path) => {
             let (_, film, state) = lodestar::checkpoint::read(path)?;
@@ -362,6 +379,7 @@ fn run_render(args: &RenderArgs) -> Result<(), String> {
             progress: !args.common.quiet,
             resume,
             checkpoint: args.checkpoint.clone().map(|p| (p, args.checkpoint_every)),
+            cancel,
             ..Default::default()
         },
     );
@@ -551,15 +569,18 @@ fn run_metrics(a: &MetricsArgs) -> Result<(), String> {
     Ok(())
 }
 
-fn set_interrupt_handler() {
-    let _ =
-        ctrlc::set_handler(|| render::INTERRUPTED.store(true, std::sync::atomic::Ordering::SeqCst));
+/// The token Ctrl-C / SIGTERM cancels: the one handler of the process, installed here only.
+fn interrupt_token() -> render::CancelToken {
+    let token = render::CancelToken::new();
+    let t = token.clone();
+    let _ = ctrlc::set_handler(move || t.cancel());
+    token
 }
 
 fn run_reference(a: &ReferenceArgs) -> Result<(), String> {
     use lodestar::compare::reference::{ReferenceOptions, render_reference};
-    set_interrupt_handler();
     let s = render_reference(&ReferenceOptions {
+        cancel: interrupt_token(),
         scene: a.scene.clone(),
         config_file: a.common.config.clone(),
         sets: a.common.sets(),
@@ -617,8 +638,8 @@ fn run_compare(a: &CompareArgs) -> Result<(), String> {
     if let Some(f) = &a.variants {
         variants.extend(runs::load_variants_file(f)?);
     }
-    set_interrupt_handler();
     let outcome = compare::run(&compare::CompareOptions {
+        cancel: interrupt_token(),
         scene: a.scene.clone(),
         config_file: a.common.config.clone(),
         sets: a.common.sets(),

@@ -433,8 +433,9 @@ fn debug_pixel_retraces_the_render() {
     struct Count(u32);
     impl lodestar::integrator::PathRecorder for Count {
         const ENABLED: bool = true;
-        fn record_vertex(&mut self, _: &lodestar::integrator::PathVertex) {
+        fn record_vertex(&mut self, _: Option<u32>, _: &lodestar::integrator::PathVertex) -> u32 {
             self.0 += 1;
+            self.0 - 1
         }
         fn end_path(&mut self, _: Vec3) {}
     }

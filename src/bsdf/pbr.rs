@@ -116,6 +116,21 @@ impl Bsdf {
             && (self.p[2] == 0.0 || self.ggx.is_delta())
     }
 
+    /// Can a sample come from a delta lobe (smooth specular layer or smooth glass)?
+    pub fn has_delta_lobe(&self) -> bool {
+        self.ggx.is_delta() && (self.p[1] > 0.0 || self.p[2] > 0.0)
+    }
+
+    /// Probability of choosing the diffuse lobe (0 for pure metals and glass).
+    pub fn diffuse_probability(&self) -> f32 {
+        self.p[0]
+    }
+
+    /// GGX roughness α of the specular lobes (for learners: how glossy the vertex is).
+    pub fn alpha(&self) -> f32 {
+        self.ggx.alpha
+    }
+
     /// Does this BSDF scatter at all?
     pub fn is_black(&self) -> bool {
         self.p == [0.0; 3]

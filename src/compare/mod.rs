@@ -45,6 +45,8 @@ pub struct CompareOptions {
     pub metric: Metric,
     /// Fraction of per-pixel errors the trimmed relMSE discards.
     pub discard: f64,
+    /// Cancels the runs (Ctrl-C).
+    pub cancel: crate::render::CancelToken,
     /// No per-variant progress lines on stderr.
     pub quiet: bool,
 }
@@ -176,7 +178,15 @@ pub fn run(opts: &CompareOptions) -> Result<Outcome, String> {
             cache = Some((key, p));
         }
         let prepared = &cache.as_ref().expect("just set").1;
-        let run = runs::run_variant(prepared, v, config, opts.budget, &reference, opts.discard)?;
+        let run = runs::run_variant(
+            prepared,
+            v,
+            config,
+            opts.budget,
+            &reference,
+            opts.discard,
+            &opts.cancel,
+        )?;
         let fin = run.final_snapshot();
         if !opts.quiet {
             eprintln!(

@@ -31,6 +31,8 @@ pub struct ReferenceOptions {
     pub spp: u32,
     pub out: PathBuf,
     pub progress: bool,
+    /// Cancels the render (Ctrl-C).
+    pub cancel: render::CancelToken,
 }
 
 /// What was written.
@@ -130,6 +132,7 @@ pub fn render_reference(opts: &ReferenceOptions) -> Result<ReferenceSummary, Str
         &config,
         RenderControl {
             progress: opts.progress,
+            cancel: opts.cancel.clone(),
             ..Default::default()
         },
     );
@@ -198,6 +201,7 @@ mod tests {
             spp: 100,
             out: PathBuf::from("/tmp/x/ref.exr"),
             progress: false,
+            cancel: Default::default(),
         };
         let (c, notes) = reference_config(&opts).unwrap();
         assert_eq!(c.integrator.kind, IntegratorKind::Mis);

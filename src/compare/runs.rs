@@ -365,6 +365,7 @@ pub fn run_variant(
     budget: Budget,
     reference: &[Vec3],
     discard: f64,
+    cancel: &render::CancelToken,
 ) -> Result<Run, String> {
     let mut snapshots: Vec<Snapshot> = Vec::new();
     let mut observer_seconds = 0.0;
@@ -399,6 +400,7 @@ pub fn run_variant(
                 progress: false,
                 observer: Some(&mut observe),
                 max_pass_seconds,
+                cancel: cancel.clone(),
                 ..Default::default()
             },
         )

@@ -9,8 +9,9 @@
 //! Depth follows Mitsuba 3: `max_depth` 1 shows emitters seen directly, 2 adds direct
 //! illumination, and so on; −1 is unlimited (bounded by Russian roulette).
 
+use super::scatter::{Scatter, ScatterSample};
 use super::termination::{Decision, Termination, TerminationContext};
-use super::{NeeRecord, PathRecorder, PathVertex, RayCounts};
+use super::{NeeRecord, PathContext, PathRecorder, PathVertex, RayCounts, VertexId};
 use crate::accel::{Accel, Ray};
 use crate::bsdf::Bsdf;
 use crate::light::{LightSampler, LightSet, interpolate_uv};
@@ -51,6 +52,7 @@ fn power_heuristic(a: f32, b: f32) -> f32 {
 }
 
 /// Everything the integrator reads; shared by all threads, read-only during a pass.
+#[derive(Clone)]
 pub struct PathTracer<'a> {
     pub scene: &'a Scene,
     pub accel: &'a Accel,
@@ -60,6 +62,8 @@ pub struct PathTracer<'a> {
     /// Mitsuba convention; `u32::MAX` for unlimited.
     pub max_depth: u32,
     pub termination: Termination,
+    /// A fixed adjoint estimate for the weight-window policy (a learner replaces it).
+    pub adjoint: Option<f32>,
     test_alpha: bool,
 }
 
@@ -72,6 +76,47 @@ struct Shading {
     uv: Vec2,
     material: u32,
     front: bool,
+}
+
+/// Random dimensions used by the camera ray (pixel jitter).
+pub const CAMERA_DIMENSIONS: u32 = 2;
+/// Random dimensions of one bounce, a fixed block whatever the path does: light selection (1),
+/// light sample (2), lobe/strategy choice (1), direction (2), termination (1). A child of a
+/// split keeps the layout on its own branched stream.
+pub const BOUNCE_DIMENSIONS: u32 = 7;
+
+/// First dimension of the block of the bounce at `depth`.
+#[inline]
+pub fn bounce_dimension(depth: u32) -> u32 {
+    CAMERA_DIMENSIONS.wrapping_add(BOUNCE_DIMENSIONS.wrapping_mul(depth))
+}
+
+/// Paths (the camera path and every child of a split) of one camera sample's tree, at most:
+/// with `max_depth` this bounds the work of one sample to MAX_TREE_PATHS × max_depth vertices.
+pub const MAX_TREE_PATHS: u32 = 64;
+/// Once a tree has this many vertices it splits no more (for unlimited depth).
+pub const MAX_TREE_VERTICES: u32 = 1024;
+
+/// One path (or child of a split) being followed.
+struct PathState {
+    ray: Ray,
+    beta: Vec3,
+    eta_scale: f32,
+    depth: u32,
+    prev: Previous,
+    stream: SampleStream,
+    /// The recorded vertex whose sampled direction `ray` follows.
+    parent: Option<VertexId>,
+    /// For a child of a split: the vertex already found (its emission already counted).
+    found: Option<crate::accel::Hit>,
+}
+
+/// What a camera sample's path tree gathers.
+struct Accumulator {
+    radiance: Vec3,
+    tree_vertices: u32,
+    paths: u32,
+    pending: Vec<PathState>,
 }
 
 /// State of the previous scattering vertex, for MIS of emission found by BSDF sampling.
@@ -108,6 +153,7 @@ impl<'a> PathTracer<'a> {
             kind,
             max_depth,
             termination,
+            adjoint: None,
             test_alpha,
         }
     }
@@ -216,54 +262,312 @@ impl<'a> PathTracer<'a> {
         }
     }
 
-    /// Estimates the radiance arriving at the camera along `ray`.
+    /// Estimates the radiance arriving at the camera along `ray`, drawing from `stream` (whose
+    /// first [`CAMERA_DIMENSIONS`] the caller used for the ray). A path that splits continues
+    /// as several children on a small explicit stack; without splitting the stack is never
+    /// touched (it does not allocate).
     pub fn li<R: PathRecorder>(
         &self,
-        mut ray: Ray,
-        stream: &mut SampleStream,
+        ray: Ray,
+        ctx: &PathContext,
+        stream: SampleStream,
         counts: &mut RayCounts,
         recorder: &mut R,
     ) -> SampleResult {
-        let scene = self.scene;
         let mut out = SampleResult::default();
-        let mut radiance = Vec3::ZERO;
-        let mut beta = Vec3::ONE;
-        let mut eta_scale = 1.0f32;
-        let mut depth: u32 = 0;
-        let mut prev = Previous {
-            p: ray.origin,
-            n: Vec3::ZERO,
-            pdf: 0.0,
-            delta: true,
+        let mut acc = Accumulator {
+            radiance: Vec3::ZERO,
+            tree_vertices: 0,
+            paths: 1,
+            pending: Vec::new(),
         };
         counts.camera += 1;
+        let mut state = PathState {
+            prev: Previous {
+                p: ray.origin,
+                n: Vec3::ZERO,
+                pdf: 0.0,
+                delta: true,
+            },
+            ray,
+            beta: Vec3::ONE,
+            eta_scale: 1.0,
+            depth: 0,
+            stream,
+            parent: None,
+            found: None,
+        };
         loop {
-            let Some(hit) = self.intersect(&ray) else {
-                // Escaped: the environment.
-                if let (Some(env), Some(env_light)) =
-                    (scene.environment.as_ref(), self.lights.environment)
-                {
-                    let le = env.eval(ray.direction);
-                    let w = self.emission_weight(
-                        prev,
-                        || {
-                            self.light_sampler.pmf(env_light, prev.p, prev.n)
-                                * self.lights.pdf_li_environment(scene, ray.direction)
-                        },
-                        depth,
-                    );
-                    radiance += beta * le * w;
-                }
-                break;
-            };
-            let mut sh = self.shade(&hit);
-            let wo = -ray.direction;
-            sh.front = wo.dot(sh.ng) > 0.0;
-            let material = &scene.materials[sh.material as usize];
+            while self.bounce(&mut state, ctx, &mut acc, &mut out, counts, recorder) {}
+            match acc.pending.pop() {
+                Some(child) => state = child,
+                None => break,
+            }
+        }
+        if R::ENABLED {
+            recorder.end_path(acc.radiance);
+        }
+        out.radiance = acc.radiance;
+        out
+    }
 
-            // Emission found by this ray.
-            let mut emission = (Vec3::ZERO, 0.0f32);
-            if material.is_emissive() && (sh.front || material.double_sided) {
+    /// One bounce of a path: finds the next vertex (or the environment), adds its emission,
+    /// lets the termination policy decide, samples a light and the next direction. Returns
+    /// whether the path goes on.
+    fn bounce<R: PathRecorder>(
+        &self,
+        st: &mut PathState,
+        ctx: &PathContext,
+        acc: &mut Accumulator,
+        out: &mut SampleResult,
+        counts: &mut RayCounts,
+        recorder: &mut R,
+    ) -> bool {
+        let scene = self.scene;
+        let (hit, emission) = match st.found.take() {
+            // A child of a split starts at the vertex its parent found and counted.
+            Some(hit) => (hit, (Vec3::ZERO, 0.0)),
+            None => match self.intersect(&st.ray) {
+                Some(hit) => {
+                    let e = self.emission_at(st, &hit, acc, recorder);
+                    (hit, e)
+                }
+                None => {
+                    self.escape(st, acc, recorder);
+                    return false;
+                }
+            },
+        };
+        acc.tree_vertices += 1;
+        let mut sh = self.shade(&hit);
+        let wo = -st.ray.direction;
+        sh.front = wo.dot(sh.ng) > 0.0;
+        if st.depth == 0 {
+            out.depth = hit.t;
+            out.normal = sh.ns;
+        }
+        if st.depth + 1 >= self.max_depth {
+            return false;
+        }
+        let material = &scene.materials[sh.material as usize];
+        let m = material.evaluate(sh.uv, &scene.textures);
+        let (ng, ns) = orient_normals(&m, &sh, wo);
+        let frame = Frame::from_normal(ns);
+        let scatter = Scatter::new(Bsdf::new(&m, frame, ng, wo));
+        if st.depth == 0 {
+            out.albedo = scatter.bsdf.albedo();
+        }
+        if scatter.bsdf.is_black() {
+            return false;
+        }
+
+        // Roulette or splitting at this vertex (policies that need the vertex).
+        let mut decision = Decision::Continue { survival: 1.0 };
+        if st.depth > 0 && self.termination.decides_at_vertex() {
+            decision = self.decide_at_vertex(st, ctx, &hit, acc, counts);
+            if decision == Decision::Stop {
+                counts.vertex_kills += 1;
+                return false;
+            }
+        }
+        st.stream.set_dimension(bounce_dimension(st.depth));
+
+        // The normal the light sampler bounds the receiver's cosine with: the side that
+        // receives light, or none for a surface that also transmits.
+        let n_sel = if m.transmission > 0.0 { Vec3::ZERO } else { ng };
+
+        // Next-event estimation.
+        let radiance_before = acc.radiance;
+        let mut nee = NeeRecord::default();
+        if self.kind != IntegratorKind::Bsdf && !scatter.is_delta_only() {
+            nee = self.sample_direct(&scatter, sh.p, ng, n_sel, wo, &mut st.stream, counts);
+            let c = st.beta * nee.contribution;
+            acc.radiance += c;
+            if R::ENABLED {
+                recorder.add_radiance(st.parent, c);
+            }
+        } else {
+            // Keep the dimension layout identical whatever the integrator.
+            st.stream.next_1d();
+            st.stream.next_2d();
+        }
+
+        // The next direction.
+        let u_lobe = st.stream.next_1d();
+        let u_dir = st.stream.next_2d();
+        let sample = scatter.sample(wo, u_lobe, u_dir);
+        let mut id = 0;
+        if R::ENABLED {
+            let vertex = PathVertex {
+                position: sh.p,
+                normal: ns,
+                geometric_normal: ng,
+                wo,
+                wi: sample.map_or(Vec3::ZERO, |s| s.wi),
+                pdf: sample.map_or(0.0, |s| s.pdf),
+                delta: sample.is_some_and(|s| s.lobe.is_delta()),
+                guided: sample.is_some_and(|s| s.guided),
+                throughput: st.beta,
+                radiance_before,
+                lobe: sample.map_or(crate::bsdf::Lobe::Diffuse, |s| s.lobe),
+                weight: sample.map_or(Vec3::ZERO, |s| s.weight),
+                emission: emission.0,
+                emission_weight: emission.1,
+                nee,
+                decision,
+                eta: m.ior,
+                roughness: scatter.bsdf.alpha(),
+                guide_probability: scatter.guide_probability(),
+                adjoint: None,
+            };
+            id = recorder.record_vertex(st.parent, &vertex);
+        }
+        let Some(s) = sample else {
+            return false;
+        };
+        self.continue_path(st, &m, &sh, ng, n_sel, wo, s, counts, id)
+    }
+
+    /// Applies a sampled direction to the path: throughput, η scale, MIS state, the next ray,
+    /// and the termination policy's decision before that ray is traced.
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    fn continue_path(
+        &self,
+        st: &mut PathState,
+        m: &crate::scene::MaterialSample,
+        sh: &Shading,
+        ng: Vec3,
+        n_sel: Vec3,
+        wo: Vec3,
+        s: ScatterSample,
+        counts: &mut RayCounts,
+        id: VertexId,
+    ) -> bool {
+        st.beta *= s.weight;
+        if s.lobe == crate::bsdf::Lobe::SpecularTransmission
+            || s.lobe == crate::bsdf::Lobe::GlossyTransmission
+        {
+            // Radiance scales by 1/η² through a refraction; undo that for roulette.
+            let entering = wo.dot(sh.ng) > 0.0;
+            st.eta_scale *= if entering {
+                m.ior * m.ior
+            } else {
+                1.0 / (m.ior * m.ior)
+            };
+        }
+        if !(st.beta.max_element() > 0.0) || !st.beta.is_finite() {
+            return false;
+        }
+        st.prev = Previous {
+            p: sh.p,
+            n: n_sel,
+            pdf: s.pdf,
+            delta: s.lobe.is_delta(),
+        };
+        st.parent = Some(id);
+        st.depth += 1;
+        st.ray = self.accel.spawn_ray(sh.p, ng, s.wi);
+        counts.extension += 1;
+
+        let u_rr = st.stream.next_1d();
+        let ctx = TerminationContext {
+            depth: st.depth,
+            throughput: st.beta,
+            eta_scale: st.eta_scale,
+            pixel_estimate: None,
+            adjoint: None,
+        };
+        match self.termination.after_bounce(&ctx, u_rr) {
+            Decision::Stop => false,
+            Decision::Continue { survival } => {
+                st.beta /= survival;
+                true
+            }
+            // No policy splits before the ray is traced (children would share it).
+            Decision::Split { .. } => true,
+        }
+    }
+
+    /// The termination policy's decision at a vertex (depth ≥ 1): roulette scales the
+    /// throughput; a split pushes the extra children (independent streams, the same vertex)
+    /// and keeps this path as child 0. Bounded: a camera sample's tree has at most
+    /// [`MAX_TREE_PATHS`] paths and splits no more after [`MAX_TREE_VERTICES`] vertices;
+    /// children refused by a cap are folded into the weight of those that go (n children of
+    /// weight 1/q become m of weight n/(m·q)), which keeps the estimate unbiased.
+    fn decide_at_vertex(
+        &self,
+        st: &mut PathState,
+        ctx: &PathContext,
+        hit: &crate::accel::Hit,
+        acc: &mut Accumulator,
+        counts: &mut RayCounts,
+    ) -> Decision {
+        // The termination dimension of the previous bounce's block (unused by this policy
+        // after that bounce), so the block layout stays fixed.
+        st.stream
+            .set_dimension(bounce_dimension(st.depth - 1) + BOUNCE_DIMENSIONS - 1);
+        let u = st.stream.next_1d();
+        let tctx = TerminationContext {
+            depth: st.depth,
+            throughput: st.beta,
+            eta_scale: st.eta_scale,
+            pixel_estimate: ctx.pixel_estimate,
+            adjoint: self.adjoint,
+        };
+        let decision = self.termination.at_vertex(&tctx, u);
+        match decision {
+            Decision::Stop => {}
+            Decision::Continue { survival } => st.beta /= survival,
+            Decision::Split { n, q } => {
+                let room = if acc.tree_vertices >= MAX_TREE_VERTICES {
+                    0
+                } else {
+                    MAX_TREE_PATHS - acc.paths
+                };
+                let go = n.min(room + 1).max(1);
+                acc.paths += go - 1;
+                counts.splits += 1;
+                counts.split_children += go as u64;
+                if go < n {
+                    counts.splits_capped += 1;
+                }
+                // n children of weight 1/q, or `go` of them carrying n/go each.
+                st.beta *= n as f32 / (q * go as f32);
+                for k in 1..go {
+                    acc.pending.push(PathState {
+                        ray: st.ray,
+                        beta: st.beta,
+                        eta_scale: st.eta_scale,
+                        depth: st.depth,
+                        prev: st.prev,
+                        stream: st.stream.branch(k),
+                        parent: st.parent,
+                        found: Some(*hit),
+                    });
+                }
+            }
+        }
+        decision
+    }
+
+    /// Emission found by the ray of `st` at `hit`, added MIS-weighted; returns (Le, weight).
+    fn emission_at<R: PathRecorder>(
+        &self,
+        st: &PathState,
+        hit: &crate::accel::Hit,
+        acc: &mut Accumulator,
+        recorder: &mut R,
+    ) -> (Vec3, f32) {
+        let scene = self.scene;
+        let t = &scene.mesh.triangles[hit.triangle as usize];
+        let material = &scene.materials[t.material as usize];
+        let mut emission = (Vec3::ZERO, 0.0f32);
+        if material.is_emissive() {
+            let sh = self.shade(hit);
+            let front = -st.ray.direction.dot(sh.ng) > 0.0;
+            if front || material.double_sided {
+                let prev = st.prev;
                 let le = material.emission(sh.uv, &scene.textures);
                 let w = self.emission_weight(
                     prev,
@@ -279,127 +583,51 @@ impl<'a> PathTracer<'a> {
                         }
                         None => 0.0,
                     },
-                    depth,
+                    st.depth,
                 );
-                radiance += beta * le * w;
+                acc.radiance += st.beta * le * w;
                 emission = (le, w);
             }
-            if depth == 0 {
-                out.depth = hit.t;
-                out.normal = sh.ns;
-            }
-            if depth + 1 >= self.max_depth {
-                break;
-            }
-
-            // Orient the frame. Opaque surfaces shade on the side the ray came from; glass
-            // keeps the outward normal so the BSDF knows inside from outside.
-            let m = material.evaluate(sh.uv, &scene.textures);
-            let (mut ng, mut ns) = (sh.ng, sh.ns);
-            if m.transmission <= 0.0 && !sh.front {
-                ng = -ng;
-                ns = -ns;
-            }
-            if m.transmission <= 0.0 {
-                if m.metallic > 0.0 || m.specular_factor > 0.0 {
-                    // A specular lobe: keep the view's mirror reflection above the surface.
-                    ns = bend_shading_normal(ng, wo, ns);
-                } else if wo.dot(ns) <= 1e-4 {
-                    // Purely diffuse: only a normal that hides wo falls back to the geometric
-                    // one (bending would change the diffuse look at every silhouette, which
-                    // Mitsuba and Cycles do not).
-                    ns = ng;
-                }
-            }
-            let frame = Frame::from_normal(ns);
-            let bsdf = Bsdf::new(&m, frame, ng, wo);
-            if depth == 0 {
-                out.albedo = bsdf.albedo();
-            }
-            if bsdf.is_black() {
-                break;
-            }
-
-            // The normal the light sampler bounds the receiver's cosine with: the side that
-            // receives light, or none for a surface that also transmits.
-            let n_sel = if m.transmission > 0.0 { Vec3::ZERO } else { ng };
-
-            // Next-event estimation.
-            let radiance_before = radiance;
-            let mut nee = NeeRecord::default();
-            if self.kind != IntegratorKind::Bsdf && !bsdf.is_delta_only() {
-                nee = self.sample_direct(&bsdf, sh.p, ng, n_sel, wo, stream, counts);
-                radiance += beta * nee.contribution;
-            } else {
-                // Keep the dimension layout identical whatever the integrator.
-                stream.next_1d();
-                stream.next_2d();
-            }
-
-            // BSDF sampling for the next direction.
-            let u_lobe = stream.next_1d();
-            let u_dir = stream.next_2d();
-            let Some(s) = bsdf.sample(wo, u_lobe, u_dir) else {
-                break;
-            };
-            if R::ENABLED {
-                recorder.record_vertex(&PathVertex {
-                    position: sh.p,
-                    normal: ns,
-                    wo,
-                    wi: s.wi,
-                    pdf: s.pdf,
-                    delta: s.lobe.is_delta(),
-                    throughput: beta,
-                    radiance_before,
-                    lobe: s.lobe,
-                    weight: s.weight,
-                    emission: emission.0,
-                    emission_weight: emission.1,
-                    nee,
-                });
-            }
-            beta *= s.weight;
-            if s.lobe == crate::bsdf::Lobe::SpecularTransmission
-                || s.lobe == crate::bsdf::Lobe::GlossyTransmission
-            {
-                // Radiance scales by 1/η² through a refraction; undo that for roulette.
-                let entering = wo.dot(sh.ng) > 0.0;
-                eta_scale *= if entering {
-                    m.ior * m.ior
-                } else {
-                    1.0 / (m.ior * m.ior)
-                };
-            }
-            if !(beta.max_element() > 0.0) || !beta.is_finite() {
-                break;
-            }
-            prev = Previous {
-                p: sh.p,
-                n: n_sel,
-                pdf: s.pdf,
-                delta: s.lobe.is_delta(),
-            };
-            depth += 1;
-            ray = self.accel.spawn_ray(sh.p, ng, s.wi);
-            counts.extension += 1;
-
-            let u_rr = stream.next_1d();
-            let ctx = TerminationContext {
-                depth,
-                throughput: beta,
-                eta_scale,
-            };
-            match self.termination.decide(&ctx, u_rr) {
-                Decision::Stop => break,
-                Decision::Continue { survival } => beta /= survival,
-            }
         }
-        if R::ENABLED {
-            recorder.end_path(radiance);
+        if R::ENABLED
+            && let Some(id) = st.parent
+        {
+            recorder.ray_hit(
+                id,
+                hit.t,
+                st.beta * emission.0,
+                st.beta * emission.0 * emission.1,
+            );
         }
-        out.radiance = radiance;
-        out
+        emission
+    }
+
+    /// A ray that left the scene: the environment's emission, MIS-weighted.
+    fn escape<R: PathRecorder>(&self, st: &PathState, acc: &mut Accumulator, recorder: &mut R) {
+        let scene = self.scene;
+        let ray = &st.ray;
+        let prev = st.prev;
+        let mut le = Vec3::ZERO;
+        let mut c = Vec3::ZERO;
+        if let (Some(env), Some(env_light)) = (scene.environment.as_ref(), self.lights.environment)
+        {
+            le = env.eval(ray.direction);
+            let w = self.emission_weight(
+                prev,
+                || {
+                    self.light_sampler.pmf(env_light, prev.p, prev.n)
+                        * self.lights.pdf_li_environment(scene, ray.direction)
+                },
+                st.depth,
+            );
+            c = st.beta * le * w;
+            acc.radiance += c;
+        }
+        if R::ENABLED
+            && let Some(id) = st.parent
+        {
+            recorder.ray_hit(id, f32::INFINITY, st.beta * le, c);
+        }
     }
 
     /// MIS weight of emission found by a BSDF-sampled ray (or the camera ray).
@@ -415,12 +643,13 @@ impl<'a> PathTracer<'a> {
         }
     }
 
-    /// One light sample at a non-delta vertex, MIS-weighted for `mis`. `n_sel` is the normal
-    /// the light sampler is given (see [`LightSampler`]).
+    /// One light sample at a non-delta vertex, MIS-weighted for `mis` against the vertex's
+    /// scattering strategy. `n_sel` is the normal the light sampler is given (see
+    /// [`LightSampler`]).
     #[allow(clippy::too_many_arguments)]
     fn sample_direct(
         &self,
-        bsdf: &Bsdf,
+        scatter: &Scatter,
         p: Vec3,
         ng: Vec3,
         n_sel: Vec3,
@@ -439,11 +668,12 @@ impl<'a> PathTracer<'a> {
         let Some(ls) = self.lights.sample_li(light, self.scene, p, u) else {
             return rec;
         };
+        rec.wi = ls.wi;
         rec.light_pdf = sel_pdf * ls.pdf;
         if !(ls.pdf > 0.0) || ls.li.max_element() <= 0.0 {
             return rec;
         }
-        let (f, bsdf_pdf) = bsdf.eval_pdf(wo, ls.wi);
+        let (f, bsdf_pdf) = scatter.eval_pdf(wo, ls.wi);
         rec.bsdf_pdf = bsdf_pdf;
         if f.max_element() <= 0.0 {
             return rec;
@@ -469,11 +699,35 @@ impl<'a> PathTracer<'a> {
         };
         let contrib = f * ls.li * (w / light_pdf);
         rec.mis_weight = w;
+        rec.li = ls.li;
         // A non-finite contribution is kept: the film counts it as invalid and reports it,
         // rather than the integrator hiding it.
         rec.contribution = contrib;
         rec
     }
+}
+
+/// Orients the frame. Opaque surfaces shade on the side the ray came from; glass keeps the
+/// outward normal so the BSDF knows inside from outside. Returns (geometric, shading) normal.
+#[inline]
+fn orient_normals(m: &crate::scene::MaterialSample, sh: &Shading, wo: Vec3) -> (Vec3, Vec3) {
+    let (mut ng, mut ns) = (sh.ng, sh.ns);
+    if m.transmission <= 0.0 && !sh.front {
+        ng = -ng;
+        ns = -ns;
+    }
+    if m.transmission <= 0.0 {
+        if m.metallic > 0.0 || m.specular_factor > 0.0 {
+            // A specular lobe: keep the view's mirror reflection above the surface.
+            ns = bend_shading_normal(ng, wo, ns);
+        } else if wo.dot(ns) <= 1e-4 {
+            // Purely diffuse: only a normal that hides wo falls back to the geometric one
+            // (bending would change the diffuse look at every silhouette, which Mitsuba and
+            // Cycles do not).
+            ns = ng;
+        }
+    }
+    (ng, ns)
 }
 
 /// Bends an opaque surface's shading normal `ns` (interpolated or normal-mapped) towards the

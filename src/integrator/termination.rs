@@ -1,7 +1,16 @@
-//! Termination policies: after each bounce the integrator asks whether the path stops or
-//! continues (and with what weight). The policy sees only a small context, so adjoint-driven
-//! roulette and splitting (Vorba & Křivánek 2016), which also needs the film's per-pixel
-//! estimate, can be added as another variant without touching the path loop.
+//! Termination policies: Russian roulette and splitting. The path loop consults a policy at
+//! two fixed points of every bounce, each with the random number of its own dimension:
+//!
+//! - [`Termination::after_bounce`], once a direction is sampled and before its ray is traced
+//!   (throughput roulette decides here: a killed path costs no ray);
+//! - [`Termination::at_vertex`], once the next vertex is found and its scattering object is
+//!   built, before next-event estimation (a weight window decides here: it needs the vertex to
+//!   know the expected contribution, and each child of a split does its own light sample and
+//!   BSDF sample).
+//!
+//! A policy sees only a small [`TerminationContext`], so adjoint-driven roulette and splitting
+//! (Vorba & Křivánek 2016), which needs the pixel estimate and the adjoint, is one more variant
+//! here, not a change to the path loop.
 
 use glam::Vec3;
 use serde::{Deserialize, Serialize};
@@ -24,6 +33,12 @@ pub enum Decision {
     Continue {
         survival: f32,
     },
+    /// Continue as `n` ≥ 1 independent children, each with the throughput divided by `q`,
+    /// where E[n] = q (so the expected total weight of the children is the parent's).
+    Split {
+        n: u32,
+        q: f32,
+    },
 }
 
 /// What the policy may look at.
@@ -36,6 +51,62 @@ pub struct TerminationContext {
     /// Accumulated η² of refractions, undone for the survival test (pbrt-v4's `etaScale`), so
     /// paths inside glass are not killed for a scaling that cancels on the way out.
     pub eta_scale: f32,
+    /// The pixel's estimated value Ĩ (luminance, from earlier passes), if known.
+    pub pixel_estimate: Option<f32>,
+    /// The expected radiance L̃ leaving this vertex towards the previous one (luminance), if
+    /// known: the adjoint of Vorba & Křivánek 2016.
+    pub adjoint: Option<f32>,
+}
+
+/// The weight window of Vorba & Křivánek 2016, §4 (after Booth's weight windows in neutron
+/// transport): with centre C = Ĩ / L̃ and ratio `s`, the window is [δ⁻, δ⁺] with
+/// δ⁻ = 2C / (1 + s) and δ⁺ = s·δ⁻. A path of weight `w` below the window survives with
+/// probability w / δ⁻ (and then weighs δ⁻); above it, it splits into n = ⌊w/δ⁺ + u⌋ ≥ 1 children
+/// of weight w / q, q = w / δ⁺; inside it, it continues. `max_split` caps n (q is capped with
+/// it, which keeps E[n] = q and so the estimate unbiased).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct WeightWindow {
+    pub lower: f32,
+    pub upper: f32,
+}
+
+impl WeightWindow {
+    /// The window around centre `c` with ratio `s` (> 1).
+    #[inline]
+    pub fn new(c: f32, s: f32) -> Self {
+        let lower = 2.0 * c / (1.0 + s);
+        Self {
+            lower,
+            upper: s * lower,
+        }
+    }
+
+    /// Decides for a path of weight `w` (luminance of the throughput) with one uniform `u`.
+    #[inline]
+    pub fn decide(&self, w: f32, u: f32, splitting: bool, max_split: u32) -> Decision {
+        if !(w > 0.0) || !w.is_finite() {
+            return Decision::Stop;
+        }
+        if w < self.lower {
+            // Survival probability w/δ⁻ — not δ⁻/w, the inverted ratio of a known bug.
+            let survival = w / self.lower;
+            return if u < survival {
+                Decision::Continue { survival }
+            } else {
+                Decision::Stop
+            };
+        }
+        if splitting && w > self.upper && max_split > 1 {
+            let q = (w / self.upper).min(max_split as f32);
+            let n = ((q + u) as u32).clamp(1, max_split);
+            return if n == 1 && q < 1.0 + f32::EPSILON {
+                Decision::Continue { survival: 1.0 }
+            } else {
+                Decision::Split { n, q }
+            };
+        }
+        Decision::Continue { survival: 1.0 }
+    }
 }
 
 /// A termination policy.
@@ -45,6 +116,15 @@ pub enum Termination {
     /// Russian roulette on the throughput from bounce `start_depth` on.
     Throughput {
         start_depth: u32,
+    },
+    /// A weight window whose centre is the pixel estimate over the adjoint (Vorba & Křivánek
+    /// 2016), decided at each vertex from `start_depth` on; where either estimate is missing
+    /// the path falls back to throughput roulette at that vertex.
+    Window {
+        start_depth: u32,
+        ratio: f32,
+        splitting: bool,
+        max_split: u32,
     },
 }
 
@@ -56,23 +136,54 @@ impl Termination {
         }
     }
 
-    /// Decides with one uniform random number `u`.
+    /// Does this policy decide at vertices (and so need the pixel estimate and adjoint)?
     #[inline]
-    pub fn decide(&self, ctx: &TerminationContext, u: f32) -> Decision {
+    pub fn decides_at_vertex(&self) -> bool {
+        matches!(self, Termination::Window { .. })
+    }
+
+    /// The decision after a bounce, before its ray is traced.
+    #[inline]
+    pub fn after_bounce(&self, ctx: &TerminationContext, u: f32) -> Decision {
         match *self {
-            Termination::Never => Decision::Continue { survival: 1.0 },
-            Termination::Throughput { start_depth } => {
-                if ctx.depth < start_depth {
-                    return Decision::Continue { survival: 1.0 };
-                }
-                let q = (ctx.throughput * ctx.eta_scale).max_element().min(1.0);
-                if !(q > 0.0) || u >= q {
-                    Decision::Stop
-                } else {
-                    Decision::Continue { survival: q }
+            Termination::Throughput { start_depth } if ctx.depth >= start_depth => {
+                throughput_roulette(ctx, u)
+            }
+            _ => Decision::Continue { survival: 1.0 },
+        }
+    }
+
+    /// The decision at a vertex, before its light sample and scattering.
+    #[inline]
+    pub fn at_vertex(&self, ctx: &TerminationContext, u: f32) -> Decision {
+        match *self {
+            Termination::Window {
+                start_depth,
+                ratio,
+                splitting,
+                max_split,
+            } if ctx.depth >= start_depth => {
+                let w = crate::scene::environment::luminance(ctx.throughput);
+                match (ctx.pixel_estimate, ctx.adjoint) {
+                    (Some(i), Some(l)) if i > 0.0 && l > 0.0 && (i / l).is_finite() => {
+                        WeightWindow::new(i / l, ratio).decide(w, u, splitting, max_split)
+                    }
+                    _ => throughput_roulette(ctx, u),
                 }
             }
+            _ => Decision::Continue { survival: 1.0 },
         }
+    }
+}
+
+/// Survival probability min(1, max component of throughput · η scale).
+#[inline]
+fn throughput_roulette(ctx: &TerminationContext, u: f32) -> Decision {
+    let q = (ctx.throughput * ctx.eta_scale).max_element().min(1.0);
+    if !(q > 0.0) || u >= q {
+        Decision::Stop
+    } else {
+        Decision::Continue { survival: q }
     }
 }
 
@@ -80,32 +191,139 @@ impl Termination {
 mod tests {
     use super::*;
 
+    fn ctx(throughput: Vec3) -> TerminationContext {
+        TerminationContext {
+            depth: 3,
+            throughput,
+            eta_scale: 1.0,
+            pixel_estimate: None,
+            adjoint: None,
+        }
+    }
+
+    /// E[1/survival · survives] = 1.
     #[test]
     fn roulette_is_unbiased() {
         let t = Termination::new(RouletteKind::Throughput, 0);
-        let ctx = TerminationContext {
-            depth: 3,
-            throughput: Vec3::new(0.3, 0.1, 0.2),
-            eta_scale: 1.0,
-        };
+        let c = ctx(Vec3::new(0.3, 0.1, 0.2));
         let n = 100_000;
         let mut sum = 0.0f64;
         for i in 0..n {
             let u = crate::sampling::SampleStream::new(4, i, 0).next_1d();
-            if let Decision::Continue { survival } = t.decide(&ctx, u) {
+            if let Decision::Continue { survival } = t.after_bounce(&c, u) {
                 sum += 1.0 / survival as f64;
             }
         }
         let mean = sum / n as f64;
         assert!((mean - 1.0).abs() < 0.02, "E[weight] = {mean}");
         assert_eq!(
-            Termination::Never.decide(&ctx, 0.99),
+            Termination::Never.after_bounce(&c, 0.99),
             Decision::Continue { survival: 1.0 }
         );
-        let zero = TerminationContext {
-            throughput: Vec3::ZERO,
-            ..ctx
+        assert_eq!(t.after_bounce(&ctx(Vec3::ZERO), 0.0), Decision::Stop);
+    }
+
+    /// The expected total weight of what a decision leaves (children × 1/q, or a survivor ×
+    /// 1/survival) is the parent's, for weights below, inside and above the window; and the
+    /// direction of each decision is the right one (the inverted survival ratio δ⁻/w would
+    /// make low-weight paths survive more often than high-weight ones and fail here).
+    #[test]
+    fn weight_window_is_unbiased_and_decides_the_right_way() {
+        let window = WeightWindow::new(1.0, 5.0); // δ⁻ = 1/3, δ⁺ = 5/3
+        assert!((window.lower - 1.0 / 3.0).abs() < 1e-6);
+        assert!((window.upper - 5.0 / 3.0).abs() < 1e-6);
+        let n = 200_000u32;
+        for (w, max_split) in [
+            (0.01f32, 8),
+            (0.1, 8),
+            (0.3, 8),
+            (1.0, 8),
+            (2.0, 8),
+            (4.7, 8),
+            (9.9, 8),
+            (100.0, 8),
+            (3.3, 2),
+        ] {
+            let (mut total, mut survived, mut children) = (0.0f64, 0u32, 0u64);
+            for i in 0..n {
+                let u = crate::sampling::SampleStream::new(21, i, 0).next_1d();
+                match window.decide(w, u, true, max_split) {
+                    Decision::Stop => {}
+                    Decision::Continue { survival } => {
+                        survived += 1;
+                        children += 1;
+                        total += 1.0 / survival as f64;
+                    }
+                    Decision::Split { n, q } => {
+                        assert!(n >= 1 && n <= max_split, "n = {n}");
+                        survived += 1;
+                        children += n as u64;
+                        total += n as f64 / q as f64;
+                    }
+                }
+            }
+            let mean = total / n as f64;
+            // Binomial / split-count noise: the standard error is below 0.003 for every case.
+            assert!(
+                (mean - 1.0).abs() < 0.012,
+                "w {w}: E[total weight] = {mean}"
+            );
+            let share = survived as f64 / n as f64;
+            let mean_children = children as f64 / n as f64;
+            if w < window.lower {
+                let expected = (w / window.lower) as f64;
+                assert!(
+                    (share - expected).abs() < 0.01,
+                    "w {w}: survival {share}, expected w/δ⁻ = {expected}"
+                );
+            } else if w > window.upper {
+                let q = ((w / window.upper) as f64).min(max_split as f64);
+                assert!(
+                    (mean_children - q).abs() < 0.02 * q,
+                    "w {w}: {mean_children} children on average, expected {q}"
+                );
+            } else {
+                assert_eq!(share, 1.0);
+                assert_eq!(mean_children, 1.0);
+            }
+        }
+        // Without splitting, heavy paths just continue.
+        assert_eq!(
+            window.decide(50.0, 0.5, false, 8),
+            Decision::Continue { survival: 1.0 }
+        );
+        assert_eq!(window.decide(f32::NAN, 0.5, true, 8), Decision::Stop);
+    }
+
+    /// Without a pixel estimate or adjoint the window policy is throughput roulette; before
+    /// `start_depth` it never decides.
+    #[test]
+    fn window_falls_back_to_throughput_roulette() {
+        let t = Termination::Window {
+            start_depth: 2,
+            ratio: 5.0,
+            splitting: true,
+            max_split: 8,
         };
-        assert_eq!(t.decide(&zero, 0.0), Decision::Stop);
+        let c = ctx(Vec3::splat(0.25));
+        for u in [0.1f32, 0.3] {
+            assert_eq!(t.at_vertex(&c, u), throughput_roulette(&c, u));
+        }
+        let early = TerminationContext { depth: 1, ..c };
+        assert_eq!(
+            t.at_vertex(&early, 0.99),
+            Decision::Continue { survival: 1.0 }
+        );
+        // With both estimates: a heavy path (w = 0.25 ≫ δ⁺ = 5/3 · 0.01) splits.
+        let known = TerminationContext {
+            pixel_estimate: Some(0.01),
+            adjoint: Some(1.0),
+            ..c
+        };
+        assert!(matches!(t.at_vertex(&known, 0.5), Decision::Split { .. }));
+        assert_eq!(
+            t.after_bounce(&known, 0.99),
+            Decision::Continue { survival: 1.0 }
+        );
     }
 }

@@ -23,8 +23,9 @@ pub fn to_unit_f32(bits: u64) -> f32 {
 }
 
 /// The random stream of one camera sample: (seed, pixel, sample index) fixed, dimensions drawn
-/// in order. Cheap to create (two mixes) and `Copy`, so a path can fork it.
-#[derive(Clone, Copy, Debug)]
+/// in order. Cheap to create (two mixes). Deliberately not `Copy`: a copy replays the same
+/// numbers, so a path that forks (splitting) must ask for [`SampleStream::branch`] instead.
+#[derive(Clone, Debug, PartialEq, Eq)]
 pub struct SampleStream {
     key: u64,
     dimension: u32,
@@ -51,6 +52,19 @@ impl SampleStream {
     #[inline]
     pub fn dimension(&self) -> u32 {
         self.dimension
+    }
+
+    /// The stream of child `k` of a path that splits here: an independent key derived from this
+    /// stream's key, `k` and the current dimension (so children split at different bounces
+    /// differ too), at the same dimension, so the child keeps the per-bounce block layout.
+    /// Deterministic: the same parent state and `k` give the same child.
+    #[inline]
+    pub fn branch(&self, k: u32) -> Self {
+        let salt = ((k as u64) << 32 | self.dimension as u64) ^ 0x632b_e59b_d9b4_e019;
+        Self {
+            key: mix64(self.key ^ mix64(salt)),
+            dimension: self.dimension,
+        }
     }
 
     /// Next uniform value in [0, 1).
@@ -101,6 +115,53 @@ mod tests {
         let e = n as f64 / 16.0;
         let chi: f64 = buckets.iter().map(|&c| (c as f64 - e).powi(2) / e).sum();
         assert!(chi < 37.7, "chi2 {chi}");
+    }
+
+    #[test]
+    fn branches_are_deterministic_and_independent() {
+        let mut parent = SampleStream::new(3, 40, 7);
+        parent.set_dimension(23);
+        let draws = |s: &SampleStream| {
+            let mut s = s.clone();
+            (0..64).map(|_| s.next_1d()).collect::<Vec<f32>>()
+        };
+        // Deterministic, and the child keeps the parent's dimension.
+        assert_eq!(parent.branch(1), parent.branch(1));
+        assert_eq!(parent.branch(1).dimension(), 23);
+        let own = draws(&parent);
+        let kids: Vec<Vec<f32>> = (1..5).map(|k| draws(&parent.branch(k))).collect();
+        for (i, a) in kids.iter().enumerate() {
+            assert_ne!(a, &own, "child {} replays its parent", i + 1);
+            for b in &kids[i + 1..] {
+                assert_ne!(a, b);
+            }
+        }
+        // Splitting at another dimension gives other children.
+        let mut later = parent.clone();
+        later.set_dimension(30);
+        let mut a = parent.branch(1);
+        let mut b = later.branch(1);
+        b.set_dimension(23);
+        assert_ne!(a.next_1d(), b.next_1d());
+        // Independence: the correlation between a parent's and its children's values over many
+        // streams is zero within statistical error (n = 20000 pairs: |ρ| < 4/sqrt(n) = 0.028).
+        let n = 20_000;
+        let (mut sx, mut sy, mut sxy, mut sxx, mut syy) = (0.0f64, 0.0, 0.0, 0.0, 0.0);
+        for i in 0..n {
+            let mut p = SampleStream::new(11, i, 0);
+            p.set_dimension(9);
+            let x = p.clone().next_1d() as f64;
+            let y = p.branch(1 + i % 3).next_1d() as f64;
+            sx += x;
+            sy += y;
+            sxy += x * y;
+            sxx += x * x;
+            syy += y * y;
+        }
+        let nf = n as f64;
+        let cov = sxy / nf - sx * sy / (nf * nf);
+        let rho = cov / ((sxx / nf - (sx / nf).powi(2)) * (syy / nf - (sy / nf).powi(2))).sqrt();
+        assert!(rho.abs() < 0.028, "parent/child correlation {rho}");
     }
 
     #[test]

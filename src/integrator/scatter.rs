@@ -1,0 +1,181 @@
+//! The scattering object of one path vertex: the only thing the path loop samples directions
+//! from or weighs them with. It wraps the BSDF and (when path guiding is on) a learned
+//! directional distribution with its selection probability, and answers with the BSDF's own
+//! verbs — `sample`, `eval_pdf`, `pdf` — so the three places that need a pdf (the throughput
+//! weight, the MIS weight of emission found by the sampled ray, and the MIS weight of the light
+//! sample) always see the same density. A guided vertex is one-sample MIS of the two
+//! strategies (Veach 1997 §9.2.4, the "balance" combination): p = α·p_guide + (1 − α)·p_bsdf.
+
+use crate::bsdf::{Bsdf, BsdfSample, Lobe};
+use glam::{Vec2, Vec3};
+
+/// A sampled direction, as the path loop needs it.
+#[derive(Clone, Copy, Debug)]
+pub struct ScatterSample {
+    /// Incident direction, world space, pointing away from the surface.
+    pub wi: Vec3,
+    /// f · |cos θi| / pdf: the factor the path throughput is multiplied by.
+    pub weight: Vec3,
+    /// Solid-angle density of the whole strategy at `wi` (for delta lobes: the probability of
+    /// choosing that lobe), the pdf MIS must use.
+    pub pdf: f32,
+    /// The BSDF lobe `wi` belongs to (for guided samples: the lobe class of the BSDF at `wi`,
+    /// reported as the diffuse or glossy class; only the BSDF produces delta lobes).
+    pub lobe: Lobe,
+    /// Was `wi` drawn from the guide (not the BSDF)?
+    pub guided: bool,
+}
+
+/// What a learned directional distribution offers the scattering object.
+pub trait GuideDistribution: Sync {
+    /// Solid-angle density at the unit direction `w`.
+    fn pdf(&self, w: Vec3) -> f32;
+    /// A direction from one number in [0, 1) (component choice) and a point in [0, 1)².
+    fn sample(&self, u: f32, u2: Vec2) -> Vec3;
+}
+
+/// A learned directional distribution mixed into a vertex's sampling.
+#[derive(Clone, Copy)]
+pub struct Guide<'a> {
+    pub distribution: &'a dyn GuideDistribution,
+    /// Probability α of sampling the guide instead of the BSDF.
+    pub probability: f32,
+}
+
+/// The sampling strategy at one vertex.
+#[derive(Clone, Copy)]
+pub struct Scatter<'a> {
+    pub bsdf: Bsdf,
+    guide: Option<Guide<'a>>,
+}
+
+impl<'a> Scatter<'a> {
+    /// Plain BSDF sampling.
+    #[inline]
+    pub fn new(bsdf: Bsdf) -> Self {
+        Self { bsdf, guide: None }
+    }
+
+    /// Guided sampling with `guide`, where it can help: a guide cannot represent delta lobes,
+    /// so they stay with the BSDF (weighted by its share 1 − α).
+    #[inline]
+    pub fn guided(bsdf: Bsdf, guide: Guide<'a>) -> Self {
+        let ok = guide.probability > 0.0 && guide.probability < 1.0 && !bsdf.is_delta_only();
+        Self {
+            bsdf,
+            guide: ok.then_some(guide),
+        }
+    }
+
+    /// Is a guide in use at this vertex?
+    #[inline]
+    pub fn is_guided(&self) -> bool {
+        self.guide.is_some()
+    }
+
+    /// The guide's selection probability α (0 when unguided).
+    #[inline]
+    pub fn guide_probability(&self) -> f32 {
+        self.guide.map_or(0.0, |g| g.probability)
+    }
+
+    /// The guide's density at `wi` (0 when unguided), for traces.
+    pub fn guide_pdf(&self, wi: Vec3) -> f32 {
+        self.guide.map_or(0.0, |g| g.distribution.pdf(wi))
+    }
+
+    #[inline]
+    pub fn is_delta_only(&self) -> bool {
+        self.bsdf.is_delta_only()
+    }
+
+    /// Samples the next direction from `u_lobe` (strategy and lobe choice) and `u` (direction).
+    /// Unguided, this is exactly the BSDF's sample. Guided, `u_lobe` first chooses between the
+    /// guide (below α) and the BSDF and is then rescaled to [0, 1) for the chosen strategy.
+    #[inline]
+    pub fn sample(&self, wo: Vec3, u_lobe: f32, u: Vec2) -> Option<ScatterSample> {
+        let Some(g) = self.guide else {
+            return self.bsdf.sample(wo, u_lobe, u).map(|s| plain(s, false));
+        };
+        let a = g.probability;
+        if u_lobe < a {
+            let wi = g.distribution.sample((u_lobe / a).min(ONE_MINUS_EPS), u);
+            let (f, pdf_bsdf) = self.bsdf.eval_pdf(wo, wi);
+            let pdf = a * g.distribution.pdf(wi) + (1.0 - a) * pdf_bsdf;
+            if !(pdf > 0.0) || f.max_element() <= 0.0 {
+                return None;
+            }
+            let lobe = if self.bsdf.diffuse_probability() > 0.0 {
+                Lobe::Diffuse
+            } else {
+                Lobe::GlossyReflection
+            };
+            return Some(ScatterSample {
+                wi,
+                weight: f / pdf,
+                pdf,
+                lobe,
+                guided: true,
+            });
+        }
+        let ub = ((u_lobe - a) / (1.0 - a)).min(ONE_MINUS_EPS);
+        let s = self.bsdf.sample(wo, ub, u)?;
+        if s.lobe.is_delta() {
+            // Only the BSDF's share can produce it.
+            let b = 1.0 - a;
+            return Some(ScatterSample {
+                wi: s.wi,
+                weight: s.weight / b,
+                pdf: s.pdf * b,
+                lobe: s.lobe,
+                guided: false,
+            });
+        }
+        // f·cos from the BSDF's own weight and pdf (no second evaluation).
+        let f = s.weight * s.pdf;
+        let pdf = a * g.distribution.pdf(s.wi) + (1.0 - a) * s.pdf;
+        if !(pdf > 0.0) {
+            return None;
+        }
+        Some(ScatterSample {
+            wi: s.wi,
+            weight: f / pdf,
+            pdf,
+            lobe: s.lobe,
+            guided: false,
+        })
+    }
+
+    /// f(wo, wi)·|cos θi| and the strategy's solid-angle density at `wi`.
+    #[inline]
+    pub fn eval_pdf(&self, wo: Vec3, wi: Vec3) -> (Vec3, f32) {
+        let (f, pdf) = self.bsdf.eval_pdf(wo, wi);
+        match self.guide {
+            None => (f, pdf),
+            Some(g) => {
+                let a = g.probability;
+                (f, a * g.distribution.pdf(wi) + (1.0 - a) * pdf)
+            }
+        }
+    }
+
+    /// The strategy's solid-angle density at `wi`.
+    #[inline]
+    pub fn pdf(&self, wo: Vec3, wi: Vec3) -> f32 {
+        self.eval_pdf(wo, wi).1
+    }
+}
+
+/// The largest f32 below 1 (rescaled random numbers must stay in [0, 1)).
+const ONE_MINUS_EPS: f32 = 1.0 - f32::EPSILON / 2.0;
+
+#[inline]
+fn plain(s: BsdfSample, guided: bool) -> ScatterSample {
+    ScatterSample {
+        wi: s.wi,
+        weight: s.weight,
+        pdf: s.pdf,
+        lobe: s.lobe,
+        guided,
+    }
+}

@@ -1,0 +1,575 @@
+//! The render driver: runs progressive passes over the film with rayon until the sample or
+//! time budget is spent, every pixel converged or the user cancels, and reports.
+//!
+//! # Shape, and where a new technique plugs in
+//! - [`prepare`]: config → scene → BVH and light structures (once).
+//! - [`plan`]: the next pass's per-pixel sample counts (uniform, adaptive, or the fixed
+//!   training schedule while a learner learns).
+//! - [`pass`]: one pass in parallel, returning rows, ray counts and per-row learner recorders.
+//! - [`learner`]: the hook a learning technique implements ([`Learner`]): a recorder per worker
+//!   task, an update after each pass (counted as render time), the tracer configuration for the
+//!   next pass, checkpoint state. The driver knows no learner by name; [`render`] picks the
+//!   one the config asks for.
+//! - this module: the loop — plan, run, merge, learn, checkpoint, observe, report.
+//!
+//! Every pass adds samples to every planned pixel in sample-index order, so a render with a
+//! sample budget is a function of the seed and the sample count, whatever the thread count.
+
+pub mod learner;
+pub mod pass;
+pub mod plan;
+pub mod prepare;
+
+pub use learner::{Learner, LearnerStats, NoLearner};
+pub use prepare::{Prepared, prepare, prepare_scene};
+
+use crate::config::Config;
+use crate::film::Film;
+use crate::integrator::{PathContext, RayCounts};
+use pass::{PassFailure, PassInput};
+use plan::Planner;
+use serde::Serialize;
+use std::path::Path;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// Cancels renders: cheap to clone, shared with a Ctrl-C handler or another thread.
+#[derive(Clone, Debug, Default)]
+pub struct CancelToken(Arc<AtomicBool>);
+
+impl CancelToken {
+    pub fn new() -> Self {
+        Self::default()
+    }
+    pub fn cancel(&self) {
+        self.0.store(true, Ordering::SeqCst);
+    }
+    #[inline]
+    pub fn is_cancelled(&self) -> bool {
+        self.0.load(Ordering::Relaxed)
+    }
+}
+
+/// Why a render stopped.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum StopReason {
+    #[default]
+    SampleBudget,
+    TimeBudget,
+    Converged,
+    Interrupted,
+    WorkerFailure,
+}
+
+impl StopReason {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            StopReason::SampleBudget => "sample budget reached",
+            StopReason::TimeBudget => "time budget reached",
+            StopReason::Converged => "every pixel converged",
+            StopReason::Interrupted => "interrupted",
+            StopReason::WorkerFailure => "worker failure",
+        }
+    }
+}
+
+impl std::fmt::Display for StopReason {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl Serialize for StopReason {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(self.as_str())
+    }
+}
+
+/// The summary of a render.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct RenderStats {
+    pub width: u32,
+    pub height: u32,
+    pub spp: u32,
+    pub samples: u64,
+    pub passes: u32,
+    pub render_seconds: f64,
+    pub load_seconds: f64,
+    pub bvh_build_seconds: f64,
+    /// The light selection strategy in use (`auto` resolved).
+    pub light_sampler: String,
+    /// Build time and heap memory of the light hierarchy (0 unless `bvh` is in use).
+    pub light_bvh_build_seconds: f64,
+    pub light_bvh_bytes: usize,
+    pub samples_per_second: f64,
+    pub rays: RayCounts,
+    pub peak_memory_bytes: u64,
+    /// Radiance samples rejected at the film as NaN, infinite or negative.
+    pub invalid_samples: u64,
+    pub triangles: usize,
+    pub lights: usize,
+    pub interrupted: bool,
+    pub stop_reason: StopReason,
+    pub mean_radiance: [f32; 3],
+    /// Adaptive renders: share of converged pixels and mean error estimate at the end.
+    pub converged_share: Option<f32>,
+    pub mean_error: Option<f32>,
+    /// Adaptive renders: seconds spent estimating errors and planning passes.
+    pub adaptive_seconds: Option<f64>,
+    /// The learner in use (guiding, pixel estimates), if any: its update time is included in
+    /// `render_seconds`.
+    pub learner: Option<LearnerStats>,
+}
+
+/// The outcome: the film (always, whatever happened) and what happened.
+pub struct RenderResult {
+    pub film: Film,
+    pub stats: RenderStats,
+    /// A worker failure; the film holds every pass completed before it.
+    pub error: Option<String>,
+}
+
+/// Peak resident memory of this process (Linux `VmHWM`), 0 where unknown.
+pub fn peak_memory_bytes() -> u64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines().find(|l| l.starts_with("VmHWM:")).and_then(|l| {
+                l.split_whitespace()
+                    .nth(1)
+                    .and_then(|v| v.parse::<u64>().ok())
+                    .map(|kb| kb * 1024)
+            })
+        })
+        .unwrap_or(0)
+}
+
+/// A callback after each completed pass: (film, render seconds so far, spp done).
+pub type PassObserver<'a> = dyn FnMut(&Film, f64, u32) + 'a;
+
+/// Options of a render that are not part of the scene's config.
+#[derive(Default)]
+pub struct RenderControl<'a> {
+    /// Show a progress bar (only when stderr is a terminal).
+    pub progress: bool,
+    /// Called after every completed pass with the film, the render time so far in seconds
+    /// (time spent inside the observer excluded, and added to any time budget: it is
+    /// measurement, not rendering — a learner's updates, in contrast, are render time) and the
+    /// spp done. Used for convergence snapshots.
+    pub observer: Option<&'a mut PassObserver<'a>>,
+    /// Longest wanted pass in seconds (0 = the default, 0.5 s); shorter passes give finer
+    /// snapshots at a small cost per pass.
+    pub max_pass_seconds: f64,
+    /// Continue from a checkpoint's film and driver state instead of an empty film.
+    pub resume: Option<(Film, crate::checkpoint::DriverState)>,
+    /// Write a checkpoint here at the end, and every `.1` seconds (0 = only at the end).
+    pub checkpoint: Option<(std::path::PathBuf, f64)>,
+    /// Stops the render at the next row (the film keeps every completed pass).
+    pub cancel: CancelToken,
+}
+
+impl RenderControl<'_> {
+    /// No progress bar, no observer.
+    pub fn quiet() -> Self {
+        Self::default()
+    }
+}
+
+/// Runs the passes with the learner the config asks for.
+pub fn render(prepared: &Prepared, config: &Config, control: RenderControl) -> RenderResult {
+    render_with(prepared, config, control, NoLearner)
+}
+
+/// A failed start: nothing rendered.
+fn failed(film: Film, error: String) -> RenderResult {
+    RenderResult {
+        film,
+        stats: RenderStats::default(),
+        error: Some(error),
+    }
+}
+
+/// Runs the passes with `learner` updated between them.
+pub fn render_with<L: Learner>(
+    prepared: &Prepared,
+    config: &Config,
+    mut control: RenderControl,
+    mut learner: L,
+) -> RenderResult {
+    let (w, h) = (config.render.width, config.render.height);
+    let resume = control.resume.take();
+    let resumed = resume.as_ref().map(|r| r.1.clone()).unwrap_or_default();
+    let mut film = match resume {
+        Some((f, _)) if f.width == w && f.height == h => f,
+        Some((f, _)) => {
+            let e = format!(
+                "the checkpoint's film is {}×{} but the render is {w}×{h}",
+                f.width, f.height
+            );
+            return failed(Film::new(w, h), e);
+        }
+        None => Film::new(w, h),
+    };
+    if let Some(state) = &resumed.learner
+        && let Err(e) = learner.restore(state)
+    {
+        return failed(film, format!("the checkpoint's learner state: {e}"));
+    }
+    let pool = match rayon::ThreadPoolBuilder::new()
+        .num_threads(config.render.threads)
+        .build()
+    {
+        Ok(p) => p,
+        Err(e) => return failed(film, format!("cannot start worker threads: {e}")),
+    };
+    let target = if config.render.spp == 0 {
+        u32::MAX
+    } else {
+        config.render.spp
+    };
+    let budget = (config.render.time > 0.0).then(|| Duration::from_secs_f64(config.render.time));
+    let max_pass = if control.max_pass_seconds > 0.0 {
+        control.max_pass_seconds
+    } else {
+        0.5
+    };
+    let adaptive = config.adaptive.enabled.then(|| config.adaptive.resolve());
+    let mut planner = Planner::new(
+        &film,
+        target,
+        budget.is_some(),
+        max_pass,
+        config.render.seed,
+        adaptive,
+        resumed.passes,
+        resumed.last_active,
+    );
+    let bar = progress_bar(control.progress, target, budget);
+    let mut clock = Clock {
+        start: Instant::now(),
+        deadline: None,
+    };
+    clock.deadline = budget.map(|b| clock.start + b);
+    let mut passes = 0u32;
+    let mut counts = RayCounts::default();
+    let mut error = None;
+    let mut checkpoint_error: Option<String> = None;
+    let mut last_checkpoint = Instant::now();
+    let base = prepared.tracer(config);
+    let stop_reason = loop {
+        if control.cancel.is_cancelled() {
+            break StopReason::Interrupted;
+        }
+        let remaining = clock.remaining();
+        if remaining == Some(0.0) {
+            break StopReason::TimeBudget;
+        }
+        let (plan, total) = match planner.next(&film, remaining) {
+            Ok(p) => p,
+            Err(reason) => break reason,
+        };
+        let learning = learner.is_learning();
+        let pass_start = Instant::now();
+        let hard_deadline = clock
+            .deadline
+            .map(|d| d + planner.slack(total, config.render.time));
+        let cancel = &control.cancel;
+        let abort =
+            || cancel.is_cancelled() || hard_deadline.is_some_and(|dl| Instant::now() >= dl);
+        let mut tracer = base.clone();
+        learner.configure(&mut tracer);
+        let input = PassInput {
+            tracer: &tracer,
+            camera: &prepared.camera,
+            seed: config.render.seed,
+            pass: passes,
+        };
+        let out = match pass::run_pass(&pool, &film, &plan, &input, &learner, &abort) {
+            Ok(out) => out,
+            Err(PassFailure::Aborted) if control.cancel.is_cancelled() => {
+                break StopReason::Interrupted;
+            }
+            Err(PassFailure::Aborted) => break StopReason::TimeBudget,
+            Err(PassFailure::Panicked(msg)) => {
+                error = Some(format!(
+                    "a render worker failed ({msg}); the image holds the {} samples completed before it",
+                    film.total_samples()
+                ));
+                break StopReason::WorkerFailure;
+            }
+        };
+        for (y, row) in out.rows.iter().enumerate() {
+            film.row_mut(y as u32).copy_from_slice(row);
+        }
+        counts.add(&out.counts);
+        passes += 1;
+        planner.completed(&film, total, pass_start.elapsed().as_secs_f64(), learning);
+        // Learning is render time: it is inside the clock and the budget.
+        learner.after_pass(&film, out.recorders, planner.done);
+        if let Some((_, every)) = &control.checkpoint
+            && *every > 0.0
+            && last_checkpoint.elapsed().as_secs_f64() >= *every
+        {
+            let t0 = Instant::now();
+            let state = driver_state(&planner, &resumed, clock.seconds_at(t0), &learner);
+            if let Err(e) = write_checkpoint(&control, config, &film, &state) {
+                checkpoint_error = Some(e);
+            }
+            last_checkpoint = Instant::now();
+            clock.exclude(t0); // writing is not render time
+        }
+        if let Some(observe) = control.observer.as_mut() {
+            let t0 = Instant::now();
+            observe(&film, clock.seconds_at(t0), planner.done);
+            clock.exclude(t0); // the observer's time is measurement, not render time
+        }
+        if let Some(b) = &bar {
+            update_bar(
+                b,
+                &film,
+                &planner,
+                &clock,
+                passes,
+                target,
+                adaptive.is_some(),
+            );
+        }
+    };
+    if let Some(b) = &bar {
+        b.finish_and_clear();
+    }
+    let render_seconds = clock.start.elapsed().as_secs_f64();
+    if control.checkpoint.is_some() {
+        let state = driver_state(&planner, &resumed, render_seconds, &learner);
+        if let Err(e) = write_checkpoint(&control, config, &film, &state) {
+            checkpoint_error = Some(e);
+        }
+    }
+    if error.is_none() {
+        error = checkpoint_error;
+    }
+    let stats = summary(prepared, &film, &planner, passes, counts, render_seconds);
+    let stats = RenderStats {
+        stop_reason,
+        interrupted: stop_reason == StopReason::Interrupted,
+        converged_share: adaptive.map(|_| planner.last_plan_info.0),
+        mean_error: adaptive.map(|_| planner.last_plan_info.1),
+        adaptive_seconds: adaptive.map(|_| planner.adaptive_time.as_secs_f64()),
+        learner: learner.stats(),
+        ..stats
+    };
+    RenderResult { film, stats, error }
+}
+
+/// The render clock: time excluded from it (checkpoint writes, observers) moves the start
+/// and the deadline forward together.
+struct Clock {
+    start: Instant,
+    deadline: Option<Instant>,
+}
+
+impl Clock {
+    fn remaining(&self) -> Option<f64> {
+        self.deadline
+            .map(|dl| dl.saturating_duration_since(Instant::now()).as_secs_f64())
+    }
+    fn seconds_at(&self, t: Instant) -> f64 {
+        t.duration_since(self.start).as_secs_f64()
+    }
+    /// Excludes the time since `t0` from the render time.
+    fn exclude(&mut self, t0: Instant) {
+        let spent = t0.elapsed();
+        self.start += spent;
+        self.deadline = self.deadline.map(|d| d + spent);
+    }
+}
+
+fn driver_state<L: Learner>(
+    planner: &Planner,
+    resumed: &crate::checkpoint::DriverState,
+    seconds: f64,
+    learner: &L,
+) -> crate::checkpoint::DriverState {
+    crate::checkpoint::DriverState {
+        passes: planner.adaptive_passes,
+        last_active: planner.last_active as u64,
+        seconds: resumed.seconds + seconds,
+        learner: learner.state(),
+    }
+}
+
+fn write_checkpoint(
+    control: &RenderControl,
+    config: &Config,
+    film: &Film,
+    state: &crate::checkpoint::DriverState,
+) -> Result<(), String> {
+    match &control.checkpoint {
+        Some((path, _)) => crate::checkpoint::write(path, config, film, state),
+        None => Ok(()),
+    }
+}
+
+fn progress_bar(
+    progress: bool,
+    target: u32,
+    budget: Option<Duration>,
+) -> Option<indicatif::ProgressBar> {
+    if !progress || !std::io::IsTerminal::is_terminal(&std::io::stderr()) {
+        return None;
+    }
+    let len = if target != u32::MAX {
+        target as u64
+    } else {
+        budget.map(|b| b.as_millis() as u64).unwrap_or(0)
+    };
+    let b = indicatif::ProgressBar::new(len);
+    let template = if target != u32::MAX {
+        "{spinner} [{elapsed_precise}] {wide_bar} {pos}/{len} spp  {msg}  ETA {eta}"
+    } else {
+        "{spinner} [{elapsed_precise}] {wide_bar} {msg}"
+    };
+    if let Ok(style) = indicatif::ProgressStyle::with_template(template) {
+        b.set_style(style);
+    }
+    Some(b)
+}
+
+fn update_bar(
+    b: &indicatif::ProgressBar,
+    film: &Film,
+    planner: &Planner,
+    clock: &Clock,
+    passes: u32,
+    target: u32,
+    adaptive: bool,
+) {
+    let elapsed = clock.start.elapsed().as_secs_f64();
+    let rate = film.total_samples() as f64 / elapsed.max(1e-9);
+    let mut msg = format!("{:.2} Msamples/s, pass {passes}", rate / 1e6);
+    if adaptive {
+        msg += &format!(
+            ", {:.1}% converged, mean error {:.4}",
+            100.0 * planner.last_plan_info.0,
+            planner.last_plan_info.1
+        );
+    }
+    b.set_message(msg);
+    if target != u32::MAX {
+        let n_pixels = (film.width as u64 * film.height as u64).max(1);
+        b.set_position(if adaptive {
+            film.total_samples() / n_pixels
+        } else {
+            planner.done as u64
+        });
+    } else {
+        b.set_position(clock.start.elapsed().as_millis() as u64);
+    }
+}
+
+fn summary(
+    prepared: &Prepared,
+    film: &Film,
+    planner: &Planner,
+    passes: u32,
+    counts: RayCounts,
+    render_seconds: f64,
+) -> RenderStats {
+    let samples = film.total_samples();
+    RenderStats {
+        width: film.width,
+        height: film.height,
+        spp: planner.done,
+        samples,
+        passes,
+        render_seconds,
+        load_seconds: prepared.load_time.as_secs_f64(),
+        bvh_build_seconds: prepared.accel.build_time.as_secs_f64(),
+        light_sampler: prepared.light_sampler.name().to_string(),
+        light_bvh_build_seconds: prepared
+            .light_sampler
+            .bvh()
+            .map_or(0.0, |b| b.build_time().as_secs_f64()),
+        light_bvh_bytes: prepared.light_sampler.bvh().map_or(0, |b| b.memory_bytes()),
+        samples_per_second: samples as f64 / render_seconds.max(1e-9),
+        rays: counts,
+        peak_memory_bytes: peak_memory_bytes(),
+        invalid_samples: film.invalid_samples(),
+        triangles: prepared.scene.mesh.triangles.len(),
+        lights: prepared.lights.len(),
+        mean_radiance: film.mean().to_array(),
+        ..Default::default()
+    }
+}
+
+/// Re-traces sample `index` of pixel (x, y) exactly as a render without learning does, handing
+/// every vertex to `recorder` (for `--debug-pixel`). Returns the sample's radiance.
+pub fn trace_pixel<R: crate::integrator::PathRecorder>(
+    prepared: &Prepared,
+    config: &Config,
+    x: u32,
+    y: u32,
+    index: u32,
+    recorder: &mut R,
+) -> glam::Vec3 {
+    let size = (config.render.width, config.render.height);
+    let tracer = prepared.tracer(config);
+    let input = PassInput {
+        tracer: &tracer,
+        camera: &prepared.camera,
+        seed: config.render.seed,
+        pass: 0,
+    };
+    let ctx = PathContext {
+        pixel: y * size.0 + x,
+        ..Default::default()
+    };
+    let mut counts = RayCounts::default();
+    pass::trace_sample(&input, size, (x, y), index, &ctx, &mut counts, recorder).radiance
+}
+
+/// Writes the EXR, the PNG preview and the stats JSON that the config asks for.
+pub fn write_outputs(result: &RenderResult, config: &Config) -> Result<Vec<String>, String> {
+    let mut written = Vec::new();
+    let exr = config.output_path();
+    let mut aovs = config.output.aovs.clone();
+    if result.stats.invalid_samples > 0 && !aovs.contains(&crate::film::output::Aov::Invalid) {
+        aovs.push(crate::film::output::Aov::Invalid);
+    }
+    if config.adaptive.enabled {
+        for a in [
+            crate::film::output::Aov::Spp,
+            crate::film::output::Aov::Error,
+        ] {
+            if !aovs.contains(&a) {
+                aovs.push(a);
+            }
+        }
+    }
+    crate::film::output::write_exr(&result.film, &aovs, config.adaptive.estimator, &exr)?;
+    written.push(exr.display().to_string());
+    if config.output.png {
+        let png = exr.with_extension("png");
+        crate::film::output::write_png(
+            &result.film,
+            config.output.exposure,
+            config.output.tonemap,
+            &png,
+        )?;
+        written.push(png.display().to_string());
+    }
+    if !config.output.spp_map.is_empty() {
+        let path = Path::new(&config.output.spp_map);
+        crate::film::output::write_spp_map(&result.film, path)?;
+        written.push(path.display().to_string());
+    }
+    if !config.output.stats.is_empty() {
+        let path = Path::new(&config.output.stats);
+        let json = serde_json::to_string_pretty(&result.stats).map_err(|e| e.to_string())?;
+        std::fs::write(path, json)
+            .map_err(|e| format!("cannot write the stats {}: {e}", path.display()))?;
+        written.push(path.display().to_string());
+    }
+    Ok(written)
+}

@@ -1,0 +1,130 @@
+//! One pass: every row of the film rendered in parallel into copies of the rows, with one
+//! learner recorder per row. The copies replace the film only when the whole pass finished,
+//! so an interrupted, timed-out or failed pass is dropped cleanly, never half-counted.
+
+use super::learner::Learner;
+use super::plan::PassPlan;
+use crate::film::{Film, Pixel};
+use crate::integrator::{PathContext, PathRecorder, PathTracer, RayCounts, SampleResult};
+use crate::sampling::SampleStream;
+use crate::scene::Camera;
+use glam::Vec2;
+use rayon::prelude::*;
+
+/// What a completed pass produced.
+pub struct PassOutput<R> {
+    /// The rendered rows, in order.
+    pub rows: Vec<Vec<Pixel>>,
+    pub counts: RayCounts,
+    /// The learner's recorders, one per row, in row order.
+    pub recorders: Vec<R>,
+}
+
+/// How a pass ended when it did not complete.
+pub enum PassFailure {
+    /// `abort` said stop (interrupt or hard deadline).
+    Aborted,
+    /// A worker panicked; the message.
+    Panicked(String),
+}
+
+/// Where the pass renders.
+pub struct PassInput<'a> {
+    pub tracer: &'a PathTracer<'a>,
+    pub camera: &'a Camera,
+    pub seed: u64,
+    pub pass: u32,
+}
+
+/// Renders one pass of `plan` over `film` on `pool`; `abort` is polled per row.
+pub fn run_pass<L: Learner>(
+    pool: &rayon::ThreadPool,
+    film: &Film,
+    plan: &PassPlan,
+    input: &PassInput,
+    learner: &L,
+    abort: &(dyn Fn() -> bool + Sync),
+) -> Result<PassOutput<L::Recorder>, PassFailure> {
+    let (w, h) = (film.width, film.height);
+    let rows: Vec<u32> = (0..h).collect();
+    let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        pool.install(|| {
+            rows.par_iter()
+                .map(|&y| {
+                    if abort() {
+                        return None;
+                    }
+                    let start = (y * w) as usize;
+                    let mut row: Vec<Pixel> = film.pixels[start..start + w as usize].to_vec();
+                    let mut counts = RayCounts::default();
+                    let mut recorder = learner.recorder();
+                    for (x, px) in row.iter_mut().enumerate() {
+                        let pixel = start as u32 + x as u32;
+                        let ctx = PathContext {
+                            pixel,
+                            pass: input.pass,
+                            pixel_estimate: learner.pixel_estimate(pixel),
+                        };
+                        for _ in 0..plan.samples_of(start + x) {
+                            let index = px.next_index();
+                            let r = trace_sample(
+                                input,
+                                (w, h),
+                                (x as u32, y),
+                                index,
+                                &ctx,
+                                &mut counts,
+                                &mut recorder,
+                            );
+                            px.add(r.radiance, r.albedo, r.normal, r.depth);
+                        }
+                    }
+                    Some((row, counts, recorder))
+                })
+                .collect::<Vec<_>>()
+        })
+    }));
+    let rows_out = result.map_err(|panic| {
+        PassFailure::Panicked(
+            panic
+                .downcast_ref::<String>()
+                .cloned()
+                .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
+                .unwrap_or_else(|| "unknown panic".into()),
+        )
+    })?;
+    let mut out = PassOutput {
+        rows: Vec::with_capacity(rows_out.len()),
+        counts: RayCounts::default(),
+        recorders: Vec::with_capacity(rows_out.len()),
+    };
+    for r in rows_out {
+        let (row, counts, recorder) = r.ok_or(PassFailure::Aborted)?;
+        out.rows.push(row);
+        out.counts.add(&counts);
+        out.recorders.push(recorder);
+    }
+    Ok(out)
+}
+
+/// Traces sample `index` of pixel (x, y): the camera jitter and every later dimension come from
+/// the sample's own stream, so the render and `--debug-pixel` trace the very same path.
+#[inline]
+pub fn trace_sample<R: PathRecorder>(
+    input: &PassInput,
+    (w, h): (u32, u32),
+    (x, y): (u32, u32),
+    index: u32,
+    ctx: &PathContext,
+    counts: &mut RayCounts,
+    recorder: &mut R,
+) -> SampleResult {
+    let mut stream = SampleStream::new(input.seed, y * w + x, index);
+    let jitter = stream.next_2d();
+    let (o, d) =
+        input
+            .camera
+            .generate_ray(Vec2::new(x as f32 + jitter.x, y as f32 + jitter.y), w, h);
+    let ray = crate::accel::Ray::new(o, d, f32::INFINITY);
+    input.tracer.li(ray, ctx, stream, counts, recorder)
+}

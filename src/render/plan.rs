@@ -1,0 +1,193 @@
+//! Pass planning: how many samples each pixel gets in the next pass. Uniform passes grow
+//! towards a target pass length (responsive progress and interrupts, little per-pass
+//! overhead); while a learner is still learning they follow a fixed doubling schedule
+//! (1, 2, 4, … spp) instead, so what it learns never depends on the machine's speed; adaptive
+//! passes take their per-pixel counts from the error estimate ([`crate::film::adaptive`]).
+
+use super::StopReason;
+use crate::film::Film;
+use crate::film::adaptive::Adaptive;
+use std::time::{Duration, Instant};
+
+/// The samples of one pass.
+#[derive(Clone, Debug, PartialEq)]
+pub enum PassPlan {
+    /// The same count for every pixel.
+    Uniform(u32),
+    /// A count per pixel (row-major).
+    PerPixel(Vec<u32>),
+}
+
+impl PassPlan {
+    #[inline]
+    pub fn samples_of(&self, pixel: usize) -> u32 {
+        match self {
+            PassPlan::Uniform(n) => *n,
+            PassPlan::PerPixel(v) => v[pixel],
+        }
+    }
+}
+
+/// The driver's planning state, carried from pass to pass.
+pub struct Planner {
+    target: u32,
+    total_budget: u64,
+    n_pixels: u64,
+    max_pass: f64,
+    seed: u64,
+    adaptive: Option<Adaptive>,
+    timed: bool,
+    /// Samples per pixel done in uniform passes (the film's minimum in adaptive ones).
+    pub done: u32,
+    pass_spp: u32,
+    seconds_per_sample: Option<f64>,
+    /// Multiplier of the adaptive pass budget under a time budget (1 otherwise, so that a
+    /// sample-budget render is the same whatever the machine's speed).
+    adaptive_scale: f64,
+    /// Adaptive passes done (the allocation's rounding hash uses it; restored on resume).
+    pub adaptive_passes: u32,
+    pub last_active: usize,
+    /// Converged share and mean error of the last adaptive plan.
+    pub last_plan_info: (f32, f32),
+    pub adaptive_time: Duration,
+    /// Was the current pass adaptive?
+    adaptive_pass: bool,
+}
+
+impl Planner {
+    /// `target` spp (u32::MAX: none), `timed` if a time budget applies, `max_pass` the wanted
+    /// pass length in seconds; `passes` and `last_active` from a resumed render (0: none).
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        film: &Film,
+        target: u32,
+        timed: bool,
+        max_pass: f64,
+        seed: u64,
+        adaptive: Option<Adaptive>,
+        passes: u32,
+        last_active: u64,
+    ) -> Self {
+        let n_pixels = film.width as u64 * film.height as u64;
+        Self {
+            target,
+            total_budget: if target == u32::MAX {
+                u64::MAX
+            } else {
+                target as u64 * n_pixels
+            },
+            n_pixels,
+            max_pass,
+            seed,
+            adaptive,
+            timed,
+            done: film.min_spp(),
+            pass_spp: 1,
+            seconds_per_sample: None,
+            adaptive_scale: 1.0,
+            adaptive_passes: passes,
+            last_active: if last_active > 0 {
+                last_active as usize
+            } else {
+                n_pixels as usize
+            },
+            last_plan_info: (0.0, f32::INFINITY),
+            adaptive_time: Duration::ZERO,
+            adaptive_pass: false,
+        }
+    }
+
+    /// The next pass and its total sample count, or why the render stops. `remaining` is the
+    /// time left of a budget.
+    pub fn next(
+        &mut self,
+        film: &Film,
+        remaining: Option<f64>,
+    ) -> Result<(PassPlan, u64), StopReason> {
+        let spent = film.total_samples();
+        if spent >= self.total_budget || (self.adaptive.is_none() && self.done >= self.target) {
+            return Err(StopReason::SampleBudget);
+        }
+        // Adaptive renders start with uniform passes up to min_spp (time-sized like any uniform
+        // pass), then plan by error.
+        let warmup = self.adaptive.map(|a| a.min_spp.min(self.target));
+        let mode = match (self.adaptive, warmup) {
+            (Some(a), Some(wt)) if self.done >= wt => Some(a),
+            _ => None,
+        };
+        self.adaptive_pass = mode.is_some();
+        let Some(a) = mode else {
+            let cap = warmup.unwrap_or(self.target);
+            let mut n = self
+                .pass_spp
+                .min(cap - self.done)
+                .min(self.target - self.done);
+            if let (Some(rem), Some(sps)) = (remaining, self.seconds_per_sample) {
+                // Size the pass to end at the deadline (at least one sample per pixel).
+                let fits = (rem / (sps * self.n_pixels as f64)).ceil().max(1.0);
+                n = n.min(fits as u32).max(1);
+            }
+            self.pass_spp = n;
+            return Ok((PassPlan::Uniform(n), n as u64 * self.n_pixels));
+        };
+        let t_plan = Instant::now();
+        // The active set of the previous plan sizes this pass's budget.
+        let budget =
+            ((a.step as f64 * self.last_active as f64 * self.adaptive_scale).ceil() as u64).max(1);
+        let mut budget = budget.min(self.total_budget - spent);
+        if let (Some(rem), Some(sps)) = (remaining, self.seconds_per_sample) {
+            budget = budget.min(((rem / sps).ceil() as u64).max(1));
+        }
+        let p = crate::film::adaptive::plan(film, &a, budget, self.adaptive_passes, self.seed);
+        self.adaptive_passes += 1;
+        self.last_plan_info = (p.converged_share, p.mean_error);
+        self.last_active = p.active.max(1);
+        self.adaptive_time += t_plan.elapsed();
+        if p.active == 0 {
+            return Err(StopReason::Converged);
+        }
+        if p.total == 0 {
+            return Err(StopReason::SampleBudget);
+        }
+        Ok((PassPlan::PerPixel(p.samples), p.total))
+    }
+
+    /// How long past the deadline a pass of `total` samples may run before it is dropped.
+    pub fn slack(&self, total: u64, time_budget: f64) -> Duration {
+        Duration::from_secs_f64(
+            (0.02 * time_budget)
+                .max(2.0 * self.seconds_per_sample.unwrap_or(0.0) * total as f64)
+                .max(0.1),
+        )
+    }
+
+    /// Records a completed pass of `total` samples that took `seconds`.
+    pub fn completed(&mut self, film: &Film, total: u64, seconds: f64, learning: bool) {
+        if self.adaptive_pass {
+            self.done = film.min_spp();
+        } else {
+            self.done += self.pass_spp;
+        }
+        let total = total.max(1);
+        let sps = seconds / total as f64;
+        self.seconds_per_sample = Some(match self.seconds_per_sample {
+            Some(old) => 0.5 * (old + sps),
+            None => sps,
+        });
+        if learning {
+            // The training schedule: each pass twice the last, whatever the timing.
+            self.pass_spp = self.pass_spp.saturating_mul(2);
+        } else {
+            // Grow passes towards `max_pass` seconds each.
+            let per_spp = sps * self.n_pixels as f64;
+            let ideal = (self.max_pass / per_spp.max(1e-12)).clamp(1.0, 1e6) as u32;
+            self.pass_spp = ideal.min(self.pass_spp.saturating_mul(2)).max(1);
+        }
+        if self.timed
+            && let Some(a) = self.adaptive
+        {
+            let ideal = self.max_pass / (sps.max(1e-12) * a.step as f64 * self.last_active as f64);
+            self.adaptive_scale = ideal.clamp(0.25, (self.adaptive_scale * 2.0).max(1.0));
+        }
+    }
+}

@@ -1,0 +1,130 @@
+//! Preparing a scene for rendering: load (glTF, environment), build the BVH and the light
+//! structures. Everything here runs once, before the first pass.
+
+use crate::accel::Accel;
+use crate::config::Config;
+use crate::integrator::{PathTracer, Termination};
+use crate::light::{LightSampler, LightSet};
+use crate::scene::gltf::LoadOptions;
+use crate::scene::{Camera, Environment, EnvironmentMap, Scene, Texture, Wrap};
+use glam::Vec4;
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+/// A scene ready to render.
+pub struct Prepared {
+    pub scene: Scene,
+    pub accel: Accel,
+    pub lights: LightSet,
+    pub light_sampler: LightSampler,
+    pub camera: Camera,
+    pub load_time: Duration,
+}
+
+impl Prepared {
+    /// The path tracer for this scene with the config's integrator settings.
+    pub fn tracer(&self, config: &Config) -> PathTracer<'_> {
+        PathTracer::new(
+            &self.scene,
+            &self.accel,
+            &self.lights,
+            &self.light_sampler,
+            config.integrator.kind,
+            config.integrator.max_depth,
+            Termination::new(config.integrator.rr, config.integrator.rr_depth),
+        )
+    }
+}
+
+/// Loads the environment the config describes.
+fn load_environment(config: &Config) -> Result<Option<Environment>, String> {
+    let e = &config.environment;
+    if !e.map.is_empty() {
+        let path = Path::new(&e.map);
+        let (w, h, px) =
+            crate::film::output::read_exr_rgb(path).map_err(|m| format!("environment.map: {m}"))?;
+        if w == 0 || h == 0 {
+            return Err(format!(
+                "environment.map {}: the image is empty",
+                path.display()
+            ));
+        }
+        let bad = px
+            .iter()
+            .filter(|p| !p.is_finite() || p.min_element() < 0.0)
+            .count();
+        if bad > 0 {
+            eprintln!(
+                "warning: environment.map {}: {bad} texels were NaN, infinite or negative and are set to 0",
+                path.display()
+            );
+        }
+        let texels: Vec<Vec4> = px
+            .iter()
+            .map(|p| {
+                if p.is_finite() && p.min_element() >= 0.0 {
+                    p.extend(1.0)
+                } else {
+                    Vec4::ZERO
+                }
+            })
+            .collect();
+        let tex = Texture::new(
+            e.map.clone(),
+            w as u32,
+            h as u32,
+            texels,
+            Wrap::Repeat,
+            Wrap::ClampToEdge,
+        );
+        return Ok(Some(Environment::Map(EnvironmentMap::new(
+            tex,
+            e.intensity,
+            e.rotation,
+        ))));
+    }
+    let c = glam::Vec3::from(e.color) * e.intensity;
+    Ok(if c.max_element() > 0.0 {
+        Some(Environment::Constant(c))
+    } else {
+        None
+    })
+}
+
+/// Loads the scene, builds the BVH and the light structures.
+pub fn prepare(config: &Config) -> Result<Prepared, String> {
+    if config.scene.file.is_empty() {
+        return Err("no scene file: give a .gltf/.glb or set scene.file in the TOML".into());
+    }
+    let start = Instant::now();
+    let options = LoadOptions {
+        lumens_per_watt: config.scene.lumens_per_watt,
+    };
+    let mut scene = crate::scene::gltf::load(Path::new(&config.scene.file), &options)?;
+    scene.environment = load_environment(config)?;
+    let load_time = start.elapsed();
+    prepare_scene(scene, config, load_time)
+}
+
+/// Prepares a scene that is already in memory (built by code rather than loaded). The
+/// environment is the scene's own; the config's `[environment]` is not consulted.
+pub fn prepare_scene(
+    mut scene: Scene,
+    config: &Config,
+    load_time: Duration,
+) -> Result<Prepared, String> {
+    let camera = scene
+        .select_camera(&config.scene.camera)
+        .map_err(|e| format!("scene.camera: {e}"))?;
+    let accel = Accel::build(&mut scene.mesh);
+    let lights = LightSet::build(&scene);
+    let light_sampler = LightSampler::build(config.integrator.light_sampler, &lights, &scene);
+    Ok(Prepared {
+        scene,
+        accel,
+        lights,
+        light_sampler,
+        camera,
+        load_time,
+    })
+}
