@@ -17,6 +17,7 @@
 //! | [`sampling`] | per-sample random streams, warps, tabulated distributions, chi-square tests |
 //! | [`bsdf`] | the glTF metallic-roughness BSDF with transmission |
 //! | [`light`] | area, punctual and environment lights; light selection |
+//! | [`guiding`] | path guiding: vMF mixtures fitted by on-line EM in an adaptive spatial tree (knows no BSDF) |
 //! | [`integrator`] | the path tracer (`bsdf`, `nee`, `mis`), termination policies, path recording |
 //! | [`film`] | per-pixel statistics and AOVs; EXR/PNG output |
 //! | [`render`] | the driver: passes, budgets, threads, progress, interruption, stats |
@@ -32,6 +33,8 @@ pub mod checkpoint;
 pub mod compare;
 pub mod config;
 pub mod film;
+/// Path guiding: a learnt spatio-directional model of incident light (vMF mixtures in a kd-tree).
+pub mod guiding;
 pub mod integrator;
 pub mod light;
 pub mod render;

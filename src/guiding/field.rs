@@ -1,0 +1,774 @@
+//! The guiding field: an adaptive kd-tree over the scene's bounds whose leaves ("regions") each
+//! hold a vMF mixture of the incident light there, fitted on-line from training samples
+//! (Vorba et al. 2014, §6: a spatial hierarchy of directional mixtures; the tree is refined
+//! where samples land, in the manner of Ruppert et al. 2020, §5).
+//!
+//! # Structure
+//!
+//! A binary kd-tree in a flat node array: an inner node stores its split axis, its split
+//! position and the index of its left child (the right child follows it); a leaf stores the
+//! index of its [`Region`]. A lookup walks from the root without recursion.
+//!
+//! # Refinement
+//!
+//! A leaf splits once it has seen more than [`FieldParams::split_threshold`] samples since it
+//! was created. It splits at the **mean of the sample positions** it has seen, along the axis
+//! of their **largest variance** (so a leaf around a wall is cut along the wall, never across
+//! it into empty space, and the cut follows the sample density, giving leaves of similar
+//! sample counts). The split is kept 1% of the leaf's extent away from its faces; a leaf never
+//! splits below [`FieldParams::max_depth`], with fewer than 16 recorded positions, or when the
+//! positions have no spread. The children inherit copies of the parent's mixture and
+//! statistics with half the confidence ([`VmfStatistics::scaled`]), and its radiance estimate
+//! with a quarter of its sample count, and then learn from their own samples.
+//!
+//! # Determinism
+//!
+//! [`GuidingField::update`] depends only on the ordered slice it is given: samples are routed
+//! to leaves in slice order, leaves are split in index order, and each leaf's fit is a
+//! sequential function of its own samples, so fitting leaves in parallel (rayon) cannot change
+//! the result. Callers merge per-thread buffers in a fixed order (see
+//! [`super::samples::SampleStorage::append`]).
+
+use super::samples::{TrainingSample, luminance};
+use super::vmm::{
+    DirectionalSample, FitParams, MAX_COMPONENTS, VmfMixture, VmfStatistics, fit_step,
+};
+use glam::Vec3;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// Settings of a [`GuidingField`].
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct FieldParams {
+    /// Lobes per region's mixture, 1 to [`MAX_COMPONENTS`]. Default 16: enough for a few
+    /// light sources plus indirect light per region, at 16 exponentials per pdf evaluation.
+    pub components: usize,
+    /// Concentration of the initial Fibonacci lobes. Default 5: 16 such lobes overlap into a
+    /// density within a factor 2.5 of uniform, a safe distribution before any training.
+    pub initial_kappa: f32,
+    /// Samples a leaf sees before it splits. Default 16 000: about a thousand per lobe, enough
+    /// for the EM to be well past its priors, as in Ruppert et al. 2020's tree (their §5 uses
+    /// a similar count).
+    pub split_threshold: usize,
+    /// Deepest level a leaf can reach (the root is level 0). Default 24: far below what
+    /// the split threshold allows for any realistic sample budget, so it only bounds the tree
+    /// against degenerate input (millions of samples at one point are stopped by the
+    /// variance test first).
+    pub max_depth: u32,
+    /// How each region's mixture is fitted.
+    pub fit: FitParams,
+}
+
+impl Default for FieldParams {
+    fn default() -> Self {
+        Self {
+            components: 16,
+            initial_kappa: 5.0,
+            split_threshold: 16_000,
+            max_depth: 24,
+            fit: FitParams::default(),
+        }
+    }
+}
+
+/// Leaves never split with fewer recorded positions than this.
+const MIN_SPLIT_SAMPLES: f64 = 16.0;
+/// A child starts with this fraction of its parent's EM confidence.
+const INHERITED_FIT: f64 = 0.5;
+/// A child starts with this fraction of its parent's radiance-estimate sample count.
+const INHERITED_RADIANCE: f64 = 0.25;
+/// Split planes keep this fraction of the leaf's extent away from its faces.
+const SPLIT_MARGIN: f32 = 0.01;
+/// A deeper tree than this is never built, whatever the parameters say.
+const DEPTH_LIMIT: u32 = 48;
+/// `Node::axis` of a leaf.
+const LEAF: u32 = 3;
+
+/// A kd-tree node: inner (`axis` < 3; `index` = left child, right child = `index + 1`) or
+/// leaf (`axis` = 3; `index` = region).
+#[derive(Clone, Copy, Debug, Serialize, Deserialize)]
+struct Node {
+    axis: u32,
+    split: f32,
+    index: u32,
+}
+
+impl Node {
+    fn leaf(region: usize) -> Self {
+        Node {
+            axis: LEAF,
+            split: 0.0,
+            index: region as u32,
+        }
+    }
+}
+
+/// A leaf of the field: the directional distribution of incident light in a box of space, and
+/// how much light arrives there.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Region {
+    mixture: VmfMixture,
+    stats: VmfStatistics,
+    min: [f32; 3],
+    max: [f32; 3],
+    depth: u32,
+    /// The leaf node that points here.
+    node: u32,
+    /// Samples routed here since the leaf was created (drives splitting).
+    samples_seen: u64,
+    /// Positions recorded since creation, relative to the box centre (for the split plane):
+    /// count, Σ (p − c), Σ (p − c)².
+    position_count: f64,
+    position_sum: [f64; 3],
+    position_sq: [f64; 3],
+    /// Running mean of radiance / pdf: Σ and count (inherited share included).
+    radiance_sum: [f64; 3],
+    radiance_count: f64,
+}
+
+impl Region {
+    fn new(min: [f32; 3], max: [f32; 3], depth: u32, node: usize, mixture: VmfMixture) -> Self {
+        Region {
+            mixture,
+            stats: VmfStatistics::new(),
+            min,
+            max,
+            depth,
+            node: node as u32,
+            samples_seen: 0,
+            position_count: 0.0,
+            position_sum: [0.0; 3],
+            position_sq: [0.0; 3],
+            radiance_sum: [0.0; 3],
+            radiance_count: 0.0,
+        }
+    }
+
+    /// The directional distribution of incident light (solid angle), for sampling and MIS.
+    pub fn mixture(&self) -> &VmfMixture {
+        &self.mixture
+    }
+
+    /// The EM statistics behind the mixture.
+    pub fn statistics(&self) -> &VmfStatistics {
+        &self.stats
+    }
+
+    /// Whether the mixture has learnt from at least one batch with nonzero weight (here or in
+    /// an ancestor region); an untrained region holds its initial near-uniform mixture.
+    pub fn is_trained(&self) -> bool {
+        self.stats.updates() > 0
+    }
+
+    /// Estimate of ∫_{S²} L_i(ω) dω at this region: the mean of radiance / pdf over the samples
+    /// it has seen, zeros included (an unbiased estimate for each sample, so the mean is one
+    /// too for a spatially constant field; the parent's estimate enters a new child with a
+    /// quarter of its count). Zero before any sample.
+    pub fn incident_radiance_integral(&self) -> Vec3 {
+        if self.radiance_count > 0.0 {
+            let s = self.radiance_sum;
+            let n = self.radiance_count;
+            Vec3::new((s[0] / n) as f32, (s[1] / n) as f32, (s[2] / n) as f32)
+        } else {
+            Vec3::ZERO
+        }
+    }
+
+    /// Approximate incident radiance from direction `w` (unit): the integral times the
+    /// mixture's density, `L_i(ω) ≈ (∫ L_i) · p(ω)` (exact when the mixture matches the
+    /// luminance-weighted shape of L_i) — what an adjoint-driven roulette asks.
+    pub fn incident_radiance(&self, w: Vec3) -> Vec3 {
+        self.incident_radiance_integral() * self.mixture.pdf(w)
+    }
+
+    /// Samples routed to this leaf since it was created.
+    pub fn samples_seen(&self) -> u64 {
+        self.samples_seen
+    }
+
+    /// Depth in the tree (0 = root).
+    pub fn depth(&self) -> u32 {
+        self.depth
+    }
+
+    /// The leaf's box (min, max).
+    pub fn bounds(&self) -> (Vec3, Vec3) {
+        (Vec3::from_array(self.min), Vec3::from_array(self.max))
+    }
+
+    fn centre(&self) -> [f64; 3] {
+        std::array::from_fn(|a| 0.5 * (f64::from(self.min[a]) + f64::from(self.max[a])))
+    }
+
+    fn add_positions(&mut self, positions: impl Iterator<Item = Vec3>) {
+        let c = self.centre();
+        for p in positions {
+            self.position_count += 1.0;
+            for a in 0..3 {
+                let d = f64::from(p[a]) - c[a];
+                self.position_sum[a] += d;
+                self.position_sq[a] += d * d;
+            }
+        }
+    }
+
+    /// The split plane (axis, position): the positions' mean along their axis of largest
+    /// variance, kept [`SPLIT_MARGIN`] inside the box. `None` without enough positions or
+    /// spread.
+    fn split_plane(&self) -> Option<(usize, f32)> {
+        let n = self.position_count;
+        if !(n >= MIN_SPLIT_SAMPLES) {
+            return None;
+        }
+        let mut best: Option<(usize, f64, f64)> = None;
+        for a in 0..3 {
+            let extent = f64::from(self.max[a]) - f64::from(self.min[a]);
+            let mean = self.position_sum[a] / n;
+            let variance = self.position_sq[a] / n - mean * mean;
+            let spread_needed = 1e-6 * extent;
+            if !(extent > 0.0) || !(variance > spread_needed * spread_needed) {
+                continue;
+            }
+            if best.is_none_or(|(_, v, _)| variance > v) {
+                best = Some((a, variance, mean));
+            }
+        }
+        let (axis, _, mean) = best?;
+        let (lo, hi) = (self.min[axis], self.max[axis]);
+        let margin = SPLIT_MARGIN * (hi - lo);
+        let split = ((self.centre()[axis] + mean) as f32).clamp(lo + margin, hi - margin);
+        (split > lo && split < hi && split.is_finite()).then_some((axis, split))
+    }
+
+    /// A child covering `min`..`max` at leaf node `node`: the parent's mixture, its statistics
+    /// and radiance estimate with reduced confidence, no samples of its own yet.
+    fn child(&self, min: [f32; 3], max: [f32; 3], node: usize) -> Region {
+        let mut c = Region::new(min, max, self.depth + 1, node, self.mixture.clone());
+        c.stats = self.stats.scaled(INHERITED_FIT);
+        c.radiance_sum = self.radiance_sum.map(|s| s * INHERITED_RADIANCE);
+        c.radiance_count = self.radiance_count * INHERITED_RADIANCE;
+        c
+    }
+
+    /// Learns from this update's samples (`batch` indexes `samples`; all valid).
+    fn train(&mut self, samples: &[TrainingSample], batch: &[usize], fit: &FitParams) {
+        if batch.is_empty() {
+            return;
+        }
+        self.samples_seen += batch.len() as u64;
+        let mut directional = Vec::with_capacity(batch.len());
+        for &i in batch {
+            let s = &samples[i];
+            let Some(q) = s.radiance_over_pdf() else {
+                continue;
+            };
+            for a in 0..3 {
+                self.radiance_sum[a] += f64::from(q[a]);
+            }
+            self.radiance_count += 1.0;
+            directional.push(DirectionalSample {
+                dir: s.direction,
+                weight: luminance(q),
+            });
+        }
+        fit_step(&mut self.mixture, &mut self.stats, &directional, fit);
+    }
+}
+
+/// The spatio-directional model of incident light: an adaptive kd-tree of [`Region`]s over the
+/// scene's bounds. Read-only during a render pass ([`GuidingField::lookup`]), updated between
+/// passes ([`GuidingField::update`]); serialisable for checkpoints.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct GuidingField {
+    params: FieldParams,
+    min: [f32; 3],
+    max: [f32; 3],
+    nodes: Vec<Node>,
+    regions: Vec<Region>,
+    samples_total: u64,
+    updates: u64,
+}
+
+impl GuidingField {
+    /// An untrained field (one region) over the box `min`..`max` (the scene's bounds), which
+    /// is enlarged by 0.1% of its largest extent plus a relative 1e-4 of its coordinates, so
+    /// that surface points on the bounds and points offset from them lie inside. Swapped
+    /// corners are reordered; non-finite bounds give the box [−1, 1]³ (points outside the box
+    /// are still looked up, in the nearest leaf). Parameters out of range are clamped
+    /// (components to [1, [`MAX_COMPONENTS`]], threshold to ≥ 1, depth to ≤ 48).
+    pub fn new(min: Vec3, max: Vec3, params: FieldParams) -> Self {
+        let params = FieldParams {
+            components: params.components.clamp(1, MAX_COMPONENTS),
+            split_threshold: params.split_threshold.max(1),
+            max_depth: params.max_depth.min(DEPTH_LIMIT),
+            ..params
+        };
+        let (mut lo, mut hi) = (min.min(max), min.max(max));
+        if !(lo.is_finite() && hi.is_finite()) {
+            (lo, hi) = (Vec3::splat(-1.0), Vec3::ONE);
+        }
+        let extent = (hi - lo).max_element();
+        let magnitude = lo.abs().max(hi.abs()).max_element();
+        let pad = 1e-3 * extent + 1e-4 * (1.0 + magnitude);
+        let (plo, phi) = (lo - Vec3::splat(pad), hi + Vec3::splat(pad));
+        if plo.is_finite() && phi.is_finite() {
+            (lo, hi) = (plo, phi);
+        }
+        let mixture = VmfMixture::new_fibonacci(params.components, params.initial_kappa);
+        GuidingField {
+            params,
+            min: lo.to_array(),
+            max: hi.to_array(),
+            nodes: vec![Node::leaf(0)],
+            regions: vec![Region::new(lo.to_array(), hi.to_array(), 0, 0, mixture)],
+            samples_total: 0,
+            updates: 0,
+        }
+    }
+
+    /// The parameters in use (after clamping).
+    pub fn params(&self) -> &FieldParams {
+        &self.params
+    }
+
+    /// The (enlarged) box the tree covers.
+    pub fn bounds(&self) -> (Vec3, Vec3) {
+        (Vec3::from_array(self.min), Vec3::from_array(self.max))
+    }
+
+    /// The region containing `p`; points outside the bounds get the leaf they would fall into
+    /// if the outermost leaves extended to infinity (i.e. the bounds are clamped). `None` only
+    /// for a non-finite `p` (or a corrupt deserialised tree).
+    #[inline]
+    pub fn lookup(&self, p: Vec3) -> Option<&Region> {
+        self.leaf_index(p).and_then(|r| self.regions.get(r))
+    }
+
+    #[inline]
+    fn leaf_index(&self, p: Vec3) -> Option<usize> {
+        if !p.is_finite() {
+            return None;
+        }
+        let mut i = 0usize;
+        loop {
+            let node = self.nodes.get(i)?;
+            if node.axis >= LEAF {
+                let r = node.index as usize;
+                return (r < self.regions.len()).then_some(r);
+            }
+            let next = node.index as usize + usize::from(p[node.axis as usize] >= node.split);
+            // Children always follow their parent; anything else is a corrupt tree.
+            if next <= i {
+                return None;
+            }
+            i = next;
+        }
+    }
+
+    /// All regions (leaves), in creation order.
+    pub fn regions(&self) -> &[Region] {
+        &self.regions
+    }
+
+    /// Learns from one batch of training samples (typically one pass's, merged in row order).
+    /// Routes valid samples (see [`TrainingSample::radiance_over_pdf`]; others are ignored) to
+    /// their leaves, splits leaves past the threshold (repeatedly, so a first large batch
+    /// builds a deep tree at once), then fits every leaf that received samples with
+    /// [`fit_step`] on weights luminance(radiance) / pdf, leaves in parallel. Deterministic for
+    /// a given slice (see the module docs).
+    pub fn update(&mut self, samples: &[TrainingSample]) {
+        let mut batches: Vec<Vec<usize>> = vec![Vec::new(); self.regions.len()];
+        let mut accepted = 0u64;
+        for (i, s) in samples.iter().enumerate() {
+            if s.radiance_over_pdf().is_none() {
+                continue;
+            }
+            if let Some(r) = self.leaf_index(s.position) {
+                batches[r].push(i);
+                accepted += 1;
+            }
+        }
+        if accepted == 0 {
+            return;
+        }
+        for (region, batch) in self.regions.iter_mut().zip(&batches) {
+            region.add_positions(batch.iter().map(|&i| samples[i].position));
+        }
+        let mut r = 0;
+        while r < batches.len() {
+            while self.should_split(r, batches[r].len()) && self.split(r, samples, &mut batches) {}
+            r += 1;
+        }
+        let fit = self.params.fit;
+        self.regions
+            .par_iter_mut()
+            .zip(batches.par_iter())
+            .for_each(|(region, batch)| region.train(samples, batch, &fit));
+        self.samples_total += accepted;
+        self.updates += 1;
+    }
+
+    fn should_split(&self, r: usize, new_samples: usize) -> bool {
+        let region = &self.regions[r];
+        region.depth < self.params.max_depth
+            && region.samples_seen + new_samples as u64 > self.params.split_threshold as u64
+            && region.split_plane().is_some()
+    }
+
+    /// Splits leaf region `r` in two (the left child keeps index `r`, the right one is
+    /// appended) and divides its pending `batches[r]` between them. `false` if it cannot.
+    fn split(
+        &mut self,
+        r: usize,
+        samples: &[TrainingSample],
+        batches: &mut Vec<Vec<usize>>,
+    ) -> bool {
+        let parent = &self.regions[r];
+        let Some((axis, split)) = parent.split_plane() else {
+            return false;
+        };
+        let node = parent.node as usize;
+        let (left_node, right_region) = (self.nodes.len(), self.regions.len());
+        if node >= self.nodes.len()
+            || left_node + 1 > u32::MAX as usize
+            || right_region >= u32::MAX as usize
+        {
+            return false;
+        }
+        let (mut left_max, mut right_min) = (parent.max, parent.min);
+        left_max[axis] = split;
+        right_min[axis] = split;
+        let mut left = parent.child(parent.min, left_max, left_node);
+        let mut right = parent.child(right_min, parent.max, left_node + 1);
+
+        // The same comparison as `leaf_index`.
+        let (left_batch, right_batch): (Vec<usize>, Vec<usize>) = std::mem::take(&mut batches[r])
+            .into_iter()
+            .partition(|&i| samples[i].position[axis] < split);
+        left.add_positions(left_batch.iter().map(|&i| samples[i].position));
+        right.add_positions(right_batch.iter().map(|&i| samples[i].position));
+
+        self.nodes[node] = Node {
+            axis: axis as u32,
+            split,
+            index: left_node as u32,
+        };
+        self.nodes.push(Node::leaf(r));
+        self.nodes.push(Node::leaf(right_region));
+        self.regions[r] = left;
+        self.regions.push(right);
+        batches[r] = left_batch;
+        batches.push(right_batch);
+        true
+    }
+
+    /// Nodes in the tree (inner and leaves).
+    pub fn node_count(&self) -> usize {
+        self.nodes.len()
+    }
+
+    /// Leaves (regions) in the tree.
+    pub fn leaf_count(&self) -> usize {
+        self.regions.len()
+    }
+
+    /// Heap and inline memory of the field, in bytes.
+    pub fn memory_bytes(&self) -> usize {
+        std::mem::size_of::<Self>()
+            + self.nodes.capacity() * std::mem::size_of::<Node>()
+            + self.regions.capacity() * std::mem::size_of::<Region>()
+    }
+
+    /// Valid samples the field has learnt from, over all updates.
+    pub fn samples_total(&self) -> u64 {
+        self.samples_total
+    }
+
+    /// Updates that had at least one valid sample.
+    pub fn updates(&self) -> u64 {
+        self.updates
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sampling::rng::{mix64, to_unit_f32};
+    use crate::sampling::warp::{UNIFORM_SPHERE_PDF, square_to_uniform_sphere};
+    use glam::Vec2;
+
+    fn uniform(seed: u64, i: u64, d: u64) -> f32 {
+        to_unit_f32(mix64(
+            mix64(seed ^ 0x2545_f491_4f6c_dd1d) ^ (i.wrapping_mul(0x9e37_79b9_7f4a_7c15) + d),
+        ))
+    }
+
+    /// Sample `i` of a unit box lit through a cone (cos > `cos_max`) around `light(p)` with
+    /// radiance `l0`; directions uniform over the sphere.
+    fn synthetic(
+        seed: u64,
+        i: u64,
+        cos_max: f32,
+        l0: Vec3,
+        light: impl Fn(Vec3) -> Vec3,
+    ) -> TrainingSample {
+        let position = Vec3::new(
+            uniform(seed, i, 0),
+            uniform(seed, i, 1),
+            uniform(seed, i, 2),
+        );
+        let direction =
+            square_to_uniform_sphere(Vec2::new(uniform(seed, i, 3), uniform(seed, i, 4)));
+        let lit = direction.dot(light(position)) > cos_max;
+        TrainingSample {
+            position,
+            direction,
+            radiance: if lit { l0 } else { Vec3::ZERO },
+            pdf: UNIFORM_SPHERE_PDF,
+        }
+    }
+
+    /// Left half (x < 0.5) lit from +x, right half from −y.
+    fn two_halves(p: Vec3) -> Vec3 {
+        if p.x < 0.5 { Vec3::X } else { -Vec3::Y }
+    }
+
+    fn batch(
+        seed: u64,
+        from: u64,
+        n: u64,
+        light: impl Fn(Vec3) -> Vec3 + Copy,
+    ) -> Vec<TrainingSample> {
+        (from..from + n)
+            .map(|i| synthetic(seed, i, 0.9, Vec3::new(1.0, 0.8, 0.6), light))
+            .collect()
+    }
+
+    fn small_params(threshold: usize) -> FieldParams {
+        FieldParams {
+            split_threshold: threshold,
+            ..FieldParams::default()
+        }
+    }
+
+    fn trained_two_halves() -> GuidingField {
+        let mut field = GuidingField::new(Vec3::ZERO, Vec3::ONE, small_params(1000));
+        for b in 0..8 {
+            field.update(&batch(1, b * 8000, 8000, two_halves));
+        }
+        field
+    }
+
+    /// The left and right halves learn their own light: at points well inside each half
+    /// (|x − 0.5| ≥ 0.2, so no leaf there straddles the boundary) the density towards the
+    /// true light is more than 8× uniform (the cone's own density is 20× uniform), and more
+    /// than 10× the density towards the other half's light.
+    #[test]
+    fn field_learns_position_dependent_light() {
+        let field = trained_two_halves();
+        assert!(field.leaf_count() >= 16, "{} leaves", field.leaf_count());
+        assert_eq!(field.node_count(), 2 * field.leaf_count() - 1);
+        assert_eq!(field.samples_total(), 64_000);
+        let (mut worst, mut worst_ratio) = (f32::MAX, f32::MAX);
+        for (x, light, other) in [
+            (0.1, Vec3::X, -Vec3::Y),
+            (0.3, Vec3::X, -Vec3::Y),
+            (0.7, -Vec3::Y, Vec3::X),
+            (0.9, -Vec3::Y, Vec3::X),
+        ] {
+            for (y, z) in [(0.1, 0.1), (0.5, 0.5), (0.9, 0.2), (0.2, 0.8)] {
+                let region = field.lookup(Vec3::new(x, y, z)).expect("inside");
+                assert!(region.is_trained());
+                let m = region.mixture();
+                let (p_light, p_other) = (m.pdf(light), m.pdf(other));
+                assert!(
+                    p_light > 8.0 * UNIFORM_SPHERE_PDF && p_light > 10.0 * p_other,
+                    "at ({x}, {y}, {z}): towards the light {p_light}, elsewhere {p_other}"
+                );
+                worst = worst.min(p_light / UNIFORM_SPHERE_PDF);
+                worst_ratio = worst_ratio.min(p_light / p_other);
+            }
+        }
+        println!(
+            "{} leaves, worst peak {worst:.1}× uniform, worst contrast {worst_ratio:.3e}",
+            field.leaf_count()
+        );
+    }
+
+    #[test]
+    fn field_update_is_deterministic_across_thread_counts() {
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .expect("thread pool");
+            pool.install(|| {
+                let mut field = GuidingField::new(Vec3::ZERO, Vec3::ONE, small_params(500));
+                for b in 0..3 {
+                    field.update(&batch(2, b * 4000, 4000, two_halves));
+                }
+                let json = serde_json::to_string(&field).expect("serialise");
+                (field, json)
+            })
+        };
+        let ((field, a), (_, b), (_, c)) = (run(1), run(1), run(3));
+        assert!(field.leaf_count() > 8);
+        assert_eq!(a, b);
+        assert_eq!(a, c);
+        // The state loads back. serde_json (without its `float_roundtrip` feature) may parse
+        // an f64 statistic one ulp off, so the reloaded field is compared by what it answers;
+        // the f32 parameters of the tree and mixtures load exactly.
+        let back: GuidingField = serde_json::from_str(&a).expect("deserialise");
+        assert_eq!(field.leaf_count(), back.leaf_count());
+        for i in 0..200 {
+            let p = Vec3::new(uniform(13, i, 0), uniform(13, i, 1), uniform(13, i, 2));
+            let w = square_to_uniform_sphere(Vec2::new(uniform(13, i, 3), uniform(13, i, 4)));
+            let (r, q) = (
+                field.lookup(p).expect("inside"),
+                back.lookup(p).expect("inside"),
+            );
+            assert_eq!(r.bounds(), q.bounds());
+            assert_eq!(r.mixture().pdf(w), q.mixture().pdf(w));
+            let (e, f) = (
+                r.incident_radiance_integral(),
+                q.incident_radiance_integral(),
+            );
+            assert!(
+                (e - f).abs().max_element() <= 1e-6 * e.max_element(),
+                "{e} {f}"
+            );
+        }
+    }
+
+    #[test]
+    fn zero_radiance_gives_zero_and_no_nan() {
+        let mut field = GuidingField::new(Vec3::ZERO, Vec3::ONE, small_params(300));
+        for b in 0..3 {
+            let dark: Vec<TrainingSample> = batch(3, b * 2000, 2000, two_halves)
+                .into_iter()
+                .map(|s| TrainingSample {
+                    radiance: Vec3::ZERO,
+                    ..s
+                })
+                .collect();
+            field.update(&dark);
+        }
+        assert!(field.leaf_count() > 1);
+        let start = VmfMixture::new_fibonacci(16, 5.0);
+        for region in field.regions() {
+            assert!(!region.is_trained());
+            assert_eq!(region.incident_radiance_integral(), Vec3::ZERO);
+            assert_eq!(region.incident_radiance(Vec3::X), Vec3::ZERO);
+            for (a, b) in region.mixture().lobes().zip(start.lobes()) {
+                assert_eq!(a, b);
+            }
+        }
+    }
+
+    /// Radiance L0 from a cone of half-angle 60° (Ω = π) everywhere, directions uniform over
+    /// the sphere: ∫ L_i dω = L0 π. With 40 000 samples in one region the estimate's standard
+    /// deviation is √(0.75 / (0.25 · 40 000)) ≈ 0.9%: tolerance 3%. Split into leaves of
+    /// 2 000–4 000 samples (σ ≈ 4–5% each), every leaf is within 20% and their mean within 4%.
+    #[test]
+    fn incident_radiance_integral_matches_analytic_value() {
+        let l0 = Vec3::new(2.0, 1.0, 0.5);
+        let expected = l0 * std::f32::consts::PI;
+        let cone = |seed: u64, n: u64, b: u64| -> Vec<TrainingSample> {
+            (b * n..(b + 1) * n)
+                .map(|i| synthetic(seed, i, 0.5, l0, |_| Vec3::Z))
+                .collect()
+        };
+        let relative = |v: Vec3| ((v - expected) / expected).abs().max_element();
+
+        let mut single = GuidingField::new(Vec3::ZERO, Vec3::ONE, small_params(usize::MAX));
+        for b in 0..4 {
+            single.update(&cone(4, 10_000, b));
+        }
+        assert_eq!(single.leaf_count(), 1);
+        let region = single.lookup(Vec3::splat(0.5)).expect("inside");
+        let estimate = region.incident_radiance_integral();
+        println!("one region: {:.4}", relative(estimate));
+        assert!(relative(estimate) < 0.03, "{estimate} vs {expected}");
+        // The directional part: much more light from the cone's axis than from behind.
+        assert!(region.incident_radiance(Vec3::Z).x > 10.0 * region.incident_radiance(-Vec3::Z).x);
+
+        let mut split = GuidingField::new(Vec3::ZERO, Vec3::ONE, small_params(4000));
+        for b in 0..8 {
+            split.update(&cone(5, 8000, b));
+        }
+        assert!(split.leaf_count() >= 8, "{}", split.leaf_count());
+        let mut mean = Vec3::ZERO;
+        for r in split.regions() {
+            let e = r.incident_radiance_integral();
+            assert!(relative(e) < 0.2, "leaf {e} vs {expected}");
+            mean += e;
+        }
+        mean /= split.leaf_count() as f32;
+        let worst = split
+            .regions()
+            .iter()
+            .map(|r| relative(r.incident_radiance_integral()))
+            .fold(0.0, f32::max);
+        println!(
+            "{} leaves: worst {worst:.4}, mean {:.4}",
+            split.leaf_count(),
+            relative(mean)
+        );
+        assert!(relative(mean) < 0.04, "mean {mean} vs {expected}");
+    }
+
+    #[test]
+    fn lookup_clamps_and_rejects_nan() {
+        let field = trained_two_halves();
+        let (lo, hi) = field.bounds();
+        assert!(lo.cmplt(Vec3::ZERO).all() && hi.cmpgt(Vec3::ONE).all());
+        assert!(field.lookup(Vec3::splat(-100.0)).is_some());
+        assert!(field.lookup(Vec3::splat(1e30)).is_some());
+        assert!(field.lookup(Vec3::new(f32::NAN, 0.5, 0.5)).is_none());
+        assert!(field.lookup(Vec3::splat(f32::INFINITY)).is_none());
+        // A point's region contains it.
+        for i in 0..200 {
+            let p = Vec3::new(uniform(6, i, 0), uniform(6, i, 1), uniform(6, i, 2));
+            let (a, b) = field.lookup(p).expect("inside").bounds();
+            assert!(p.cmpge(a).all() && p.cmple(b).all(), "{p} outside {a}..{b}");
+        }
+        assert!(field.memory_bytes() >= field.leaf_count() * std::mem::size_of::<Region>());
+    }
+
+    /// A tiny threshold and degenerate positions cannot grow the tree without bound.
+    #[test]
+    fn tree_growth_is_bounded() {
+        let params = FieldParams {
+            split_threshold: 1,
+            max_depth: 6,
+            ..FieldParams::default()
+        };
+        let mut field = GuidingField::new(Vec3::ZERO, Vec3::ONE, params);
+        field.update(&batch(7, 0, 5000, two_halves));
+        assert!(field.leaf_count() <= 64, "{}", field.leaf_count());
+        assert!(field.regions().iter().all(|r| r.depth() <= 6));
+
+        // Every sample at one point: no spread, no split.
+        let mut field = GuidingField::new(Vec3::ZERO, Vec3::ONE, small_params(10));
+        let same: Vec<_> = batch(8, 0, 2000, two_halves)
+            .into_iter()
+            .map(|s| TrainingSample {
+                position: Vec3::splat(0.25),
+                ..s
+            })
+            .collect();
+        field.update(&same);
+        assert_eq!(field.leaf_count(), 1);
+
+        // Invalid samples are ignored; bad bounds fall back to a cube.
+        let mut field = GuidingField::new(Vec3::NAN, Vec3::ONE, small_params(10));
+        let bad = TrainingSample {
+            pdf: 0.0,
+            ..batch(9, 0, 1, two_halves)[0]
+        };
+        field.update(&[bad; 100]);
+        assert_eq!((field.samples_total(), field.updates()), (0, 0));
+        assert!(field.bounds().0.is_finite() && field.bounds().1.is_finite());
+    }
+}

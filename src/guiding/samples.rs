@@ -1,0 +1,160 @@
+//! Training data of the guiding field: one sample per scattering vertex, recorded by the
+//! integrator's path recorder (which lives in `integrator/`, so guiding imports nothing above
+//! it) into per-thread [`SampleStorage`]s that the driver merges in a fixed order between
+//! passes.
+
+use glam::Vec3;
+
+/// Rec. 709 luminance of linear RGB (the weights of ITU-R BT.709 / sRGB primaries).
+#[inline]
+pub fn luminance(c: Vec3) -> f32 {
+    0.2126 * c.x + 0.7152 * c.y + 0.0722 * c.z
+}
+
+/// What a path vertex teaches the field: light arrived at `position` from `direction`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TrainingSample {
+    /// Where the vertex is (world space).
+    pub position: Vec3,
+    /// The sampled incident direction (unit, pointing away from the vertex towards where the
+    /// light came from).
+    pub direction: Vec3,
+    /// Incident radiance arriving along `direction`: everything the rest of the path brought
+    /// back, next-event estimation included. May be 0.
+    pub radiance: Vec3,
+    /// Solid-angle pdf `direction` was sampled with.
+    pub pdf: f32,
+}
+
+impl TrainingSample {
+    /// `radiance / pdf`, the one-sample estimate of ∫ L_i dω, or `None` when the sample is
+    /// unusable: non-finite or zero-length position/direction, pdf not positive and finite,
+    /// negative or non-finite radiance, or an overflowing quotient.
+    #[inline]
+    pub fn radiance_over_pdf(&self) -> Option<Vec3> {
+        let ok = self.position.is_finite()
+            && self.direction.is_finite()
+            && self.direction.length_squared() > 0.0
+            && self.pdf > 0.0
+            && self.pdf.is_finite()
+            && self.radiance.is_finite()
+            && self.radiance.min_element() >= 0.0;
+        let q = self.radiance / self.pdf;
+        (ok && q.is_finite()).then_some(q)
+    }
+}
+
+/// A growable buffer of training samples (one per render thread), merged in row order by the
+/// caller with [`SampleStorage::append`] so the field's input — and therefore its state — does
+/// not depend on the thread count.
+#[derive(Clone, Debug, Default)]
+pub struct SampleStorage {
+    samples: Vec<TrainingSample>,
+}
+
+impl SampleStorage {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    pub fn with_capacity(capacity: usize) -> Self {
+        Self {
+            samples: Vec::with_capacity(capacity),
+        }
+    }
+
+    #[inline]
+    pub fn push(&mut self, sample: TrainingSample) {
+        self.samples.push(sample);
+    }
+
+    pub fn len(&self) -> usize {
+        self.samples.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.samples.is_empty()
+    }
+
+    /// Empties the buffer, keeping its allocation for the next pass.
+    pub fn clear(&mut self) {
+        self.samples.clear();
+    }
+
+    /// Moves all of `other`'s samples to the end of `self`, leaving `other` empty.
+    pub fn append(&mut self, other: &mut SampleStorage) {
+        self.samples.append(&mut other.samples);
+    }
+
+    /// The samples in the order they were pushed and appended.
+    pub fn samples(&self) -> &[TrainingSample] {
+        &self.samples
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample(x: f32) -> TrainingSample {
+        TrainingSample {
+            position: Vec3::splat(x),
+            direction: Vec3::Z,
+            radiance: Vec3::ONE,
+            pdf: 0.5,
+        }
+    }
+
+    #[test]
+    fn storage_appends_in_order() {
+        let mut a = SampleStorage::new();
+        let mut b = SampleStorage::with_capacity(4);
+        a.push(sample(0.0));
+        b.push(sample(1.0));
+        b.push(sample(2.0));
+        a.append(&mut b);
+        assert!(b.is_empty());
+        assert_eq!(a.len(), 3);
+        let xs: Vec<f32> = a.samples().iter().map(|s| s.position.x).collect();
+        assert_eq!(xs, [0.0, 1.0, 2.0]);
+        a.clear();
+        assert!(a.is_empty());
+    }
+
+    #[test]
+    fn invalid_samples_are_recognised() {
+        assert_eq!(sample(0.0).radiance_over_pdf(), Some(Vec3::splat(2.0)));
+        let zero = TrainingSample {
+            radiance: Vec3::ZERO,
+            ..sample(0.0)
+        };
+        assert_eq!(zero.radiance_over_pdf(), Some(Vec3::ZERO));
+        for bad in [
+            TrainingSample {
+                pdf: 0.0,
+                ..sample(0.0)
+            },
+            TrainingSample {
+                pdf: f32::NAN,
+                ..sample(0.0)
+            },
+            TrainingSample {
+                pdf: 1e-45,
+                radiance: Vec3::splat(1e30),
+                ..sample(0.0)
+            },
+            TrainingSample {
+                radiance: Vec3::new(1.0, -1.0, 0.0),
+                ..sample(0.0)
+            },
+            TrainingSample {
+                direction: Vec3::ZERO,
+                ..sample(0.0)
+            },
+            sample(f32::INFINITY),
+        ] {
+            assert_eq!(bad.radiance_over_pdf(), None, "{bad:?}");
+        }
+        assert!((luminance(Vec3::ONE) - 1.0).abs() < 1e-6);
+    }
+}
