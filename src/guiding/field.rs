@@ -1,7 +1,7 @@
 //! The guiding field: an adaptive kd-tree over the scene's bounds whose leaves ("regions") each
 //! hold a vMF mixture of the incident light there, fitted on-line from training samples
-//! (Vorba et al. 2014, §6: a spatial hierarchy of directional mixtures; the tree is refined
-//! where samples land, in the manner of Ruppert et al. 2020, §5).
+//! (a spatial hierarchy of directional mixtures as in Vorba et al. 2014; the tree is refined
+//! where samples land, in the manner of Ruppert et al. 2020).
 //!
 //! # Structure
 //!
@@ -48,13 +48,12 @@ pub struct FieldParams {
     /// density within a factor 2.5 of uniform, a safe distribution before any training.
     pub initial_kappa: f32,
     /// Samples a leaf sees before it splits. Default 16 000: about a thousand per lobe, enough
-    /// for the EM to be well past its priors, as in Ruppert et al. 2020's tree (their §5 uses
-    /// a similar count).
+    /// for the EM to be well past its priors (see [`FitParams::mean_cosine_prior_strength`])
+    /// before the region's data is divided between two children.
     pub split_threshold: usize,
-    /// Deepest level a leaf can reach (the root is level 0). Default 24: far below what
-    /// the split threshold allows for any realistic sample budget, so it only bounds the tree
-    /// against degenerate input (millions of samples at one point are stopped by the
-    /// variance test first).
+    /// Deepest level a leaf can reach (the root is level 0). Default 24: up to 16 M leaves,
+    /// far more than any realistic sample budget fills at 16 000 samples a leaf, so it only
+    /// bounds the tree against degenerate input (e.g. samples crowded into a sliver).
     pub max_depth: u32,
     /// How each region's mixture is fitted.
     pub fit: FitParams,

@@ -7,16 +7,16 @@
 //! v(ω | μ, κ) = κ / (2π (1 − e^{−2κ})) · e^{κ (μ·ω − 1)}
 //! ```
 //!
-//! (Jakob 2012, "Numerically stable sampling of the von Mises–Fisher distribution on S²",
-//! eq. 2 rewritten with the factor e^{κ} moved into the exponent so nothing overflows). A
-//! mixture is `Σ_j π_j v(ω | μ_j, κ_j)` with weights π_j summing to 1.
+//! (the form of Jakob 2012, "Numerically stable sampling of the von Mises–Fisher distribution
+//! on S²", with the factor e^{κ} moved into the exponent so nothing overflows). A mixture is
+//! `Σ_j π_j v(ω | μ_j, κ_j)` with weights π_j summing to 1.
 //!
 //! Fitting follows Vorba et al. 2014, "On-line learning of parametric mixture models for light
-//! transport simulation" (§4: weighted EM where every sample carries the weight
-//! `radiance / pdf`; §5: stepwise on-line EM after Cappé & Moulines 2009, and MAP estimation
-//! with priors on the weights and the concentrations), with the prior on the mean cosine in the
-//! form Ruppert et al. 2020 ("Robust fitting of parallax-aware mixtures for path guiding", §4)
-//! use to keep sparse data from producing spikes.
+//! transport simulation" (§4–5: weighted EM where every sample carries the weight
+//! `radiance / pdf`, run on-line as stepwise EM after Cappé & Moulines 2009, with MAP priors on
+//! the weights and the concentrations), with the prior on the mean cosine in the spirit of
+//! Ruppert et al. 2020 ("Robust fitting of parallax-aware mixtures for path guiding"), to keep
+//! sparse data from producing spikes. The formulas are written out at [`fit_step`].
 
 use crate::sampling::warp::Frame;
 use glam::{Vec2, Vec3};
@@ -79,7 +79,7 @@ pub fn lobe_pdf(mu: Vec3, kappa: f32, w: Vec3) -> f32 {
 }
 
 /// Samples one vMF lobe (mean `mu`, unit; concentration `kappa`) from a uniform point of
-/// [0,1)² by inverting the CDF of `t = 1 − cos θ` (Jakob 2012, eq. 10:
+/// [0,1)² by inverting the CDF of `t = 1 − cos θ` (Jakob 2012:
 /// `cos θ = 1 + ln(ξ + (1 − ξ) e^{−2κ}) / κ`), written as `t = −log1p(ξ · expm1(−2κ)) / κ`,
 /// which is exact at small κ (no `1 + tiny`) and at huge κ (no `e^{κ}`). `sin θ` is
 /// `√(t (2 − t))`, so directions near the mean keep their precision. The result is consistent
@@ -362,23 +362,25 @@ pub struct DirectionalSample {
 pub struct FitParams {
     /// Step-size exponent of stepwise EM: batch k (from 0) is blended in with
     /// η = (k + 1)^−α (Cappé & Moulines 2009 need α ∈ (0.5, 1] to converge; 1 gives the plain
-    /// average of all batches, smaller values forget old batches faster). Default 0.65, as in
-    /// Vorba et al. 2014, §5.1. Clamped to [0, 1].
+    /// average of all batches, smaller values forget old batches faster). Default 0.65: well
+    /// inside that range, so the batches fitted from the poor initial mixture fade out while
+    /// the steps still shrink. Clamped to [0, 1].
     pub alpha: f32,
     /// EM iterations per batch (E-step with the current mixture, blend, M-step). Default 4:
     /// from the Fibonacci start the first batch needs a few to move the lobes onto the data;
     /// later batches start close to the fixed point.
     pub iterations: u32,
-    /// Pseudo-count v of the Dirichlet prior on the weights (Vorba 2014 §5.2): the MAP weight
+    /// Pseudo-count v of the Dirichlet prior on the weights (Vorba 2014 §5): the MAP weight
     /// is (n_j + v) / (n + K v) for a lobe with n_j of the n effective samples, so no weight
     /// collapses to exactly 0 and sparse data cannot starve lobes completely. Default 0.01.
     pub weight_prior: f32,
-    /// Prior mean cosine r̄₀ ∈ [0, 1) the lobes' mean cosines are pulled towards (Ruppert 2020,
-    /// §4.3, in the form r̄ = (n_j r̄_ML + a r̄₀) / (n_j + a)). Default 0: without evidence a
-    /// lobe falls back to the uniform density, the safe guess for guiding.
+    /// Prior mean cosine r̄₀ ∈ [0, 1) the lobes' mean cosines are pulled towards (after
+    /// Ruppert et al. 2020, in the form r̄ = (n_j r̄_ML + a r̄₀) / (n_j + a)). Default 0:
+    /// without evidence a lobe falls back to the uniform density, the safe guess for guiding.
     pub mean_cosine_prior: f32,
     /// Strength a of that prior, in effective samples. Default 0.2: one effective sample in
-    /// a single direction gives r̄ = 0.83 (κ ≈ 5.6) rather than a spike at [`KAPPA_MAX`], ten
+    /// a single direction gives at most r̄ = 0.83 (κ ≈ 6.3) rather than a spike at
+    /// [`KAPPA_MAX`], ten
     /// give κ ≈ 50, and by a few thousand the prior shifts 1 − r̄ by 1e-4 or less (κ = 100
     /// learnt from 2000 effective samples comes out 1% lower).
     pub mean_cosine_prior_strength: f32,
@@ -396,7 +398,7 @@ impl Default for FitParams {
     }
 }
 
-/// Sufficient statistics of stepwise EM for one mixture (Vorba 2014 §5.1): per lobe j the
+/// Sufficient statistics of stepwise EM for one mixture (Vorba 2014 §5): per lobe j the
 /// blended, normalised sums `Σ γ_j w / Σ w` and `Σ γ_j w ω / Σ w` (the latter's direction is
 /// the lobe's mean, its length over the former the mean cosine), plus the evidence behind them
 /// and the number of batches k that updated them. The arrays follow the mixture's lobes.
@@ -404,7 +406,7 @@ impl Default for FitParams {
 pub struct VmfStatistics {
     weight_sums: [f64; MAX_COMPONENTS],
     direction_sums: [[f64; 3]; MAX_COMPONENTS],
-    /// Sum over batches of the effective sample size (Σw)² / Σw² (Kish): what the priors are
+    /// Sum over batches of Kish's effective sample size (Σw)² / Σw²: what the priors are
     /// weighed against, so a batch whose weight sits in one sample counts as one sample.
     evidence: f64,
     /// Σ w over all accepted samples of all batches.
