@@ -33,6 +33,9 @@ pub struct DriverState {
     pub last_active: u64,
     /// Render seconds spent so far.
     pub seconds: f64,
+    /// Samples per pixel of the next uniform pass (the training schedule's position; 0: 1).
+    #[serde(default)]
+    pub pass_spp: u32,
     /// The learner's state (path guiding's field, …), if the render had one.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub learner: Option<serde_json::Value>,
@@ -193,6 +196,7 @@ mod tests {
             passes: 7,
             last_active: 42,
             seconds: 1.5,
+            pass_spp: 16,
             learner: Some(serde_json::json!({"field": [1, 2, 3]})),
         };
         write(&path, &Config::default(), &film(), &state).unwrap();

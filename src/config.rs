@@ -21,7 +21,46 @@ pub struct Config {
     pub integrator: IntegratorConfig,
     pub environment: EnvironmentConfig,
     pub adaptive: AdaptiveConfig,
+    pub guiding: GuidingConfig,
     pub output: OutputConfig,
+}
+
+/// Path guiding (see `guiding` and `render::guiding`): an on-line trained von Mises–Fisher
+/// mixture field that vertices sample directions from, mixed with BSDF sampling by one-sample
+/// MIS.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GuidingConfig {
+    pub enabled: bool,
+    /// vMF lobes per region (1–32).
+    pub components: usize,
+    /// Training samples a region sees before it splits in two.
+    pub split_threshold: usize,
+    /// Probability of sampling the BSDF (not the guide) at a guided vertex, in (0, 1).
+    pub bsdf_fraction: f32,
+    /// Training passes on the doubling schedule (1, 2, 4, … spp); the field is frozen after
+    /// them. 0 = train on every pass.
+    pub training_passes: u32,
+    /// Training samples kept per pass at most (camera samples beyond it are subsampled,
+    /// deterministically), bounding memory and update time.
+    pub max_samples_per_pass: usize,
+    /// Vertices whose BSDF has no diffuse part and a GGX roughness below this are not guided
+    /// (a narrow lobe is better sampled by the BSDF).
+    pub min_roughness: f32,
+}
+
+impl Default for GuidingConfig {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            components: 16,
+            split_threshold: 16000,
+            bsdf_fraction: 0.5,
+            training_passes: 8,
+            max_samples_per_pass: 1_000_000,
+            min_roughness: 0.1,
+        }
+    }
 }
 
 /// Adaptive sampling (see `film::adaptive` for the estimators and the allocation).
@@ -99,8 +138,13 @@ pub struct IntegratorConfig {
     /// Mitsuba 3 convention: 1 = emitters seen directly, 2 = direct light, …; −1 = unlimited.
     pub max_depth: i32,
     pub rr: RouletteKind,
-    /// Bounces before Russian roulette may terminate a path.
+    /// Bounces before Russian roulette may terminate a path (for `adjoint`: before the
+    /// fallback to throughput roulette where the estimates are not yet trusted).
     pub rr_depth: u32,
+    /// `rr = "adjoint"`: also split paths whose weight is above the window.
+    pub splitting: bool,
+    /// `rr = "adjoint"`: the weight window's ratio s = δ⁺/δ⁻ (> 1).
+    pub rr_window: f32,
     /// `uniform`, `power`, `bvh`, or `auto` (= `bvh` above
     /// [`crate::light::sampler::AUTO_BVH_MIN_LIGHTS`] lights, else `power`).
     pub light_sampler: LightSamplerKind,
@@ -165,6 +209,8 @@ impl Default for IntegratorConfig {
             max_depth: -1,
             rr: RouletteKind::Throughput,
             rr_depth: 5,
+            splitting: true,
+            rr_window: 5.0,
             light_sampler: LightSamplerKind::Auto,
         }
     }
@@ -384,6 +430,42 @@ impl Config {
         }
         if !self.output.exposure.is_finite() {
             return Err("output.exposure must be finite".into());
+        }
+        let w = self.integrator.rr_window;
+        if !(w > 1.0 && w.is_finite()) {
+            return Err(format!("integrator.rr_window must be > 1 (got {w})"));
+        }
+        let g = &self.guiding;
+        if !(1..=crate::guiding::vmm::MAX_COMPONENTS).contains(&g.components) {
+            return Err(format!(
+                "guiding.components must be in 1..={} (got {})",
+                crate::guiding::vmm::MAX_COMPONENTS,
+                g.components
+            ));
+        }
+        if !(g.bsdf_fraction > 0.0 && g.bsdf_fraction < 1.0) {
+            return Err(format!(
+                "guiding.bsdf_fraction must be strictly between 0 and 1 (got {}): the BSDF must keep a share for delta lobes and the guide must have one to be of use",
+                g.bsdf_fraction
+            ));
+        }
+        if g.split_threshold < 64 {
+            return Err(format!(
+                "guiding.split_threshold must be ≥ 64 samples (got {})",
+                g.split_threshold
+            ));
+        }
+        if g.max_samples_per_pass < 1000 {
+            return Err(format!(
+                "guiding.max_samples_per_pass must be ≥ 1000 (got {})",
+                g.max_samples_per_pass
+            ));
+        }
+        if !(g.min_roughness.is_finite() && g.min_roughness >= 0.0) {
+            return Err(format!(
+                "guiding.min_roughness must be ≥ 0 (got {})",
+                g.min_roughness
+            ));
         }
         Ok(())
     }

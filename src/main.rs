@@ -45,6 +45,9 @@ struct RenderArgs {
     /// Adaptive sampling's relative error target (e.g. 0.01).
     #[arg(long)]
     threshold: Option<f32>,
+    /// Path guiding: on | off (the [guiding] section has its settings).
+    #[arg(long, value_parser = ["on", "off"])]
+    guiding: Option<String>,
     /// Write a false-colour PNG of the per-pixel sample counts.
     #[arg(long)]
     spp_map: Option<PathBuf>,
@@ -240,6 +243,9 @@ fn build_config(args: &RenderArgs) -> Result<Config, String> {
     if let Some(v) = &args.adaptive {
         b.set(&format!("adaptive.enabled={}", v == "on"))?;
     }
+    if let Some(v) = &args.guiding {
+        b.set(&format!("guiding.enabled={}", v == "on"))?;
+    }
     if let Some(v) = args.threshold {
         b.set(&format!("adaptive.threshold={v:?}"))?;
     }
@@ -412,6 +418,18 @@ fn run_render(args: &RenderArgs) -> Result<(), String> {
             "adaptive: {:.1}% of pixels converged, mean error estimate {e:.5}, bookkeeping {t:.3} s ({:.2}% of render time)",
             100.0 * c,
             100.0 * t / s.render_seconds.max(1e-9)
+        );
+    }
+    if let Some(l) = &s.learner {
+        eprintln!(
+            "{}: {} training samples, {} field nodes ({:.1} MiB), updates {:.3} s ({:.2}% of render time), {:.1}% of vertices guided",
+            l.name,
+            l.training_samples,
+            l.nodes,
+            l.memory_bytes as f64 / (1024.0 * 1024.0),
+            l.update_seconds,
+            100.0 * l.update_seconds / s.render_seconds.max(1e-9),
+            100.0 * l.guided_share
         );
     }
     if s.invalid_samples > 0 {

@@ -20,7 +20,7 @@ struct FixedWindow {
 
 impl Learner for FixedWindow {
     type Recorder = NoRecorder;
-    fn recorder(&self) -> NoRecorder {
+    fn recorder(&self, _row: u32) -> NoRecorder {
         NoRecorder
     }
     fn configure<'a>(&'a self, tracer: &mut PathTracer<'a>) {
@@ -29,6 +29,7 @@ impl Learner for FixedWindow {
             ratio: 5.0,
             splitting: self.splitting,
             max_split: 8,
+            fallback_depth: 5,
         };
         tracer.adjoint = Some(1.0);
     }
@@ -43,7 +44,7 @@ impl Learner for FixedWindow {
 
 fn render_window(config: &lodestar::config::Config, learner: FixedWindow) -> Film {
     let prepared = render::prepare(config).unwrap();
-    let r = render::render_with(&prepared, config, RenderControl::quiet(), learner);
+    let r = render::render_with(&prepared, config, RenderControl::quiet(), &mut { learner });
     assert!(r.error.is_none(), "{:?}", r.error);
     r.film
 }
@@ -238,7 +239,7 @@ fn splitting_is_bounded() {
         centre: 1e-6,
         splitting: true,
     };
-    let r = render::render_with(&prepared, &c, RenderControl::quiet(), hungry);
+    let r = render::render_with(&prepared, &c, RenderControl::quiet(), &mut { hungry });
     let per_sample = r.stats.rays.extension as f64 / r.stats.samples as f64;
     let cap = (lodestar::integrator::path::MAX_TREE_PATHS * 18) as f64;
     eprintln!("extension rays per sample with a greedy window: {per_sample:.1}");

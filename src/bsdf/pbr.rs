@@ -121,6 +121,11 @@ impl Bsdf {
         self.ggx.is_delta() && (self.p[1] > 0.0 || self.p[2] > 0.0)
     }
 
+    /// Does light pass through (a glass share)? Then both hemispheres matter.
+    pub fn transmits(&self) -> bool {
+        self.p[2] > 0.0
+    }
+
     /// Probability of choosing the diffuse lobe (0 for pure metals and glass).
     pub fn diffuse_probability(&self) -> f32 {
         self.p[0]

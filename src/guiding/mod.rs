@@ -31,6 +31,7 @@
 //! ```
 
 pub mod field;
+pub mod product;
 pub mod samples;
 pub mod vmm;
 

@@ -50,9 +50,17 @@ fn sanitize_kappa(kappa: f32) -> f32 {
 
 /// The normalisation `κ / (2π (1 − e^{−2κ}))` with `1 − e^{−2κ}` as `−expm1(−2κ)` (no
 /// cancellation at small κ), and its limit 1/(4π) at κ = 0 (no 0/0). `kappa` is sanitised.
+///
+/// This runs several times per guided vertex, so the expensive `expm1` is used only where it
+/// matters: above κ = 9, e^{−2κ} < 2·10⁻⁸ is below f32's resolution of 1 and the factor is 1;
+/// above κ = 0.25, 1 − e^{−2κ} ≥ 0.39 has no cancellation to speak of (error ≤ 2 ulp).
 #[inline]
 fn lobe_normalization(kappa: f32) -> f32 {
-    if kappa > 0.0 {
+    if kappa > 9.0 {
+        kappa * (1.0 / TAU)
+    } else if kappa > 0.25 {
+        kappa / (TAU * (1.0 - (-2.0 * kappa).exp()))
+    } else if kappa > 0.0 {
         kappa / (TAU * -(-2.0 * kappa).exp_m1())
     } else {
         INV_FOUR_PI
@@ -248,6 +256,90 @@ impl VmfMixture {
         self.scale[i] = weight * lobe_normalization(kappa);
     }
 
+    /// The product of this mixture with the vMF lobe (`n`, `kc`), normalised, dropping lobes
+    /// whose share of the product is below `prune` (a share of the mass, so the result is an
+    /// exact mixture of the lobes kept; guiding samples and evaluates that same mixture). The
+    /// product of two lobes is a lobe: κ'μ' = κμ + κ_c n, with scale
+    /// w·N(κ)·N(κ_c)·e^{κ' − κ − κ_c} (N the normalisation; the exponent is ≤ 0). All in f32
+    /// on the cached scales: this runs at every guided vertex. `None` if nothing is left.
+    pub fn product_with_lobe(&self, n: Vec3, kc: f32, prune: f32) -> Option<VmfMixture> {
+        self.product_and_integral(n, kc, prune).0
+    }
+
+    /// [`Self::product_with_lobe`] and [`Self::integral_with_lobe`] in one pass.
+    pub fn product_and_integral(&self, n: Vec3, kc: f32, prune: f32) -> (Option<VmfMixture>, f32) {
+        let nc = lobe_normalization(kc);
+        let mut m = Self::empty();
+        let mut total = 0.0f32;
+        for i in 0..self.len {
+            let k = self.kappa[i];
+            let v = self.mean[i] * k + n * kc;
+            let kp = v.length();
+            if !(kp > KAPPA_UNIFORM) {
+                continue;
+            }
+            // scale' = w' N(κ') = w N(κ) N(κ_c) e^{κ' − κ − κ_c}.
+            let scale = self.scale[i] * nc * (kp - k - kc).exp();
+            let weight = scale / lobe_normalization(kp.min(KAPPA_MAX));
+            if !(weight > 0.0) || !weight.is_finite() {
+                continue;
+            }
+            let j = m.len;
+            m.mean[j] = v / kp;
+            m.kappa[j] = kp.min(KAPPA_MAX);
+            m.weight[j] = weight;
+            m.scale[j] = scale;
+            m.len += 1;
+            total += weight;
+        }
+        // Σ of the unnormalised weights is ∫ mixture · lobe.
+        let integral = total;
+        if !(total > 0.0) || !total.is_finite() {
+            return (None, integral);
+        }
+        // Prune, then normalise what is kept.
+        let mut kept = 0;
+        let mut kept_total = 0.0f32;
+        for i in 0..m.len {
+            if m.weight[i] >= prune * total {
+                m.mean[kept] = m.mean[i];
+                m.kappa[kept] = m.kappa[i];
+                m.weight[kept] = m.weight[i];
+                m.scale[kept] = m.scale[i];
+                kept_total += m.weight[i];
+                kept += 1;
+            }
+        }
+        m.len = kept;
+        if kept == 0 || !(kept_total > 0.0) {
+            return (None, integral);
+        }
+        // weight·N(κ') is the scale computed above, so normalising both by the same factor
+        // keeps them consistent without evaluating N again.
+        let inv = 1.0 / kept_total;
+        for i in 0..kept {
+            m.weight[i] *= inv;
+            m.scale[i] *= inv;
+        }
+        (Some(m), integral)
+    }
+
+    /// ∫ mixture(ω) · vMF(ω; n, kc) dω: the sum of the unnormalised product scales of
+    /// [`Self::product_with_lobe`], without building the product.
+    pub fn integral_with_lobe(&self, n: Vec3, kc: f32) -> f32 {
+        let nc = lobe_normalization(kc);
+        let mut total = 0.0f32;
+        for i in 0..self.len {
+            let k = self.kappa[i];
+            let kp = (self.mean[i] * k + n * kc).length();
+            if kp > KAPPA_UNIFORM {
+                total += self.scale[i] * nc * (kp - k - kc).exp()
+                    / lobe_normalization(kp.min(KAPPA_MAX));
+            }
+        }
+        total
+    }
+
     /// Number of lobes (at least 1).
     #[inline]
     pub fn len(&self) -> usize {
@@ -366,9 +458,10 @@ pub struct FitParams {
     /// inside that range, so the batches fitted from the poor initial mixture fade out while
     /// the steps still shrink. Clamped to [0, 1].
     pub alpha: f32,
-    /// EM iterations per batch (E-step with the current mixture, blend, M-step). Default 4:
-    /// from the Fibonacci start the first batch needs a few to move the lobes onto the data;
-    /// later batches start close to the fixed point.
+    /// EM iterations per batch (E-step with the current mixture, blend, M-step). Default 2:
+    /// later batches start close to the fixed point, and the render's training passes come in
+    /// a doubling series, so the lobes keep moving onto the data pass after pass; the update
+    /// is render time, and each iteration is an exponential per sample and lobe.
     pub iterations: u32,
     /// Pseudo-count v of the Dirichlet prior on the weights (Vorba 2014 §5): the MAP weight
     /// is (n_j + v) / (n + K v) for a lobe with n_j of the n effective samples, so no weight
@@ -384,16 +477,23 @@ pub struct FitParams {
     /// give κ ≈ 50, and by a few thousand the prior shifts 1 − r̄ by 1e-4 or less (κ = 100
     /// learnt from 2000 effective samples comes out 1% lower).
     pub mean_cosine_prior_strength: f32,
+    /// Blend batches by their sample counts (η = n_batch / (n_before + n_batch), statistics
+    /// as per-sample means) instead of η = (k + 1)^−α per batch. Default true: the render's
+    /// training passes double in size, and a per-batch step would give the small early
+    /// batches — and any batch in which one bright sample carries all the weight — as much
+    /// say as the large late ones.
+    pub count_weighted: bool,
 }
 
 impl Default for FitParams {
     fn default() -> Self {
         Self {
             alpha: 0.65,
-            iterations: 4,
+            iterations: 2,
             weight_prior: 0.01,
             mean_cosine_prior: 0.0,
             mean_cosine_prior_strength: 0.2,
+            count_weighted: true,
         }
     }
 }
@@ -415,6 +515,10 @@ pub struct VmfStatistics {
     sample_count: u64,
     /// Batches with positive total weight (k of η = (k + 1)^−α).
     updates: u64,
+    /// Samples of all batches, zero-weight ones included (decayed by [`Self::scaled`]): what a
+    /// count-weighted blend weighs the previous statistics by.
+    #[serde(default)]
+    samples: f64,
 }
 
 impl VmfStatistics {
@@ -461,6 +565,7 @@ impl VmfStatistics {
             total_weight: self.total_weight * f,
             sample_count: (self.sample_count as f64 * f).round() as u64,
             updates: (self.updates as f64 * f).ceil() as u64,
+            samples: self.samples * f,
         }
     }
 }
@@ -506,7 +611,15 @@ pub fn fit_step(
         accepted.push((s.dir / length, w));
         sum_w += w;
     }
+    // Every sample counts towards the batch's size, zero-valued ones included: radiance
+    // weights L/p are unbiased whatever p was, so batches estimate the same integrals and a
+    // batch's share of the blend is its share of the samples.
+    let n_batch = samples
+        .iter()
+        .filter(|s| s.weight >= 0.0 && s.weight.is_finite() && s.dir.is_finite())
+        .count() as f64;
     if accepted.is_empty() || !(sum_w > 0.0) || !sum_w.is_finite() {
+        stats.samples += n_batch;
         return;
     }
     for (_, w) in &mut accepted {
@@ -520,7 +633,24 @@ pub fn fit_step(
     } else {
         f64::from(params.alpha.clamp(0.0, 1.0))
     };
-    let eta = ((stats.updates + 1) as f64).powf(-alpha);
+    let eta = if params.count_weighted {
+        // The statistics are per-sample means Σ w γ (1, ω) / N: blended by sample counts
+        // (the batch's mean has its share of all N samples).
+        if stats.updates == 0 || !(stats.samples > 0.0) {
+            1.0
+        } else {
+            n_batch / (stats.samples + n_batch)
+        }
+    } else {
+        ((stats.updates + 1) as f64).powf(-alpha)
+    };
+    // Count-weighted statistics are per-sample means, the batch's normalised sums times
+    // Σw / N; the others are the normalised sums themselves.
+    let batch_scale = if params.count_weighted {
+        sum_w / n_batch
+    } else {
+        1.0
+    };
     let evidence = stats.evidence + batch_ess;
     let k = mixture.len;
 
@@ -529,12 +659,25 @@ pub fn fit_step(
     for _ in 0..params.iterations.max(1) {
         let (b0, b1) = batch_statistics(mixture, &accepted);
         for j in 0..k {
-            s0[j] = (1.0 - eta) * stats.weight_sums[j] + eta * b0[j];
+            s0[j] = (1.0 - eta) * stats.weight_sums[j] + eta * batch_scale * b0[j];
             for c in 0..3 {
-                s1[j][c] = (1.0 - eta) * stats.direction_sums[j][c] + eta * b1[j][c];
+                s1[j][c] = (1.0 - eta) * stats.direction_sums[j][c] + eta * batch_scale * b1[j][c];
             }
         }
-        m_step(mixture, &s0, &s1, evidence, params);
+        // The M-step takes normalised sums.
+        let total: f64 = s0[..k].iter().sum();
+        if !(total > 0.0) || !total.is_finite() {
+            return;
+        }
+        let mut n0 = s0;
+        let mut n1 = s1;
+        for (a, b) in n0[..k].iter_mut().zip(&mut n1[..k]) {
+            *a /= total;
+            for c in b.iter_mut() {
+                *c /= total;
+            }
+        }
+        m_step(mixture, &n0, &n1, evidence, params);
     }
     stats.weight_sums = s0;
     stats.direction_sums = s1;
@@ -542,6 +685,7 @@ pub fn fit_step(
     stats.total_weight += sum_w;
     stats.sample_count += accepted.len() as u64;
     stats.updates += 1;
+    stats.samples += n_batch;
 }
 
 /// E-step: Σ w γ_j and Σ w γ_j ω over the (normalised-weight) batch.
@@ -1147,7 +1291,11 @@ mod tests {
         let unchanged = |batch: &[DirectionalSample], what: &str| {
             let (mut m, mut s) = (start.clone(), VmfStatistics::new());
             fit_step(&mut m, &mut s, batch, &params);
-            assert_eq!(s, VmfStatistics::new(), "{what}");
+            // Only the sample count may move (zero-valued samples are samples).
+            let fresh = VmfStatistics::new();
+            assert_eq!(s.weight_sums, fresh.weight_sums, "{what}");
+            assert_eq!(s.direction_sums, fresh.direction_sums, "{what}");
+            assert_eq!((s.updates, s.evidence), (0, 0.0), "{what}");
             for (a, b) in m.lobes().zip(start.lobes()) {
                 assert_eq!(a, b, "{what}");
             }
@@ -1249,6 +1397,7 @@ mod tests {
             weight_prior: f32::NAN,
             mean_cosine_prior: 5.0,
             mean_cosine_prior_strength: f32::INFINITY,
+            count_weighted: false,
         };
         let (mut m, mut s) = (start.clone(), VmfStatistics::new());
         fit_step(&mut m, &mut s, &mixed, &silly);

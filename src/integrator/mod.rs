@@ -20,7 +20,7 @@ pub mod scatter;
 pub mod termination;
 
 pub use path::{IntegratorKind, PathTracer, SampleResult};
-pub use scatter::{Guide, GuideDistribution, Scatter, ScatterSample};
+pub use scatter::{Guide, GuideField, Scatter, ScatterSample};
 pub use termination::{Decision, RouletteKind, Termination, TerminationContext, WeightWindow};
 
 use glam::Vec3;
@@ -75,8 +75,9 @@ pub struct PathVertex {
     pub roughness: f32,
     /// Selection probability of the guide at this vertex (0 when unguided).
     pub guide_probability: f32,
-    /// The adjoint estimate the termination policy saw here, if any.
+    /// The adjoint and pixel estimates the termination policy saw here, if any.
     pub adjoint: Option<f32>,
+    pub pixel_estimate: Option<f32>,
 }
 
 /// What next-event estimation did at a vertex.
@@ -147,6 +148,8 @@ pub struct RayCounts {
     pub splits: u64,
     pub split_children: u64,
     pub splits_capped: u64,
+    /// Vertices that sampled with a guiding distribution in the mix.
+    pub guided_vertices: u64,
 }
 
 impl RayCounts {
@@ -158,6 +161,7 @@ impl RayCounts {
         self.splits += o.splits;
         self.split_children += o.split_children;
         self.splits_capped += o.splits_capped;
+        self.guided_vertices += o.guided_vertices;
     }
 
     pub fn total(&self) -> u64 {

@@ -64,6 +64,8 @@ pub struct PathTracer<'a> {
     pub termination: Termination,
     /// A fixed adjoint estimate for the weight-window policy (a learner replaces it).
     pub adjoint: Option<f32>,
+    /// Path guiding's field, when a learner has trained one.
+    pub guide: Option<super::scatter::GuideField<'a>>,
     test_alpha: bool,
 }
 
@@ -154,6 +156,7 @@ impl<'a> PathTracer<'a> {
             max_depth,
             termination,
             adjoint: None,
+            guide: None,
             test_alpha,
         }
     }
@@ -353,7 +356,15 @@ impl<'a> PathTracer<'a> {
         let m = material.evaluate(sh.uv, &scene.textures);
         let (ng, ns) = orient_normals(&m, &sh, wo);
         let frame = Frame::from_normal(ns);
-        let scatter = Scatter::new(Bsdf::new(&m, frame, ng, wo));
+        let bsdf = Bsdf::new(&m, frame, ng, wo);
+        let wants_adjoint = st.depth > 0 && self.termination.decides_at_vertex();
+        let (scatter, field_adjoint) = match &self.guide {
+            Some(g) => g.at(bsdf, sh.p, ns, wants_adjoint),
+            None => (Scatter::new(bsdf), self.adjoint),
+        };
+        if scatter.is_guided() {
+            counts.guided_vertices += 1;
+        }
         if st.depth == 0 {
             out.albedo = scatter.bsdf.albedo();
         }
@@ -363,8 +374,10 @@ impl<'a> PathTracer<'a> {
 
         // Roulette or splitting at this vertex (policies that need the vertex).
         let mut decision = Decision::Continue { survival: 1.0 };
-        if st.depth > 0 && self.termination.decides_at_vertex() {
-            decision = self.decide_at_vertex(st, ctx, &hit, acc, counts);
+        let mut vertex_adjoint = None;
+        if wants_adjoint {
+            vertex_adjoint = field_adjoint;
+            decision = self.decide_at_vertex(st, ctx, &hit, acc, counts, field_adjoint);
             if decision == Decision::Stop {
                 counts.vertex_kills += 1;
                 return false;
@@ -418,7 +431,8 @@ impl<'a> PathTracer<'a> {
                 eta: m.ior,
                 roughness: scatter.bsdf.alpha(),
                 guide_probability: scatter.guide_probability(),
-                adjoint: None,
+                adjoint: vertex_adjoint,
+                pixel_estimate: ctx.pixel_estimate,
             };
             id = recorder.record_vertex(st.parent, &vertex);
         }
@@ -502,6 +516,7 @@ impl<'a> PathTracer<'a> {
         hit: &crate::accel::Hit,
         acc: &mut Accumulator,
         counts: &mut RayCounts,
+        adjoint: Option<f32>,
     ) -> Decision {
         // The termination dimension of the previous bounce's block (unused by this policy
         // after that bounce), so the block layout stays fixed.
@@ -513,7 +528,7 @@ impl<'a> PathTracer<'a> {
             throughput: st.beta,
             eta_scale: st.eta_scale,
             pixel_estimate: ctx.pixel_estimate,
-            adjoint: self.adjoint,
+            adjoint,
         };
         let decision = self.termination.at_vertex(&tctx, u);
         match decision {

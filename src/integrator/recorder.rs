@@ -27,6 +27,8 @@ pub struct RecordedVertex {
 /// Where finished vertices go (a learner's training buffer).
 pub trait VertexSink {
     fn take(&mut self, v: &RecordedVertex);
+    /// The camera sample whose vertices were just handed over is complete.
+    fn end_sample(&mut self) {}
 }
 
 /// Collects the path tree of the current camera sample and hands each vertex to its sink
@@ -90,6 +92,7 @@ impl<S: VertexSink> PathRecorder for IncidentRecorder<S> {
         for v in &self.current {
             self.sink.take(v);
         }
+        self.sink.end_sample();
         self.current.clear();
     }
 }

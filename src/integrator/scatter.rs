@@ -7,7 +7,90 @@
 //! strategies (Veach 1997 §9.2.4, the "balance" combination): p = α·p_guide + (1 − α)·p_bsdf.
 
 use crate::bsdf::{Bsdf, BsdfSample, Lobe};
+use crate::guiding::product::{COSINE_KAPPA, PRUNE};
+use crate::guiding::{GuidingField, VmfMixture};
 use glam::{Vec2, Vec3};
+
+/// The guiding field as the path loop uses it: where a trained region covers a vertex whose
+/// BSDF is not (near-)specular, its mixture is mixed into the vertex's sampling.
+#[derive(Clone, Copy)]
+pub struct GuideField<'a> {
+    pub field: &'a GuidingField,
+    /// Probability of sampling the guide at a guided vertex (1 − `guiding.bsdf_fraction`).
+    pub probability: f32,
+    /// BSDFs without a diffuse part and rougher than nothing below this are not guided.
+    pub min_roughness: f32,
+    /// Sample directions from the field (path guiding)? Off, the field only answers how much
+    /// light arrives (for adjoint-driven roulette).
+    pub sample_directions: bool,
+}
+
+/// Regions with fewer training samples than this give no adjoint estimate.
+pub const MIN_ADJOINT_SAMPLES: u64 = 256;
+
+impl GuideField<'_> {
+    /// The scattering object at `p` with shading normal `n` for `bsdf`, and (when `adjoint`
+    /// is asked for) the adjoint estimate there, from one lookup.
+    ///
+    /// Guiding: at a surface that only reflects, the guide is the region's mixture times the
+    /// clamped cosine around `n` ([`product_with_cosine`]), so nothing is wasted below the
+    /// surface; BSDFs that are delta-only, or without a diffuse part and smoother than
+    /// `min_roughness`, are left to BSDF sampling.
+    ///
+    /// The adjoint of Vorba & Křivánek 2016 is the radiance (luminance) expected to leave
+    /// towards the previous vertex, from the region's incident radiance Φ = ∫ L_i dω and its
+    /// mixture: ∫ L_i cos⁺ dω ≈ Φ·π·∫ mix·vMF(n, κ_c) dω (the cosine as π·vMF), times the
+    /// BSDF's albedo over π; a surface that transmits takes the mean over both sides, ρΦ/(2π).
+    /// `None` where the region has too few samples to be trusted.
+    #[inline]
+    pub fn at(&self, bsdf: Bsdf, p: Vec3, n: Vec3, adjoint: bool) -> (Scatter, Option<f32>) {
+        let guide = self.sample_directions
+            && !bsdf.is_delta_only()
+            && (bsdf.diffuse_probability() > 0.0 || bsdf.alpha() >= self.min_roughness);
+        if !guide && !adjoint {
+            return (Scatter::new(bsdf), None);
+        }
+        let Some(region) = self.field.lookup(p).filter(|r| r.is_trained()) else {
+            return (Scatter::new(bsdf), None);
+        };
+        let transmits = bsdf.transmits();
+        let (product, integral) = if transmits {
+            (None, 0.0)
+        } else if guide {
+            region
+                .mixture()
+                .product_and_integral(n, COSINE_KAPPA, PRUNE)
+        } else {
+            (None, region.mixture().integral_with_lobe(n, COSINE_KAPPA))
+        };
+        let mut l = None;
+        if adjoint && region.samples_seen() >= MIN_ADJOINT_SAMPLES {
+            let phi = crate::scene::environment::luminance(region.incident_radiance_integral());
+            let rho = crate::scene::environment::luminance(bsdf.albedo());
+            let v = if transmits {
+                rho * phi * std::f32::consts::FRAC_1_PI * 0.5
+            } else {
+                rho * phi * integral
+            };
+            l = (v > 0.0 && v.is_finite()).then_some(v);
+        }
+        if !guide {
+            return (Scatter::new(bsdf), l);
+        }
+        let distribution = match product {
+            Some(m) => m,
+            None => region.mixture().clone(),
+        };
+        let scatter = Scatter::guided(
+            bsdf,
+            Guide {
+                distribution,
+                probability: self.probability,
+            },
+        );
+        (scatter, l)
+    }
+}
 
 /// A sampled direction, as the path loop needs it.
 #[derive(Clone, Copy, Debug)]
@@ -26,30 +109,22 @@ pub struct ScatterSample {
     pub guided: bool,
 }
 
-/// What a learned directional distribution offers the scattering object.
-pub trait GuideDistribution: Sync {
-    /// Solid-angle density at the unit direction `w`.
-    fn pdf(&self, w: Vec3) -> f32;
-    /// A direction from one number in [0, 1) (component choice) and a point in [0, 1)².
-    fn sample(&self, u: f32, u2: Vec2) -> Vec3;
-}
-
 /// A learned directional distribution mixed into a vertex's sampling.
-#[derive(Clone, Copy)]
-pub struct Guide<'a> {
-    pub distribution: &'a dyn GuideDistribution,
+#[derive(Clone)]
+pub struct Guide {
+    pub distribution: VmfMixture,
     /// Probability α of sampling the guide instead of the BSDF.
     pub probability: f32,
 }
 
 /// The sampling strategy at one vertex.
-#[derive(Clone, Copy)]
-pub struct Scatter<'a> {
+#[derive(Clone)]
+pub struct Scatter {
     pub bsdf: Bsdf,
-    guide: Option<Guide<'a>>,
+    guide: Option<Guide>,
 }
 
-impl<'a> Scatter<'a> {
+impl Scatter {
     /// Plain BSDF sampling.
     #[inline]
     pub fn new(bsdf: Bsdf) -> Self {
@@ -59,7 +134,7 @@ impl<'a> Scatter<'a> {
     /// Guided sampling with `guide`, where it can help: a guide cannot represent delta lobes,
     /// so they stay with the BSDF (weighted by its share 1 − α).
     #[inline]
-    pub fn guided(bsdf: Bsdf, guide: Guide<'a>) -> Self {
+    pub fn guided(bsdf: Bsdf, guide: Guide) -> Self {
         let ok = guide.probability > 0.0 && guide.probability < 1.0 && !bsdf.is_delta_only();
         Self {
             bsdf,
@@ -76,12 +151,12 @@ impl<'a> Scatter<'a> {
     /// The guide's selection probability α (0 when unguided).
     #[inline]
     pub fn guide_probability(&self) -> f32 {
-        self.guide.map_or(0.0, |g| g.probability)
+        self.guide.as_ref().map_or(0.0, |g| g.probability)
     }
 
     /// The guide's density at `wi` (0 when unguided), for traces.
     pub fn guide_pdf(&self, wi: Vec3) -> f32 {
-        self.guide.map_or(0.0, |g| g.distribution.pdf(wi))
+        self.guide.as_ref().map_or(0.0, |g| g.distribution.pdf(wi))
     }
 
     #[inline]
@@ -94,7 +169,7 @@ impl<'a> Scatter<'a> {
     /// guide (below α) and the BSDF and is then rescaled to [0, 1) for the chosen strategy.
     #[inline]
     pub fn sample(&self, wo: Vec3, u_lobe: f32, u: Vec2) -> Option<ScatterSample> {
-        let Some(g) = self.guide else {
+        let Some(g) = &self.guide else {
             return self.bsdf.sample(wo, u_lobe, u).map(|s| plain(s, false));
         };
         let a = g.probability;
@@ -150,7 +225,7 @@ impl<'a> Scatter<'a> {
     #[inline]
     pub fn eval_pdf(&self, wo: Vec3, wi: Vec3) -> (Vec3, f32) {
         let (f, pdf) = self.bsdf.eval_pdf(wo, wi);
-        match self.guide {
+        match &self.guide {
             None => (f, pdf),
             Some(g) => {
                 let a = g.probability;

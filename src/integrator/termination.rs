@@ -23,6 +23,10 @@ pub enum RouletteKind {
     None,
     /// Survival probability min(1, max component of throughput).
     Throughput,
+    /// Adjoint-driven roulette (and splitting, with `integrator.splitting`): a weight window
+    /// around the pixel estimate over the expected radiance at the vertex (Vorba & Křivánek
+    /// 2016), with the guiding field's radiance estimate as the adjoint.
+    Adjoint,
 }
 
 /// What the policy decides for a path.
@@ -125,14 +129,28 @@ pub enum Termination {
         ratio: f32,
         splitting: bool,
         max_split: u32,
+        /// Where the estimates are missing: throughput roulette from this bounce on.
+        fallback_depth: u32,
     },
 }
 
+/// Children one vertex may split into, at most (the cap the path loop's tree caps add to).
+pub const MAX_SPLIT: u32 = 8;
+
 impl Termination {
-    pub fn new(kind: RouletteKind, start_depth: u32) -> Self {
+    /// The policy for `kind`; `start_depth` is `integrator.rr_depth`, `ratio` the window's
+    /// s and `splitting` whether heavy paths split (both only for `adjoint`).
+    pub fn new(kind: RouletteKind, start_depth: u32, ratio: f32, splitting: bool) -> Self {
         match kind {
             RouletteKind::None => Termination::Never,
             RouletteKind::Throughput => Termination::Throughput { start_depth },
+            RouletteKind::Adjoint => Termination::Window {
+                start_depth: 1,
+                ratio,
+                splitting,
+                max_split: MAX_SPLIT,
+                fallback_depth: start_depth,
+            },
         }
     }
 
@@ -162,13 +180,15 @@ impl Termination {
                 ratio,
                 splitting,
                 max_split,
+                fallback_depth,
             } if ctx.depth >= start_depth => {
-                let w = crate::scene::environment::luminance(ctx.throughput);
+                let w = crate::scene::environment::luminance(ctx.throughput * ctx.eta_scale);
                 match (ctx.pixel_estimate, ctx.adjoint) {
                     (Some(i), Some(l)) if i > 0.0 && l > 0.0 && (i / l).is_finite() => {
                         WeightWindow::new(i / l, ratio).decide(w, u, splitting, max_split)
                     }
-                    _ => throughput_roulette(ctx, u),
+                    _ if ctx.depth >= fallback_depth => throughput_roulette(ctx, u),
+                    _ => Decision::Continue { survival: 1.0 },
                 }
             }
             _ => Decision::Continue { survival: 1.0 },
@@ -204,7 +224,7 @@ mod tests {
     /// E[1/survival · survives] = 1.
     #[test]
     fn roulette_is_unbiased() {
-        let t = Termination::new(RouletteKind::Throughput, 0);
+        let t = Termination::new(RouletteKind::Throughput, 0, 5.0, true);
         let c = ctx(Vec3::new(0.3, 0.1, 0.2));
         let n = 100_000;
         let mut sum = 0.0f64;
@@ -304,6 +324,7 @@ mod tests {
             ratio: 5.0,
             splitting: true,
             max_split: 8,
+            fallback_depth: 2,
         };
         let c = ctx(Vec3::splat(0.25));
         for u in [0.1f32, 0.3] {

@@ -30,8 +30,11 @@ pub trait Learner: Sync {
     /// Per-task recorder of path vertices.
     type Recorder: PathRecorder + Send;
 
-    /// A fresh recorder for one worker task (one row of a pass).
-    fn recorder(&self) -> Self::Recorder;
+    /// Called before each pass with the number of camera samples it will trace.
+    fn before_pass(&mut self, _camera_samples: u64) {}
+
+    /// A fresh recorder for one worker task (row `row` of a pass).
+    fn recorder(&self, row: u32) -> Self::Recorder;
 
     /// Configures the tracer of the next pass (read-only during it) from what was learned.
     fn configure<'a>(&'a self, tracer: &mut PathTracer<'a>);
@@ -71,7 +74,7 @@ pub struct NoLearner;
 impl Learner for NoLearner {
     type Recorder = NoRecorder;
     #[inline]
-    fn recorder(&self) -> NoRecorder {
+    fn recorder(&self, _row: u32) -> NoRecorder {
         NoRecorder
     }
     fn configure<'a>(&'a self, _tracer: &mut PathTracer<'a>) {}

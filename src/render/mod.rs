@@ -15,6 +15,7 @@
 //! Every pass adds samples to every planned pixel in sample-index order, so a render with a
 //! sample budget is a function of the seed and the sample count, whatever the thread count.
 
+pub mod guiding;
 pub mod learner;
 pub mod pass;
 pub mod plan;
@@ -178,7 +179,17 @@ impl RenderControl<'_> {
 
 /// Runs the passes with the learner the config asks for.
 pub fn render(prepared: &Prepared, config: &Config, control: RenderControl) -> RenderResult {
-    render_with(prepared, config, control, NoLearner)
+    if guiding_applies(config) || config.integrator.rr == crate::integrator::RouletteKind::Adjoint {
+        let mut learner = guiding::GuidingLearner::new(config, prepared.scene.mesh.bounds());
+        return render_with(prepared, config, control, &mut learner);
+    }
+    render_with(prepared, config, control, &mut NoLearner)
+}
+
+/// Is guiding on, and can any vertex use it? Paths of at most two vertices (max_depth 1 or 2:
+/// emitters and direct light only) never sample a direction that a field could improve.
+pub fn guiding_applies(config: &Config) -> bool {
+    config.guiding.enabled && !(0..=2).contains(&config.integrator.max_depth)
 }
 
 /// A failed start: nothing rendered.
@@ -190,12 +201,12 @@ fn failed(film: Film, error: String) -> RenderResult {
     }
 }
 
-/// Runs the passes with `learner` updated between them.
+/// Runs the passes with `learner` updated between them (the caller keeps what it learned).
 pub fn render_with<L: Learner>(
     prepared: &Prepared,
     config: &Config,
     mut control: RenderControl,
-    mut learner: L,
+    learner: &mut L,
 ) -> RenderResult {
     let (w, h) = (config.render.width, config.render.height);
     let resume = control.resume.take();
@@ -242,8 +253,7 @@ pub fn render_with<L: Learner>(
         max_pass,
         config.render.seed,
         adaptive,
-        resumed.passes,
-        resumed.last_active,
+        &resumed,
     );
     let bar = progress_bar(control.progress, target, budget);
     let mut clock = Clock {
@@ -277,6 +287,7 @@ pub fn render_with<L: Learner>(
         let cancel = &control.cancel;
         let abort =
             || cancel.is_cancelled() || hard_deadline.is_some_and(|dl| Instant::now() >= dl);
+        learner.before_pass(total);
         let mut tracer = base.clone();
         learner.configure(&mut tracer);
         let input = PassInput {
@@ -285,7 +296,7 @@ pub fn render_with<L: Learner>(
             seed: config.render.seed,
             pass: passes,
         };
-        let out = match pass::run_pass(&pool, &film, &plan, &input, &learner, &abort) {
+        let out = match pass::run_pass(&pool, &film, &plan, &input, &*learner, &abort) {
             Ok(out) => out,
             Err(PassFailure::Aborted) if control.cancel.is_cancelled() => {
                 break StopReason::Interrupted;
@@ -312,7 +323,7 @@ pub fn render_with<L: Learner>(
             && last_checkpoint.elapsed().as_secs_f64() >= *every
         {
             let t0 = Instant::now();
-            let state = driver_state(&planner, &resumed, clock.seconds_at(t0), &learner);
+            let state = driver_state(&planner, &resumed, clock.seconds_at(t0), learner);
             if let Err(e) = write_checkpoint(&control, config, &film, &state) {
                 checkpoint_error = Some(e);
             }
@@ -341,7 +352,7 @@ pub fn render_with<L: Learner>(
     }
     let render_seconds = clock.start.elapsed().as_secs_f64();
     if control.checkpoint.is_some() {
-        let state = driver_state(&planner, &resumed, render_seconds, &learner);
+        let state = driver_state(&planner, &resumed, render_seconds, learner);
         if let Err(e) = write_checkpoint(&control, config, &film, &state) {
             checkpoint_error = Some(e);
         }
@@ -356,7 +367,11 @@ pub fn render_with<L: Learner>(
         converged_share: adaptive.map(|_| planner.last_plan_info.0),
         mean_error: adaptive.map(|_| planner.last_plan_info.1),
         adaptive_seconds: adaptive.map(|_| planner.adaptive_time.as_secs_f64()),
-        learner: learner.stats(),
+        learner: learner.stats().map(|mut s| {
+            s.guided_share =
+                counts.guided_vertices as f64 / (counts.camera + counts.extension).max(1) as f64;
+            s
+        }),
         ..stats
     };
     RenderResult { film, stats, error }
@@ -395,6 +410,7 @@ fn driver_state<L: Learner>(
         passes: planner.adaptive_passes,
         last_active: planner.last_active as u64,
         seconds: resumed.seconds + seconds,
+        pass_spp: planner.pass_spp(),
         learner: learner.state(),
     }
 }

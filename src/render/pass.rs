@@ -57,7 +57,7 @@ pub fn run_pass<L: Learner>(
                     let start = (y * w) as usize;
                     let mut row: Vec<Pixel> = film.pixels[start..start + w as usize].to_vec();
                     let mut counts = RayCounts::default();
-                    let mut recorder = learner.recorder();
+                    let mut recorder = learner.recorder(y);
                     for (x, px) in row.iter_mut().enumerate() {
                         let pixel = start as u32 + x as u32;
                         let ctx = PathContext {

@@ -56,8 +56,7 @@ pub struct Planner {
 
 impl Planner {
     /// `target` spp (u32::MAX: none), `timed` if a time budget applies, `max_pass` the wanted
-    /// pass length in seconds; `passes` and `last_active` from a resumed render (0: none).
-    #[allow(clippy::too_many_arguments)]
+    /// pass length in seconds; `resumed` the state of a resumed render (default: none).
     pub fn new(
         film: &Film,
         target: u32,
@@ -65,9 +64,9 @@ impl Planner {
         max_pass: f64,
         seed: u64,
         adaptive: Option<Adaptive>,
-        passes: u32,
-        last_active: u64,
+        resumed: &crate::checkpoint::DriverState,
     ) -> Self {
+        let (passes, last_active) = (resumed.passes, resumed.last_active);
         let n_pixels = film.width as u64 * film.height as u64;
         Self {
             target,
@@ -82,7 +81,7 @@ impl Planner {
             adaptive,
             timed,
             done: film.min_spp(),
-            pass_spp: 1,
+            pass_spp: resumed.pass_spp.max(1),
             seconds_per_sample: None,
             adaptive_scale: 1.0,
             adaptive_passes: passes,
@@ -159,6 +158,11 @@ impl Planner {
                 .max(2.0 * self.seconds_per_sample.unwrap_or(0.0) * total as f64)
                 .max(0.1),
         )
+    }
+
+    /// Samples per pixel of the next uniform pass (for checkpoints).
+    pub fn pass_spp(&self) -> u32 {
+        self.pass_spp
     }
 
     /// Records a completed pass of `total` samples that took `seconds`.

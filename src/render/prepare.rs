@@ -31,7 +31,12 @@ impl Prepared {
             &self.light_sampler,
             config.integrator.kind,
             config.integrator.max_depth,
-            Termination::new(config.integrator.rr, config.integrator.rr_depth),
+            Termination::new(
+                config.integrator.rr,
+                config.integrator.rr_depth,
+                config.integrator.rr_window,
+                config.integrator.splitting,
+            ),
         )
     }
 }

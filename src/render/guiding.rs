@@ -1,0 +1,275 @@
+//! Path guiding, and the adjoint of adjoint-driven roulette, as a learner of the render driver: after each training pass the vertices the
+//! paths recorded become training samples of the [`GuidingField`] (merged in row order, so the
+//! field is the same whatever the thread count), and the next pass's tracer samples from the
+//! updated field. Training follows the doubling schedule of practical path guiding (Müller et
+//! al. 2017: 1, 2, 4, … spp per iteration) for `guiding.training_passes` passes; then the field
+//! is frozen and the driver sizes passes by time again.
+//!
+//! Every sample of every pass, training passes included, goes into the one film: each is an
+//! unbiased estimate (the guided vertices use one-sample MIS with the exact mixture density),
+//! so the image stays unbiased; the early, less well guided samples only carry more variance.
+//!
+//! With `integrator.rr = "adjoint"` the same field is trained (whether or not it guides
+//! directions) for its radiance estimate, and the learner keeps the pixel estimate: the film's
+//! luminance after each training pass, box-filtered over 3×3 pixels so one noisy pixel does not
+//! drive the window (Vorba & Křivánek 2016 use a pre-pass image likewise).
+
+use super::learner::{Learner, LearnerStats};
+use crate::config::Config;
+use crate::film::Film;
+use crate::guiding::{FieldParams, GuidingField, TrainingSample};
+use crate::integrator::recorder::{IncidentRecorder, RecordedVertex, VertexSink};
+use crate::integrator::{GuideField, PathTracer};
+use crate::sampling::rng::{mix64, to_unit_f32};
+use std::time::Instant;
+
+/// Collects one row's training samples.
+pub struct GuidingSink {
+    samples: Vec<TrainingSample>,
+    /// Keep a camera sample's vertices with this probability (subsampling to the per-pass cap).
+    keep: f32,
+    key: u64,
+    counter: u64,
+    keep_current: bool,
+    /// Camera samples whose vertices were kept.
+    kept_samples: u64,
+}
+
+impl GuidingSink {
+    fn new(keep: f32, key: u64) -> Self {
+        let mut s = Self {
+            samples: Vec::new(),
+            keep,
+            key,
+            counter: 0,
+            keep_current: true,
+            kept_samples: 0,
+        };
+        s.keep_current = s.draw();
+        s
+    }
+
+    /// A deterministic keep decision for camera sample `counter` of this row.
+    fn draw(&self) -> bool {
+        self.keep >= 1.0 || to_unit_f32(mix64(self.key ^ mix64(self.counter))) < self.keep
+    }
+}
+
+impl VertexSink for GuidingSink {
+    #[inline]
+    fn take(&mut self, v: &RecordedVertex) {
+        let x = &v.vertex;
+        if self.keep_current && !x.delta && x.pdf > 0.0 {
+            self.samples.push(TrainingSample {
+                position: x.position,
+                direction: x.wi,
+                radiance: v.incident,
+                pdf: x.pdf,
+            });
+        }
+    }
+    fn end_sample(&mut self) {
+        self.kept_samples += self.keep_current as u64;
+        self.counter += 1;
+        self.keep_current = self.draw();
+    }
+}
+
+/// The guiding learner.
+pub struct GuidingLearner {
+    field: GuidingField,
+    /// Guide directions (path guiding on) / keep a pixel estimate (adjoint roulette).
+    sample_directions: bool,
+    adjoint: bool,
+    /// The filtered pixel estimate (luminance), empty until the first pass.
+    estimate: Vec<f32>,
+    probability: f32,
+    min_roughness: f32,
+    training_passes: u32,
+    max_samples: usize,
+    passes: u32,
+    /// Camera samples of the coming pass, and the training samples per camera sample seen so
+    /// far (to size the subsampling).
+    pass_samples: u64,
+    samples_per_camera_sample: f64,
+    keep: f32,
+    seed: u64,
+    update_seconds: f64,
+    training_samples: u64,
+}
+
+impl GuidingLearner {
+    /// A learner for `config`'s `[guiding]` settings over the scene bounds `(min, max)`.
+    pub fn new(config: &Config, bounds: (glam::Vec3, glam::Vec3)) -> Self {
+        let g = &config.guiding;
+        let params = FieldParams {
+            components: g.components,
+            split_threshold: g.split_threshold,
+            ..FieldParams::default()
+        };
+        Self {
+            field: GuidingField::new(bounds.0, bounds.1, params),
+            sample_directions: g.enabled,
+            adjoint: config.integrator.rr == crate::integrator::RouletteKind::Adjoint,
+            estimate: Vec::new(),
+            probability: 1.0 - g.bsdf_fraction,
+            min_roughness: g.min_roughness,
+            training_passes: g.training_passes,
+            max_samples: g.max_samples_per_pass,
+            passes: 0,
+            pass_samples: 0,
+            samples_per_camera_sample: 3.0,
+            keep: 1.0,
+            seed: config.render.seed,
+            update_seconds: 0.0,
+            training_samples: 0,
+        }
+    }
+
+    pub fn field(&self) -> &GuidingField {
+        &self.field
+    }
+}
+
+impl Learner for GuidingLearner {
+    type Recorder = IncidentRecorder<GuidingSink>;
+
+    fn before_pass(&mut self, camera_samples: u64) {
+        self.pass_samples = camera_samples;
+        let expected = camera_samples as f64 * self.samples_per_camera_sample;
+        self.keep = if expected <= self.max_samples as f64 {
+            1.0
+        } else {
+            (self.max_samples as f64 / expected) as f32
+        };
+    }
+
+    fn recorder(&self, row: u32) -> Self::Recorder {
+        let key = mix64(self.seed ^ mix64((self.passes as u64) << 32 | row as u64));
+        IncidentRecorder::new(GuidingSink::new(self.keep, key))
+    }
+
+    fn configure<'a>(&'a self, tracer: &mut PathTracer<'a>) {
+        if self.field.updates() > 0 {
+            tracer.guide = Some(GuideField {
+                field: &self.field,
+                probability: self.probability,
+                min_roughness: self.min_roughness,
+                sample_directions: self.sample_directions,
+            });
+        }
+    }
+
+    fn pixel_estimate(&self, pixel: u32) -> Option<f32> {
+        self.estimate
+            .get(pixel as usize)
+            .copied()
+            .filter(|&e| e > 0.0)
+    }
+
+    fn after_pass(&mut self, film: &Film, recorders: Vec<Self::Recorder>, _spp: u32) {
+        if !self.is_learning() {
+            return;
+        }
+        let t0 = Instant::now();
+        if self.adjoint {
+            self.estimate = filtered_luminance(film);
+        }
+        let (mut n, mut kept) = (0usize, 0u64);
+        for r in &recorders {
+            n += r.sink.samples.len();
+            kept += r.sink.kept_samples;
+        }
+        let mut samples = Vec::with_capacity(n);
+        for r in recorders {
+            samples.extend_from_slice(&r.sink.samples);
+        }
+        if kept > 0 {
+            self.samples_per_camera_sample = n as f64 / kept as f64;
+        }
+        self.field.update(&samples);
+        self.training_samples += n as u64;
+        self.passes += 1;
+        self.update_seconds += t0.elapsed().as_secs_f64();
+    }
+
+    fn is_learning(&self) -> bool {
+        self.training_passes == 0 || self.passes < self.training_passes
+    }
+
+    fn state(&self) -> Option<serde_json::Value> {
+        serde_json::to_value(LearnerState {
+            field: self.field.clone(),
+            estimate: self.estimate.clone(),
+            passes: self.passes,
+            samples_per_camera_sample: self.samples_per_camera_sample,
+            training_samples: self.training_samples,
+        })
+        .ok()
+    }
+
+    fn restore(&mut self, state: &serde_json::Value) -> Result<(), String> {
+        let s: LearnerState = serde_json::from_value(state.clone())
+            .map_err(|e| format!("not a guiding field of this lodestar ({e})"))?;
+        self.field = s.field;
+        self.estimate = s.estimate;
+        self.passes = s.passes;
+        self.samples_per_camera_sample = s.samples_per_camera_sample;
+        self.training_samples = s.training_samples;
+        Ok(())
+    }
+
+    fn stats(&self) -> Option<LearnerStats> {
+        Some(LearnerStats {
+            name: match (self.sample_directions, self.adjoint) {
+                (true, true) => "guiding + adjoint roulette",
+                (true, false) => "guiding",
+                _ => "adjoint roulette (field trained, directions not guided)",
+            }
+            .into(),
+            update_seconds: self.update_seconds,
+            training_samples: self.training_samples,
+            nodes: self.field.node_count(),
+            memory_bytes: self.field.memory_bytes(),
+            guided_share: 0.0,
+        })
+    }
+}
+
+/// What a checkpoint keeps of the learner.
+#[derive(serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct LearnerState {
+    field: GuidingField,
+    estimate: Vec<f32>,
+    passes: u32,
+    samples_per_camera_sample: f64,
+    training_samples: u64,
+}
+
+/// The film's per-pixel mean luminance, box-filtered over 3×3 pixels (pixels without samples
+/// left out of the average).
+pub fn filtered_luminance(film: &Film) -> Vec<f32> {
+    let (w, h) = (film.width as usize, film.height as usize);
+    let lum: Vec<Option<f32>> = film
+        .pixels
+        .iter()
+        .map(|p| (p.count > 0).then(|| crate::scene::environment::luminance(p.mean())))
+        .collect();
+    let mut out = vec![0.0; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let (mut s, mut n) = (0.0f32, 0u32);
+            for yy in y.saturating_sub(1)..(y + 2).min(h) {
+                for xx in x.saturating_sub(1)..(x + 2).min(w) {
+                    if let Some(l) = lum[yy * w + xx].filter(|l| l.is_finite()) {
+                        s += l;
+                        n += 1;
+                    }
+                }
+            }
+            out[y * w + x] = if n > 0 { s / n as f32 } else { 0.0 };
+        }
+    }
+    out
+}

@@ -1,0 +1,256 @@
+//! Path guiding and adjoint-driven roulette and splitting: both stay unbiased (they converge
+//! to the plain path tracer's image and to analytic values), are deterministic whatever the
+//! thread count, resume from a checkpoint to the same image, and stay bounded in work.
+
+mod common;
+use common::*;
+use lodestar::config::Config;
+use lodestar::film::Film;
+use std::process::Command;
+
+fn shared(scene: &str, sets: &[&str]) -> Config {
+    config_for(&shared_scenes().join(format!("{scene}/{scene}.gltf")), sets)
+}
+
+fn render(config: &Config) -> (Film, lodestar::render::RenderStats) {
+    let prepared = lodestar::render::prepare(config).unwrap();
+    let r = lodestar::render::render(&prepared, config, lodestar::render::RenderControl::quiet());
+    assert!(r.error.is_none(), "{:?}", r.error);
+    (r.film, r.stats)
+}
+
+/// The four combinations the comparisons run.
+const VARIANTS: [(&str, &[&str]); 3] = [
+    ("guided", &["guiding.enabled=true"]),
+    ("adjoint", &["integrator.rr=\"adjoint\""]),
+    (
+        "guided + adjoint",
+        &["guiding.enabled=true", "integrator.rr=\"adjoint\""],
+    ),
+];
+
+/// Cornell box (depth 8): each technique's image agrees block by block with the plain path
+/// tracer's (independent seeds), and guiding did guide.
+#[test]
+fn guided_and_adjoint_renders_converge_to_the_plain_image_on_cornell() {
+    let base = [
+        "render.width=64",
+        "render.height=64",
+        "render.spp=128",
+        "integrator.max_depth=8",
+        "guiding.split_threshold=2000",
+    ];
+    let (plain, _) = render(&shared("cornell", &base));
+    for (i, (name, sets)) in VARIANTS.iter().enumerate() {
+        let mut all: Vec<&str> = base.to_vec();
+        all.extend_from_slice(sets);
+        let mut c = shared("cornell", &all);
+        c.render.seed = 10 + i as u64;
+        let (film, stats) = render(&c);
+        let l = stats.learner.expect("a learner ran");
+        assert!(l.training_samples > 100_000, "{name}: {l:?}");
+        if name.starts_with("guided") {
+            assert!(
+                l.guided_share > 0.3,
+                "{name}: guided share {}",
+                l.guided_share
+            );
+        }
+        assert_same_image_z(&plain, &film, &format!("cornell: plain vs {name}"));
+    }
+}
+
+/// indirect_room (the case guiding is for; depth 18): the guided + adjoint image agrees with
+/// the plain one, and its error against the shared reference is far lower at equal spp.
+#[test]
+fn guided_adjoint_converges_on_the_indirect_room() {
+    let base = [
+        "render.width=64",
+        "render.height=64",
+        "render.spp=64",
+        "integrator.max_depth=18",
+        "guiding.split_threshold=4000",
+    ];
+    let (plain, _) = render(&shared("indirect_room", &base));
+    let mut all: Vec<&str> = base.to_vec();
+    all.extend_from_slice(VARIANTS[2].1);
+    let mut c = shared("indirect_room", &all);
+    c.render.seed = 3;
+    let (guided, stats) = render(&c);
+    assert_same_image_z(&plain, &guided, "indirect_room: plain vs guided + adjoint");
+    // Equal-spp variance: the film's own variance estimate of the image mean.
+    let (vp, vg) = (
+        standard_error_of_mean(&plain).max_element(),
+        standard_error_of_mean(&guided).max_element(),
+    );
+    eprintln!("standard error of the mean: plain {vp:.5}, guided + adjoint {vg:.5}; {stats:?}");
+    assert!(vg < 0.6 * vp, "guided + adjoint {vg} vs plain {vp}");
+}
+
+/// The closed furnace is Le·Σρⁱ = 1 − 0.8¹⁸ = 0.98199 at depth 18: every technique's mean is
+/// within 0.5% of it, splitting on and off.
+#[test]
+fn closed_furnace_is_exact_with_guiding_and_adjoint_roulette() {
+    let expected = 1.0 - 0.8f32.powi(18);
+    for splitting in ["true", "false"] {
+        for (name, sets) in VARIANTS {
+            let split = format!("integrator.splitting={splitting}");
+            let mut all = vec![
+                "render.width=32",
+                "render.height=32",
+                "render.spp=64",
+                "integrator.max_depth=18",
+                split.as_str(),
+            ];
+            all.extend_from_slice(sets);
+            let (film, _) = render(&shared("furnace_closed", &all));
+            for v in film.mean().to_array() {
+                assert!(
+                    (v / expected - 1.0).abs() < 0.005,
+                    "{name}, splitting {splitting}: mean {v}, expected {expected}"
+                );
+            }
+        }
+    }
+}
+
+/// A guided, adjoint-rouletted render at a fixed spp is the same, bit for bit, with 1, 2 and
+/// 3 threads (the field is merged in row order and trained on a fixed schedule).
+#[test]
+fn guided_render_is_independent_of_the_thread_count() {
+    let mut films = Vec::new();
+    for threads in ["1", "2", "3"] {
+        let t = format!("render.threads={threads}");
+        let c = shared(
+            "cornell",
+            &[
+                "render.width=48",
+                "render.height=32",
+                "render.spp=24",
+                "integrator.max_depth=8",
+                "guiding.enabled=true",
+                "integrator.rr=\"adjoint\"",
+                "guiding.split_threshold=1000",
+                &t,
+            ],
+        );
+        films.push(render(&c).0);
+    }
+    for f in &films[1..] {
+        let same = f
+            .pixels
+            .iter()
+            .zip(&films[0].pixels)
+            .all(|(a, b)| a.sum == b.sum && a.count == b.count);
+        assert!(same, "a guided render depends on the thread count");
+    }
+}
+
+/// A guided render checkpointed at a boundary of the training schedule (15 spp = 1+2+4+8) and
+/// resumed to 40 spp is bit-identical to an uninterrupted 40-spp render: the field, the pixel
+/// estimate and the schedule's position are in the checkpoint.
+#[test]
+fn guided_resume_is_bit_identical() {
+    let d = tempfile::tempdir().unwrap();
+    let bin = env!("CARGO_BIN_EXE_lodestar");
+    let scene = shared_scenes().join("cornell/cornell.gltf");
+    let (full, part, resumed, ckpt) = (
+        d.path().join("full.exr"),
+        d.path().join("part.exr"),
+        d.path().join("resumed.exr"),
+        d.path().join("g.ckpt"),
+    );
+    let common = [
+        "--width",
+        "40",
+        "--height",
+        "32",
+        "--guiding",
+        "on",
+        "--set",
+        "integrator.rr=\"adjoint\"",
+        "--set",
+        "guiding.split_threshold=500",
+        "--set",
+        "integrator.max_depth=8",
+        "-q",
+    ];
+    let run = |args: &[&str]| {
+        let o = Command::new(bin).args(args).output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    };
+    let s = scene.to_str().unwrap();
+    let mut a = vec!["render", s, "--spp", "40", "--out", full.to_str().unwrap()];
+    a.extend(common);
+    run(&a);
+    let mut b = vec![
+        "render",
+        s,
+        "--spp",
+        "15",
+        "--out",
+        part.to_str().unwrap(),
+        "--checkpoint",
+        ckpt.to_str().unwrap(),
+    ];
+    b.extend(common);
+    run(&b);
+    run(&[
+        "render",
+        "--resume",
+        ckpt.to_str().unwrap(),
+        "--spp",
+        "40",
+        "--out",
+        resumed.to_str().unwrap(),
+        "-q",
+    ]);
+    let read = |p: &std::path::Path| lodestar::film::output::read_exr_rgb(p).unwrap().2;
+    let (f, r) = (read(&full), read(&resumed));
+    let differing = f.iter().zip(&r).filter(|(a, b)| a != b).count();
+    assert_eq!(
+        differing, 0,
+        "{differing} pixels of the resumed guided render differ"
+    );
+    assert_ne!(read(&part), f);
+}
+
+/// Guiding costs nothing where no vertex can use it: with max_depth 2 (direct light only) no
+/// field is built, and the image is the plain one bit for bit.
+#[test]
+fn no_field_where_no_vertex_can_use_it() {
+    let base = [
+        "render.width=32",
+        "render.height=32",
+        "render.spp=8",
+        "integrator.max_depth=2",
+    ];
+    let (plain, s0) = render(&shared("cornell", &base));
+    let mut all = base.to_vec();
+    all.push("guiding.enabled=true");
+    let (guided, s1) = render(&shared("cornell", &all));
+    assert!(s0.learner.is_none() && s1.learner.is_none());
+    assert!(
+        plain
+            .pixels
+            .iter()
+            .zip(&guided.pixels)
+            .all(|(a, b)| a.sum == b.sum)
+    );
+}
+
+/// Bad [guiding] settings are clear errors naming the key.
+#[test]
+fn bad_guiding_settings_are_errors() {
+    for (set, key) in [
+        ("guiding.bsdf_fraction=1.0", "guiding.bsdf_fraction"),
+        ("guiding.components=0", "guiding.components"),
+        ("guiding.components=40", "guiding.components"),
+        ("integrator.rr_window=0.5", "integrator.rr_window"),
+        ("guiding.compnents=8", "compnents"),
+    ] {
+        let mut b = lodestar::config::ConfigBuilder::new();
+        let e = b.set(set).err().or_else(|| b.build().err()).expect(set);
+        assert!(e.contains(key), "{set}: {e}");
+    }
+}
