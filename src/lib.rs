@@ -14,6 +14,7 @@
 //! | [`config`] | TOML settings, defaults, layering, `--set` overrides (the only TOML-aware code) |
 //! | [`scene`] | meshes, materials, textures, cameras, lights, environment; [`scene::gltf`] is the only glTF-aware code |
 //! | [`accel`] | the CWBVH (the only obvhs-aware code), robust ray offsets |
+//! | [`color`] | the luminance of linear Rec.709 RGB |
 //! | [`sampling`] | per-sample random streams, warps, tabulated distributions, chi-square tests |
 //! | [`bsdf`] | the glTF metallic-roughness BSDF with transmission |
 //! | [`light`] | area, punctual and environment lights; light selection |
@@ -29,6 +30,7 @@
 pub mod accel;
 pub mod bsdf;
 pub mod checkpoint;
+pub mod color;
 pub mod compare;
 pub mod config;
 pub mod film;

@@ -23,9 +23,9 @@
 use super::albedo::SpecularAlbedo;
 use super::microfacet::{Ggx, fresnel_dielectric, reflect, refract, schlick};
 use super::{BsdfSample, Lobe};
+use crate::color::luminance;
 use crate::sampling::warp::{Frame, square_to_cosine_hemisphere};
 use crate::scene::MaterialSample;
-use crate::scene::environment::luminance;
 use glam::{Vec2, Vec3};
 use std::f32::consts::FRAC_1_PI;
 

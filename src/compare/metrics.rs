@@ -16,6 +16,7 @@
 //! - **bias** = mean luminance of the image − mean luminance of the reference, in radiance
 //!   units (the "mean-image bias"; the mean of the signed error).
 
+use crate::color::luminance_f64;
 use glam::Vec3;
 
 /// ε of relMSE (and MAPE).
@@ -46,12 +47,6 @@ pub struct Errors {
     /// Pixels of the image with a NaN or infinite channel (they make the untrimmed metrics
     /// non-finite, as they should).
     pub nonfinite_pixels: usize,
-}
-
-/// Rec.709 luminance.
-#[inline]
-pub fn luminance(c: Vec3) -> f64 {
-    0.2126 * c.x as f64 + 0.7152 * c.y as f64 + 0.0722 * c.z as f64
 }
 
 fn check_sizes(image: &[Vec3], reference: &[Vec3]) -> Result<(), String> {
@@ -121,8 +116,8 @@ pub fn compare_with(image: &[Vec3], reference: &[Vec3], discard: f64) -> Result<
         if !v.is_finite() {
             e.nonfinite_pixels += 1;
         }
-        li += luminance(*v);
-        lr += luminance(*r);
+        li += luminance_f64(v.as_dvec3());
+        lr += luminance_f64(r.as_dvec3());
     }
     let n = image.len();
     e.rel_mse /= n as f64;

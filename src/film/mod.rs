@@ -50,7 +50,7 @@ impl Pixel {
         self.sum += r;
         self.sum_sq += r * r;
         self.count += 1;
-        let l = r.dot(glam::DVec3::new(0.2126, 0.7152, 0.0722));
+        let l = crate::color::luminance_f64(r);
         let delta = l - self.lum_mean;
         self.lum_mean += delta / self.count as f64;
         self.lum_m2 += delta * (l - self.lum_mean);

@@ -197,7 +197,7 @@ impl LightSet {
 
     /// Total emitted power (luminance-weighted watts), the weight of the `power` sampler.
     pub fn power(&self, light: &Light, scene: &Scene) -> f32 {
-        use crate::scene::environment::luminance;
+        use crate::color::luminance;
         let p = match *light {
             Light::Triangle {
                 triangle,

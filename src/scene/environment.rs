@@ -4,6 +4,9 @@
 //! Convention (shared with `scenes/generate.py`): for a world direction d (after undoing the
 //! rotation), u = 0.5 + atan2(d.x, −d.z) / 2π and v = acos(d.y) / π, with row 0 straight up.
 
+// Re-exported for the callers that still name it here; the definition is `crate::color`.
+pub use crate::color::luminance;
+
 use super::texture::Texture;
 use crate::sampling::Distribution2D;
 use glam::{Vec2, Vec3};
@@ -26,12 +29,6 @@ pub struct EnvironmentMap {
     pub distribution: Distribution2D,
     cos_r: f32,
     sin_r: f32,
-}
-
-/// Luminance of linear Rec.709 RGB.
-#[inline]
-pub fn luminance(c: Vec3) -> f32 {
-    c.dot(Vec3::new(0.2126, 0.7152, 0.0722))
 }
 
 impl EnvironmentMap {

@@ -3,9 +3,9 @@
 //! tree's `Node`, whose importance at a receiver is the scalar reference of the blocks' one.
 
 use super::{COUNT_SHIFT, FIRST_MASK, LEAF};
+use crate::color::luminance;
 use crate::light::{Light, LightSet};
 use crate::scene::Scene;
-use crate::scene::environment::luminance;
 use glam::{Vec3, Vec3A};
 use std::f32::consts::{FRAC_PI_2, PI};
 
