@@ -84,23 +84,8 @@ pub fn write(path: &Path, config: &Config, film: &Film, state: &DriverState) -> 
         }
         bytes.extend_from_slice(&p.depth.to_le_bytes());
     }
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().to_string())
-        .unwrap_or_else(|| "checkpoint".into());
-    let tmp = path.with_file_name(format!(".{name}.tmp{}", std::process::id()));
-    let result = std::fs::File::create(&tmp).and_then(|mut f| {
-        f.write_all(&bytes)?;
-        f.sync_all()
-    });
-    if let Err(e) = result.and_then(|_| std::fs::rename(&tmp, path)) {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(format!(
-            "cannot write the checkpoint {}: {e}",
-            path.display()
-        ));
-    }
-    Ok(())
+    crate::film::output::write_atomically(path, |w| w.write_all(&bytes))
+        .map_err(|e| format!("cannot write the checkpoint {}: {e}", path.display()))
 }
 
 /// The settings stored in a checkpoint, as TOML text (a config layer).

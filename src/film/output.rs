@@ -6,6 +6,8 @@ use super::Film;
 use crate::scene::texture::linear_to_srgb;
 use glam::Vec3;
 use serde::{Deserialize, Serialize};
+use std::fs::File;
+use std::io::{BufWriter, Write as _};
 use std::path::{Path, PathBuf};
 
 /// Extra channels for the EXR.
@@ -64,11 +66,27 @@ fn temp_beside(path: &Path) -> PathBuf {
     path.with_file_name(format!(".{name}.tmp{}", std::process::id()))
 }
 
-fn finish(tmp: &Path, path: &Path) -> Result<(), String> {
-    std::fs::rename(tmp, path).map_err(|e| {
-        let _ = std::fs::remove_file(tmp);
-        format!("cannot write {}: {e}", path.display())
-    })
+/// Writes `path` whole or not at all: `write` fills a temporary file beside it (in the same
+/// folder, so the rename stays on one file system), which is flushed, synced to disk and renamed
+/// over `path`. On any error the temporary file is removed and `path` keeps what it held. The
+/// caller words the error (naming `path`).
+pub fn write_atomically(
+    path: &Path,
+    write: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>,
+) -> std::io::Result<()> {
+    let tmp = temp_beside(path);
+    let result = File::create(&tmp)
+        .and_then(|f| {
+            let mut w = BufWriter::new(f);
+            write(&mut w)?;
+            w.flush()?;
+            w.get_ref().sync_all()
+        })
+        .and_then(|()| std::fs::rename(&tmp, path));
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result
 }
 
 /// Checks that `path` can be written, before hours of rendering are spent on it.
@@ -133,28 +151,22 @@ pub fn write_exr(
         Encoding::FAST_LOSSLESS,
         AnyChannels::sort(SmallVec::from_vec(channels)),
     );
-    let tmp = temp_beside(path);
-    Image::from_layer(layer)
-        .write()
-        .to_file(&tmp)
-        .map_err(|e| {
-            let _ = std::fs::remove_file(&tmp);
-            format!("cannot write {}: {e}", path.display())
-        })?;
-    finish(&tmp, path)
+    let image = Image::from_layer(layer);
+    write_atomically(path, |w| {
+        image.write().to_buffered(w).map_err(std::io::Error::other)
+    })
+    .map_err(|e| format!("cannot write {}: {e}", path.display()))
 }
 
 /// Saves 8-bit RGB bytes as a PNG, atomically.
 fn save_rgb_png(width: u32, height: u32, bytes: Vec<u8>, path: &Path) -> Result<(), String> {
     let img =
         image::RgbImage::from_raw(width, height, bytes).ok_or("internal error: PNG buffer size")?;
-    let tmp = temp_beside(path);
-    img.save_with_format(&tmp, image::ImageFormat::Png)
-        .map_err(|e| {
-            let _ = std::fs::remove_file(&tmp);
-            format!("cannot write {}: {e}", path.display())
-        })?;
-    finish(&tmp, path)
+    write_atomically(path, |w| {
+        img.write_to(w, image::ImageFormat::Png)
+            .map_err(std::io::Error::other)
+    })
+    .map_err(|e| format!("cannot write {}: {e}", path.display()))
 }
 
 /// Writes a tone-mapped 8-bit sRGB PNG preview.
@@ -238,4 +250,34 @@ pub fn false_colour(t: f32) -> [u8; 3] {
         out[c] = (KEYS[i][c] * (1.0 - f) + KEYS[i + 1][c] * f).round() as u8;
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A write that succeeds replaces the file; one that fails leaves the old one — and no
+    /// temporary file either way.
+    #[test]
+    fn atomic_writes_replace_whole_or_not_at_all() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("a.bin");
+        write_atomically(&path, |w| w.write_all(b"first")).unwrap();
+        write_atomically(&path, |w| w.write_all(b"second")).unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), b"second");
+        let e = write_atomically(&path, |w| {
+            w.write_all(b"half")?;
+            Err(std::io::Error::other("disk full"))
+        })
+        .unwrap_err();
+        assert_eq!(e.to_string(), "disk full");
+        assert_eq!(std::fs::read(&path).unwrap(), b"second");
+        let e = write_atomically(&dir.path().join("missing/b.bin"), |w| w.write_all(b"x"));
+        assert!(e.is_err());
+        let names: Vec<_> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(names, ["a.bin"]);
+    }
 }
