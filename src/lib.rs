@@ -15,7 +15,7 @@
 //! | [`scene`] | meshes, materials, textures, cameras, lights, environment; [`scene::gltf`] is the only glTF-aware code |
 //! | [`accel`] | the CWBVH (the only obvhs-aware code), robust ray offsets |
 //! | [`color`] | the luminance of linear Rec.709 RGB |
-//! | [`sampling`] | per-sample random streams, warps, tabulated distributions, chi-square tests |
+//! | [`sampling`] | per-sample random streams, warps, tabulated distributions (and, with `test-support`, chi-square tests) |
 //! | [`bsdf`] | the glTF metallic-roughness BSDF with transmission |
 //! | [`light`] | area, punctual and environment lights; light selection |
 //! | [`integrator`] | the path tracer (`bsdf`, `nee`, `mis`), termination policies, path recording |

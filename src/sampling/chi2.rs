@@ -1,6 +1,9 @@
 //! Chi-square goodness-of-fit tests for sampling routines (in the spirit of Mitsuba 3's `chi2`
 //! module), over the sphere of directions and over the unit square.
 //!
+//! Test machinery, not part of the renderer: built for the crate's own tests and with the
+//! `test-support` feature (which the integration tests get).
+//!
 //! # Method
 //!
 //! A sampling routine is a pair: `sample(u)`, mapping a uniform point of [0,1)² to a point of the
@@ -45,6 +48,7 @@
 //! pdf returns negative or non-finite values, and when the sampler returns points outside the
 //! domain (non-finite, or directions that are not unit length).
 
+use crate::sampling::rng::{mix64, to_unit_f32};
 use glam::{Vec2, Vec3};
 use std::cell::Cell;
 use std::cmp::Ordering;
@@ -283,26 +287,14 @@ pub fn integrate_sphere(f: impl Fn(Vec3) -> f32, res_theta: usize, res_phi: usiz
 // Histogram
 // ---------------------------------------------------------------------------------------------
 
-/// Deterministic uniform generator: SplitMix64 (Steele, Lea & Flood 2014).
-struct SplitMix64(u64);
-
-impl SplitMix64 {
-    fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
-    }
-
-    /// Two independent 24-bit floats in [0, 1) from one 64-bit output.
-    fn next_vec2(&mut self) -> Vec2 {
-        const SCALE: f32 = 1.0 / 16_777_216.0;
-        let bits = self.next_u64();
-        let x = (bits >> 40) as u32 as f32 * SCALE;
-        let y = ((bits >> 8) & 0x00ff_ffff) as u32 as f32 * SCALE;
-        Vec2::new(x, y)
-    }
+/// The `i`-th uniform point of [0, 1)² of the stream `seed`: two independent 24-bit floats
+/// from the `i`-th output of SplitMix64 (Steele, Lea & Flood 2014), whose state after `i + 1`
+/// steps is `seed + (i + 1)·γ` and whose output is the finaliser [`mix64`] of that state.
+fn uniform_point(seed: u64, i: u64) -> Vec2 {
+    const GAMMA: u64 = 0x9e37_79b9_7f4a_7c15;
+    let bits = mix64(seed.wrapping_add(i.wrapping_add(1).wrapping_mul(GAMMA)));
+    let y = ((bits >> 8) & 0x00ff_ffff) as u32 as f32 * (1.0 / 16_777_216.0);
+    Vec2::new(to_unit_f32(bits), y)
 }
 
 /// Where a sample went: a cell (with the sample's coordinates in the cell's parameterisation),
@@ -326,15 +318,14 @@ fn draw_histogram(
     seed: u64,
     sample: impl Fn(Vec2) -> Option<Bin>,
 ) -> Tally {
-    let mut rng = SplitMix64(seed);
     let mut tally = Tally {
         counts: vec![0; cells],
         absorbed: 0,
         invalid: 0,
         points: Vec::new(),
     };
-    for _ in 0..n_samples {
-        match sample(rng.next_vec2()) {
+    for i in 0..n_samples {
+        match sample(uniform_point(seed, i as u64)) {
             None => tally.absorbed += 1,
             Some(Bin::Invalid) => tally.invalid += 1,
             Some(Bin::Cell(i, point)) => match tally.counts.get_mut(i) {
@@ -1329,6 +1320,26 @@ mod tests {
             // Far tails stay in [0, 1] and monotone.
             assert!(chi2_survival(0.5 * kf, k) > 0.999_999);
             assert!(chi2_survival(2.0 * kf, k) < 1e-6);
+        }
+    }
+
+    /// The draws are SplitMix64's stream: its published first outputs for seed 0.
+    #[test]
+    fn uniform_points_follow_splitmix64() {
+        let scale = 1.0 / 16_777_216.0;
+        for (i, bits) in [
+            0xe220_a839_7b1d_cdafu64,
+            0x6e78_9e6a_a1b9_65f4,
+            0x06c4_5d18_8009_454f,
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let expected = Vec2::new(
+                (bits >> 40) as f32 * scale,
+                ((bits >> 8) & 0x00ff_ffff) as f32 * scale,
+            );
+            assert_eq!(uniform_point(0, i as u64), expected);
         }
     }
 

@@ -6,6 +6,7 @@ pub mod environment;
 pub mod gltf;
 pub mod material;
 pub mod mesh;
+#[cfg(any(test, feature = "test-support"))]
 pub mod procedural;
 pub mod texture;
 

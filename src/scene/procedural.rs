@@ -1,6 +1,9 @@
 //! Deterministic procedural scenes for benchmarks and tests: large triangle counts and large
 //! emitter counts without shipping big files. The same `(size, seed)` always gives the same
 //! scene, bit for bit.
+//!
+//! Test machinery, not part of the renderer: built for the crate's own tests and with the
+//! `test-support` feature (which the integration tests, benches and `export_scene` get).
 
 use super::mesh::flags;
 use super::{Camera, LoadReport, Material, Mesh, PunctualLight, Scene, Triangle};
