@@ -14,7 +14,8 @@
 //! | [`config`] | TOML settings, defaults, layering, `--set` overrides (the only TOML-aware code) |
 //! | [`scene`] | meshes, materials, textures, cameras, lights, environment; [`scene::gltf`] is the only glTF-aware code |
 //! | [`accel`] | the CWBVH (the only obvhs-aware code), robust ray offsets |
-//! | [`sampling`] | per-sample random streams, warps, tabulated distributions, chi-square tests |
+//! | [`color`] | the luminance of linear Rec.709 RGB |
+//! | [`sampling`] | per-sample random streams, warps, tabulated distributions (and, with `test-support`, chi-square tests) |
 //! | [`bsdf`] | the glTF metallic-roughness BSDF with transmission |
 //! | [`light`] | area, punctual and environment lights; light selection |
 //! | [`guiding`] | path guiding: vMF mixtures fitted by on-line EM in an adaptive spatial tree (knows no BSDF) |
@@ -30,6 +31,7 @@
 pub mod accel;
 pub mod bsdf;
 pub mod checkpoint;
+pub mod color;
 pub mod compare;
 pub mod config;
 pub mod film;
