@@ -5,11 +5,7 @@
 
 use glam::Vec3;
 
-/// Rec. 709 luminance of linear RGB (the weights of ITU-R BT.709 / sRGB primaries).
-#[inline]
-pub fn luminance(c: Vec3) -> f32 {
-    0.2126 * c.x + 0.7152 * c.y + 0.0722 * c.z
-}
+pub use crate::color::luminance;
 
 /// What a path vertex teaches the field: light arrived at `position` from `direction`.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -65,8 +65,8 @@ impl GuideField<'_> {
         };
         let mut l = None;
         if adjoint && region.samples_seen() >= MIN_ADJOINT_SAMPLES {
-            let phi = crate::scene::environment::luminance(region.incident_radiance_integral());
-            let rho = crate::scene::environment::luminance(bsdf.albedo());
+            let phi = crate::color::luminance(region.incident_radiance_integral());
+            let rho = crate::color::luminance(bsdf.albedo());
             let v = if transmits {
                 rho * phi * std::f32::consts::FRAC_1_PI * 0.5
             } else {

@@ -182,7 +182,7 @@ impl Termination {
                 max_split,
                 fallback_depth,
             } if ctx.depth >= start_depth => {
-                let w = crate::scene::environment::luminance(ctx.throughput * ctx.eta_scale);
+                let w = crate::color::luminance(ctx.throughput * ctx.eta_scale);
                 match (ctx.pixel_estimate, ctx.adjoint) {
                     (Some(i), Some(l)) if i > 0.0 && l > 0.0 && (i / l).is_finite() => {
                         WeightWindow::new(i / l, ratio).decide(w, u, splitting, max_split)

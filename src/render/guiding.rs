@@ -254,7 +254,7 @@ pub fn filtered_luminance(film: &Film) -> Vec<f32> {
     let lum: Vec<Option<f32>> = film
         .pixels
         .iter()
-        .map(|p| (p.count > 0).then(|| crate::scene::environment::luminance(p.mean())))
+        .map(|p| (p.count > 0).then(|| crate::color::luminance(p.mean())))
         .collect();
     let mut out = vec![0.0; w * h];
     for y in 0..h {
