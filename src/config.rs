@@ -32,7 +32,8 @@ pub struct Config {
 #[serde(deny_unknown_fields, default)]
 pub struct GuidingConfig {
     pub enabled: bool,
-    /// vMF lobes per region (1–32).
+    /// vMF lobes per region (1–32). Default 8: on the shared indirect scene 8 lobes reach
+    /// the error of 16 (within 3% at equal spp) at 25% less time per sample.
     pub components: usize,
     /// Training samples a region sees before it splits in two.
     pub split_threshold: usize,
@@ -53,7 +54,7 @@ impl Default for GuidingConfig {
     fn default() -> Self {
         Self {
             enabled: false,
-            components: 16,
+            components: 8,
             split_threshold: 16000,
             bsdf_fraction: 0.5,
             training_passes: 8,

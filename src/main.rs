@@ -261,6 +261,8 @@ fn build_config(args: &RenderArgs) -> Result<Config, String> {
 /// Prints each vertex of the paths it is handed.
 struct TracePrinter {
     vertex: u32,
+    /// The weight window's ratio s (integrator.rr_window), for the decision's bounds.
+    window: f32,
 }
 
 impl lodestar::integrator::PathRecorder for TracePrinter {
@@ -293,6 +295,17 @@ impl lodestar::integrator::PathRecorder for TracePrinter {
                 f(v.nee.contribution)
             ),
             None => println!("    no light sample"),
+        }
+        if let (Some(i), Some(l)) = (v.pixel_estimate, v.adjoint) {
+            let w = lodestar::integrator::WeightWindow::new(i / l, self.window);
+            println!(
+                "    weight window: pixel estimate Ĩ {i:.4e}, adjoint L̃ {l:.4e}, C {:.4e}, δ⁻ {:.4e}, δ⁺ {:.4e} (s = {}); path weight after the decision {:.4e}",
+                i / l,
+                w.lower,
+                w.upper,
+                self.window,
+                lodestar::color::luminance(v.throughput)
+            );
         }
         match v.decision {
             lodestar::integrator::Decision::Continue { survival: 1.0 } => {}
@@ -348,11 +361,33 @@ fn run_debug_pixel(args: &RenderArgs, spec: &str) -> Result<(), String> {
     } else {
         config.render.spp
     };
+    // A render that learns is traced with what it learns: its training passes first.
+    let learner = render::learner_for(&prepared, &config).map(|mut l| {
+        let mut c = config.clone();
+        c.render.spp = (1u32 << config.guiding.training_passes.clamp(1, 12)) - 1;
+        c.render.time = 0.0;
+        let r = render::render_with(&prepared, &c, RenderControl::quiet(), &mut l);
+        println!(
+            "trained on {} spp first: {}",
+            c.render.spp,
+            r.stats.learner.map_or(String::new(), |s| format!(
+                "{}, {} training samples, {} field nodes",
+                s.name, s.training_samples, s.nodes
+            ))
+        );
+        l
+    });
     let mut sum = glam::Vec3::ZERO;
     for s in 0..n {
         println!("sample {s} of pixel ({x}, {y}):");
-        let mut p = TracePrinter { vertex: 0 };
-        let r = render::trace_pixel(&prepared, &config, x, y, s, &mut p);
+        let mut p = TracePrinter {
+            vertex: 0,
+            window: config.integrator.rr_window,
+        };
+        let r = match &learner {
+            Some(l) => render::trace_pixel_with(&prepared, &config, l, (x, y), s, &mut p),
+            None => render::trace_pixel(&prepared, &config, x, y, s, &mut p),
+        };
         sum += r;
     }
     println!("mean of {n} samples: {:?}", (sum / n as f32).to_array());

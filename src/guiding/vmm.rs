@@ -268,8 +268,18 @@ impl VmfMixture {
 
     /// [`Self::product_with_lobe`] and [`Self::integral_with_lobe`] in one pass.
     pub fn product_and_integral(&self, n: Vec3, kc: f32, prune: f32) -> (Option<VmfMixture>, f32) {
-        let nc = lobe_normalization(kc);
         let mut m = Self::empty();
+        let (ok, integral) = self.product_into(n, kc, prune, &mut m);
+        (ok.then_some(m), integral)
+    }
+
+    /// Writes the product of [`Self::product_with_lobe`] into `m` (a reused buffer: the path
+    /// loop keeps one per camera sample, so no mixture is built or moved per vertex) and
+    /// returns whether it holds one, and ∫ mixture · lobe. When it returns false, `m` is left
+    /// in an unspecified but valid state.
+    pub fn product_into(&self, n: Vec3, kc: f32, prune: f32, m: &mut VmfMixture) -> (bool, f32) {
+        let nc = lobe_normalization(kc);
+        m.len = 0;
         let mut total = 0.0f32;
         for i in 0..self.len {
             let k = self.kappa[i];
@@ -295,7 +305,8 @@ impl VmfMixture {
         // Σ of the unnormalised weights is ∫ mixture · lobe.
         let integral = total;
         if !(total > 0.0) || !total.is_finite() {
-            return (None, integral);
+            *m = self.clone();
+            return (false, integral);
         }
         // Prune, then normalise what is kept.
         let mut kept = 0;
@@ -312,7 +323,8 @@ impl VmfMixture {
         }
         m.len = kept;
         if kept == 0 || !(kept_total > 0.0) {
-            return (None, integral);
+            *m = self.clone();
+            return (false, integral);
         }
         // weight·N(κ') is the scale computed above, so normalising both by the same factor
         // keeps them consistent without evaluating N again.
@@ -321,7 +333,7 @@ impl VmfMixture {
             m.weight[i] *= inv;
             m.scale[i] *= inv;
         }
-        (Some(m), integral)
+        (true, integral)
     }
 
     /// ∫ mixture(ω) · vMF(ω; n, kc) dω: the sum of the unnormalised product scales of

@@ -43,7 +43,14 @@ impl GuideField<'_> {
     /// BSDF's albedo over π; a surface that transmits takes the mean over both sides, ρΦ/(2π).
     /// `None` where the region has too few samples to be trusted.
     #[inline]
-    pub fn at(&self, bsdf: Bsdf, p: Vec3, n: Vec3, adjoint: bool) -> (Scatter, Option<f32>) {
+    pub fn at<'b>(
+        &'b self,
+        bsdf: &'b Bsdf,
+        p: Vec3,
+        n: Vec3,
+        adjoint: bool,
+        scratch: &'b mut VmfMixture,
+    ) -> (Scatter<'b>, Option<f32>) {
         let guide = self.sample_directions
             && !bsdf.is_delta_only()
             && (bsdf.diffuse_probability() > 0.0 || bsdf.alpha() >= self.min_roughness);
@@ -55,13 +62,13 @@ impl GuideField<'_> {
         };
         let transmits = bsdf.transmits();
         let (product, integral) = if transmits {
-            (None, 0.0)
+            (false, 0.0)
         } else if guide {
             region
                 .mixture()
-                .product_and_integral(n, COSINE_KAPPA, PRUNE)
+                .product_into(n, COSINE_KAPPA, PRUNE, scratch)
         } else {
-            (None, region.mixture().integral_with_lobe(n, COSINE_KAPPA))
+            (false, region.mixture().integral_with_lobe(n, COSINE_KAPPA))
         };
         let mut l = None;
         if adjoint && region.samples_seen() >= MIN_ADJOINT_SAMPLES {
@@ -77,10 +84,7 @@ impl GuideField<'_> {
         if !guide {
             return (Scatter::new(bsdf), l);
         }
-        let distribution = match product {
-            Some(m) => m,
-            None => region.mixture().clone(),
-        };
+        let distribution: &VmfMixture = if product { scratch } else { region.mixture() };
         let scatter = Scatter::guided(
             bsdf,
             Guide {
@@ -110,31 +114,32 @@ pub struct ScatterSample {
 }
 
 /// A learned directional distribution mixed into a vertex's sampling.
-#[derive(Clone)]
-pub struct Guide {
-    pub distribution: VmfMixture,
+#[derive(Clone, Copy)]
+pub struct Guide<'b> {
+    pub distribution: &'b VmfMixture,
     /// Probability α of sampling the guide instead of the BSDF.
     pub probability: f32,
 }
 
 /// The sampling strategy at one vertex.
-#[derive(Clone)]
-pub struct Scatter {
-    pub bsdf: Bsdf,
-    guide: Option<Guide>,
+#[derive(Clone, Copy)]
+pub struct Scatter<'b> {
+    /// Borrowed, not copied: the BSDF is large and built once per vertex.
+    pub bsdf: &'b Bsdf,
+    guide: Option<Guide<'b>>,
 }
 
-impl Scatter {
+impl<'b> Scatter<'b> {
     /// Plain BSDF sampling.
     #[inline]
-    pub fn new(bsdf: Bsdf) -> Self {
+    pub fn new(bsdf: &'b Bsdf) -> Self {
         Self { bsdf, guide: None }
     }
 
     /// Guided sampling with `guide`, where it can help: a guide cannot represent delta lobes,
     /// so they stay with the BSDF (weighted by its share 1 − α).
     #[inline]
-    pub fn guided(bsdf: Bsdf, guide: Guide) -> Self {
+    pub fn guided(bsdf: &'b Bsdf, guide: Guide<'b>) -> Self {
         let ok = guide.probability > 0.0 && guide.probability < 1.0 && !bsdf.is_delta_only();
         Self {
             bsdf,

@@ -179,8 +179,7 @@ impl RenderControl<'_> {
 
 /// Runs the passes with the learner the config asks for.
 pub fn render(prepared: &Prepared, config: &Config, control: RenderControl) -> RenderResult {
-    if guiding_applies(config) || config.integrator.rr == crate::integrator::RouletteKind::Adjoint {
-        let mut learner = guiding::GuidingLearner::new(config, prepared.scene.mesh.bounds());
+    if let Some(mut learner) = learner_for(prepared, config) {
         return render_with(prepared, config, control, &mut learner);
     }
     render_with(prepared, config, control, &mut NoLearner)
@@ -190,6 +189,42 @@ pub fn render(prepared: &Prepared, config: &Config, control: RenderControl) -> R
 /// emitters and direct light only) never sample a direction that a field could improve.
 pub fn guiding_applies(config: &Config) -> bool {
     config.guiding.enabled && !(0..=2).contains(&config.integrator.max_depth)
+}
+
+/// The film (fresh or resumed), the resumed driver state and the worker pool; or the result
+/// of a render that could not start.
+#[allow(clippy::result_large_err)] // returned once per render, never in a loop
+fn start<L: Learner>(
+    config: &Config,
+    control: &mut RenderControl,
+    learner: &mut L,
+) -> Result<(Film, crate::checkpoint::DriverState, rayon::ThreadPool), RenderResult> {
+    let (w, h) = (config.render.width, config.render.height);
+    let resume = control.resume.take();
+    let resumed = resume.as_ref().map(|r| r.1.clone()).unwrap_or_default();
+    let film = match resume {
+        Some((f, _)) if f.width == w && f.height == h => f,
+        Some((f, _)) => {
+            let e = format!(
+                "the checkpoint's film is {}×{} but the render is {w}×{h}",
+                f.width, f.height
+            );
+            return Err(failed(Film::new(w, h), e));
+        }
+        None => Film::new(w, h),
+    };
+    if let Some(state) = &resumed.learner
+        && let Err(e) = learner.restore(state)
+    {
+        return Err(failed(film, format!("the checkpoint's learner state: {e}")));
+    }
+    match rayon::ThreadPoolBuilder::new()
+        .num_threads(config.render.threads)
+        .build()
+    {
+        Ok(pool) => Ok((film, resumed, pool)),
+        Err(e) => Err(failed(film, format!("cannot start worker threads: {e}"))),
+    }
 }
 
 /// A failed start: nothing rendered.
@@ -208,53 +243,14 @@ pub fn render_with<L: Learner>(
     mut control: RenderControl,
     learner: &mut L,
 ) -> RenderResult {
-    let (w, h) = (config.render.width, config.render.height);
-    let resume = control.resume.take();
-    let resumed = resume.as_ref().map(|r| r.1.clone()).unwrap_or_default();
-    let mut film = match resume {
-        Some((f, _)) if f.width == w && f.height == h => f,
-        Some((f, _)) => {
-            let e = format!(
-                "the checkpoint's film is {}×{} but the render is {w}×{h}",
-                f.width, f.height
-            );
-            return failed(Film::new(w, h), e);
-        }
-        None => Film::new(w, h),
+    let (mut film, resumed, pool) = match start(config, &mut control, learner) {
+        Ok(s) => s,
+        Err(failure) => return failure,
     };
-    if let Some(state) = &resumed.learner
-        && let Err(e) = learner.restore(state)
-    {
-        return failed(film, format!("the checkpoint's learner state: {e}"));
-    }
-    let pool = match rayon::ThreadPoolBuilder::new()
-        .num_threads(config.render.threads)
-        .build()
-    {
-        Ok(p) => p,
-        Err(e) => return failed(film, format!("cannot start worker threads: {e}")),
-    };
-    let target = if config.render.spp == 0 {
-        u32::MAX
-    } else {
-        config.render.spp
-    };
+    let mut planner = Planner::from_config(&film, config, control.max_pass_seconds, &resumed);
+    let target = planner.target();
+    let adaptive = planner.is_adaptive();
     let budget = (config.render.time > 0.0).then(|| Duration::from_secs_f64(config.render.time));
-    let max_pass = if control.max_pass_seconds > 0.0 {
-        control.max_pass_seconds
-    } else {
-        0.5
-    };
-    let adaptive = config.adaptive.enabled.then(|| config.adaptive.resolve());
-    let mut planner = Planner::new(
-        &film,
-        target,
-        budget.is_some(),
-        max_pass,
-        config.render.seed,
-        adaptive,
-        &resumed,
-    );
     let bar = progress_bar(control.progress, target, budget);
     let mut clock = Clock {
         start: Instant::now(),
@@ -336,15 +332,7 @@ pub fn render_with<L: Learner>(
             clock.exclude(t0); // the observer's time is measurement, not render time
         }
         if let Some(b) = &bar {
-            update_bar(
-                b,
-                &film,
-                &planner,
-                &clock,
-                passes,
-                target,
-                adaptive.is_some(),
-            );
+            update_bar(b, &film, &planner, &clock, passes, target, adaptive);
         }
     };
     if let Some(b) = &bar {
@@ -357,22 +345,19 @@ pub fn render_with<L: Learner>(
             checkpoint_error = Some(e);
         }
     }
-    if error.is_none() {
-        error = checkpoint_error;
-    }
-    let stats = summary(prepared, &film, &planner, passes, counts, render_seconds);
+    let error = error.or(checkpoint_error);
     let stats = RenderStats {
         stop_reason,
         interrupted: stop_reason == StopReason::Interrupted,
-        converged_share: adaptive.map(|_| planner.last_plan_info.0),
-        mean_error: adaptive.map(|_| planner.last_plan_info.1),
-        adaptive_seconds: adaptive.map(|_| planner.adaptive_time.as_secs_f64()),
-        learner: learner.stats().map(|mut s| {
-            s.guided_share =
-                counts.guided_vertices as f64 / (counts.camera + counts.extension).max(1) as f64;
-            s
-        }),
-        ..stats
+        ..summary(
+            prepared,
+            &film,
+            &planner,
+            passes,
+            counts,
+            render_seconds,
+            learner,
+        )
     };
     RenderResult { film, stats, error }
 }
@@ -484,16 +469,26 @@ fn update_bar(
     }
 }
 
-fn summary(
+fn summary<L: Learner>(
     prepared: &Prepared,
     film: &Film,
     planner: &Planner,
     passes: u32,
     counts: RayCounts,
     render_seconds: f64,
+    learner: &L,
 ) -> RenderStats {
     let samples = film.total_samples();
+    let adaptive = planner.is_adaptive();
     RenderStats {
+        converged_share: adaptive.then_some(planner.last_plan_info.0),
+        mean_error: adaptive.then_some(planner.last_plan_info.1),
+        adaptive_seconds: adaptive.then_some(planner.adaptive_time.as_secs_f64()),
+        learner: learner.stats().map(|mut s| {
+            s.guided_share =
+                counts.guided_vertices as f64 / (counts.camera + counts.extension).max(1) as f64;
+            s
+        }),
         width: film.width,
         height: film.height,
         spp: planner.done,
@@ -529,17 +524,38 @@ pub fn trace_pixel<R: crate::integrator::PathRecorder>(
     index: u32,
     recorder: &mut R,
 ) -> glam::Vec3 {
+    trace_pixel_with(prepared, config, &NoLearner, (x, y), index, recorder)
+}
+
+/// The learner `render` would use for `config` (guiding, adjoint roulette), if any.
+pub fn learner_for(prepared: &Prepared, config: &Config) -> Option<guiding::GuidingLearner> {
+    (guiding_applies(config) || config.integrator.rr == crate::integrator::RouletteKind::Adjoint)
+        .then(|| guiding::GuidingLearner::new(config, prepared.scene.mesh.bounds()))
+}
+
+/// [`trace_pixel`] with the tracer and pixel estimate a (trained) learner gives.
+pub fn trace_pixel_with<L: Learner, R: crate::integrator::PathRecorder>(
+    prepared: &Prepared,
+    config: &Config,
+    learner: &L,
+    (x, y): (u32, u32),
+    index: u32,
+    recorder: &mut R,
+) -> glam::Vec3 {
     let size = (config.render.width, config.render.height);
-    let tracer = prepared.tracer(config);
+    let mut tracer = prepared.tracer(config);
+    learner.configure(&mut tracer);
     let input = PassInput {
         tracer: &tracer,
         camera: &prepared.camera,
         seed: config.render.seed,
         pass: 0,
     };
+    let pixel = y * size.0 + x;
     let ctx = PathContext {
-        pixel: y * size.0 + x,
-        ..Default::default()
+        pixel,
+        pass: 0,
+        pixel_estimate: learner.pixel_estimate(pixel),
     };
     let mut counts = RayCounts::default();
     pass::trace_sample(&input, size, (x, y), index, &ctx, &mut counts, recorder).radiance

@@ -160,6 +160,46 @@ impl Planner {
         )
     }
 
+    /// The planner for `config`'s budgets and adaptive settings; `max_pass_seconds` is the
+    /// wanted pass length (0: 0.5 s).
+    pub fn from_config(
+        film: &Film,
+        config: &crate::config::Config,
+        max_pass_seconds: f64,
+        resumed: &crate::checkpoint::DriverState,
+    ) -> Self {
+        let target = if config.render.spp == 0 {
+            u32::MAX
+        } else {
+            config.render.spp
+        };
+        let max_pass = if max_pass_seconds > 0.0 {
+            max_pass_seconds
+        } else {
+            0.5
+        };
+        let adaptive = config.adaptive.enabled.then(|| config.adaptive.resolve());
+        Self::new(
+            film,
+            target,
+            config.render.time > 0.0,
+            max_pass,
+            config.render.seed,
+            adaptive,
+            resumed,
+        )
+    }
+
+    /// The spp target (u32::MAX: none).
+    pub fn target(&self) -> u32 {
+        self.target
+    }
+
+    /// Is this an adaptive render?
+    pub fn is_adaptive(&self) -> bool {
+        self.adaptive.is_some()
+    }
+
     /// Samples per pixel of the next uniform pass (for checkpoints).
     pub fn pass_spp(&self) -> u32 {
         self.pass_spp
