@@ -16,22 +16,10 @@ use lodestar::guiding::vmm::{DirectionalSample, FitParams, VmfMixture, VmfStatis
 use lodestar::guiding::{FieldParams, GuidingField, TrainingSample};
 use lodestar::sampling::rng::{mix64, to_unit_f32};
 use lodestar::sampling::warp::{UNIFORM_SPHERE_PDF, square_to_uniform_sphere};
-use std::hint::black_box;
 use std::time::{Duration, Instant};
 
 mod common;
-use common::{env_usize, thread_cpu_time};
-
-fn time<O>(iters: u64, wall_clock: bool, mut f: impl FnMut() -> O) -> Duration {
-    let (wall, cpu) = (Instant::now(), thread_cpu_time());
-    for _ in 0..iters {
-        black_box(f());
-    }
-    match (wall_clock, cpu) {
-        (false, Some(c)) => thread_cpu_time().unwrap_or_default().saturating_sub(c),
-        _ => wall.elapsed(),
-    }
-}
+use common::{env_usize, thread_cpu_time, time};
 
 /// Value `d` of random draw `i`.
 fn uniform(i: u64, d: u64) -> f32 {

@@ -14,22 +14,10 @@ use lodestar::accel::{Accel, Ray};
 use lodestar::light::{LightSampler, LightSamplerKind, LightSet};
 use lodestar::sampling::rng::{mix64, to_unit_f32};
 use lodestar::scene::procedural::city_lights_scene;
-use std::hint::black_box;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 mod common;
-use common::{env_usize, thread_cpu_time};
-
-fn time<O>(iters: u64, wall_clock: bool, mut f: impl FnMut() -> O) -> Duration {
-    let (wall, cpu) = (Instant::now(), thread_cpu_time());
-    for _ in 0..iters {
-        black_box(f());
-    }
-    match (wall_clock, cpu) {
-        (false, Some(c)) => thread_cpu_time().unwrap_or_default().saturating_sub(c),
-        _ => wall.elapsed(),
-    }
-}
+use common::{env_usize, thread_cpu_time, time};
 
 /// A shading point as the integrator hands it to the light sampler.
 struct Receiver {

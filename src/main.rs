@@ -267,6 +267,7 @@ struct TracePrinter {
 
 impl lodestar::integrator::PathRecorder for TracePrinter {
     const ENABLED: bool = true;
+    const DETAILED: bool = true;
     fn record_vertex(&mut self, parent: Option<u32>, v: &lodestar::integrator::PathVertex) -> u32 {
         let f = |a: glam::Vec3| format!("({:.4}, {:.4}, {:.4})", a.x, a.y, a.z);
         println!(
@@ -313,9 +314,10 @@ impl lodestar::integrator::PathRecorder for TracePrinter {
         }
         if v.guide_probability > 0.0 {
             println!(
-                "    guided vertex: guide selection probability {:.3}, {} sample",
+                "    guided vertex: guide selection probability {:.3}, {} sample, guide pdf {:.4e}",
                 v.guide_probability,
-                if v.guided { "guide" } else { "bsdf" }
+                if v.guided { "guide" } else { "bsdf" },
+                v.guide_pdf
             );
         }
         if v.pdf > 0.0 {

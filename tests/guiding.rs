@@ -6,7 +6,6 @@ mod common;
 use common::*;
 use lodestar::config::Config;
 use lodestar::film::Film;
-use std::process::Command;
 
 fn shared(scene: &str, sets: &[&str]) -> Config {
     config_for(&shared_scenes().join(format!("{scene}/{scene}.gltf")), sets)
@@ -152,15 +151,8 @@ fn guided_render_is_independent_of_the_thread_count() {
 #[test]
 fn guided_resume_is_bit_identical() {
     let d = tempfile::tempdir().unwrap();
-    let bin = env!("CARGO_BIN_EXE_lodestar");
     let scene = shared_scenes().join("cornell/cornell.gltf");
-    let (full, part, resumed, ckpt) = (
-        d.path().join("full.exr"),
-        d.path().join("part.exr"),
-        d.path().join("resumed.exr"),
-        d.path().join("g.ckpt"),
-    );
-    let common = [
+    let args = [
         "--width",
         "40",
         "--height",
@@ -175,44 +167,14 @@ fn guided_resume_is_bit_identical() {
         "integrator.max_depth=8",
         "-q",
     ];
-    let run = |args: &[&str]| {
-        let o = Command::new(bin).args(args).output().unwrap();
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    };
-    let s = scene.to_str().unwrap();
-    let mut a = vec!["render", s, "--spp", "40", "--out", full.to_str().unwrap()];
-    a.extend(common);
-    run(&a);
-    let mut b = vec![
-        "render",
-        s,
-        "--spp",
-        "15",
-        "--out",
-        part.to_str().unwrap(),
-        "--checkpoint",
-        ckpt.to_str().unwrap(),
-    ];
-    b.extend(common);
-    run(&b);
-    run(&[
-        "render",
-        "--resume",
-        ckpt.to_str().unwrap(),
-        "--spp",
-        "40",
-        "--out",
-        resumed.to_str().unwrap(),
-        "-q",
-    ]);
-    let read = |p: &std::path::Path| lodestar::film::output::read_exr_rgb(p).unwrap().2;
-    let (f, r) = (read(&full), read(&resumed));
+    let (full, part, resumed) = render_and_resume(d.path(), &scene, &args, (15, 40), "guided");
+    let (f, r) = (exr_bits(&full), exr_bits(&resumed));
     let differing = f.iter().zip(&r).filter(|(a, b)| a != b).count();
     assert_eq!(
         differing, 0,
-        "{differing} pixels of the resumed guided render differ"
+        "{differing} values of the resumed guided render differ"
     );
-    assert_ne!(read(&part), f);
+    assert_ne!(exr_bits(&part), f);
 }
 
 /// Guiding costs nothing where no vertex can use it: with max_depth 2 (direct light only) no
@@ -253,4 +215,72 @@ fn bad_guiding_settings_are_errors() {
         let e = b.set(set).err().or_else(|| b.build().err()).expect(set);
         assert!(e.contains(key), "{set}: {e}");
     }
+}
+
+/// `guiding.training_passes` stops training after that many passes of the schedule, and
+/// `guiding.max_samples_per_pass` bounds each pass's training samples (camera samples beyond
+/// it are subsampled).
+#[test]
+fn training_schedule_and_sample_cap_are_honoured() {
+    // 31 spp = training passes of 1, 2, 4, 8 and 16 spp.
+    let run = |extra: &[&str]| {
+        let mut a = vec![
+            "render.width=64",
+            "render.height=64",
+            "render.spp=31",
+            "integrator.max_depth=8",
+            "guiding.enabled=true",
+        ];
+        a.extend_from_slice(extra);
+        render(&shared("cornell", &a))
+            .1
+            .learner
+            .unwrap()
+            .training_samples as f64
+    };
+    let all = run(&[]);
+    // Two passes are 3 of the 31 spp.
+    let two = run(&["guiding.training_passes=2"]);
+    assert!(two > 0.0 && two < 0.15 * all, "{two} of {all}");
+    // Five passes of at most ~5000 each (the first pass guesses the samples per camera sample,
+    // later ones measure it).
+    let capped = run(&["guiding.max_samples_per_pass=5000"]);
+    assert!(
+        capped > 0.6 * 25_000.0 && capped < 1.5 * 25_000.0 && capped < 0.2 * all,
+        "capped {capped}, uncapped {all}"
+    );
+}
+
+/// `guiding.min_roughness`: a BSDF without a diffuse part and smoother than it is left to BSDF
+/// sampling; rougher, it is guided.
+#[test]
+fn min_roughness_decides_which_glossy_vertices_are_guided() {
+    let share = |min_roughness: f32| {
+        let mut scene = lodestar::scene::gltf::load(
+            &shared_scenes().join("cornell/cornell.gltf"),
+            &Default::default(),
+        )
+        .unwrap();
+        for m in scene.materials.iter_mut() {
+            m.metallic = 1.0;
+            m.roughness = 0.5; // GGX α = 0.25
+        }
+        let mut c = shared(
+            "cornell",
+            &[
+                "render.width=32",
+                "render.height=32",
+                "render.spp=15",
+                "integrator.max_depth=6",
+                "guiding.enabled=true",
+            ],
+        );
+        c.guiding.min_roughness = min_roughness;
+        let prepared = lodestar::render::prepare_scene(scene, &c, Default::default()).unwrap();
+        let r = lodestar::render::render(&prepared, &c, lodestar::render::RenderControl::quiet());
+        r.stats.learner.unwrap().guided_share
+    };
+    let (smooth_only, all_rough) = (share(0.5), share(0.1));
+    assert_eq!(smooth_only, 0.0);
+    assert!(all_rough > 0.3, "guided share {all_rough}");
 }

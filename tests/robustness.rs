@@ -287,13 +287,6 @@ fn extreme_emitters() {
     assert!(f.mean().is_finite());
 }
 
-fn exr_bits(path: &std::path::Path) -> Vec<u32> {
-    let (_, _, px) = lodestar::film::output::read_exr_rgb(path).unwrap();
-    px.iter()
-        .flat_map(|p| p.to_array().map(f32::to_bits))
-        .collect()
-}
-
 /// A checkpointed render resumed to the same total spp is bit-identical to an uninterrupted
 /// one, uniform and adaptive.
 #[test]
@@ -302,11 +295,7 @@ fn resume_is_bit_identical() {
     let scene = repo().join("scenes/cornell.toml");
     let bin = env!("CARGO_BIN_EXE_lodestar");
     for adaptive in ["off", "on"] {
-        let full = d.path().join(format!("full_{adaptive}.exr"));
-        let part = d.path().join(format!("part_{adaptive}.exr"));
-        let resumed = d.path().join(format!("resumed_{adaptive}.exr"));
-        let ckpt = d.path().join(format!("c_{adaptive}.ckpt"));
-        let common = [
+        let args = [
             "--width",
             "48",
             "--height",
@@ -315,42 +304,7 @@ fn resume_is_bit_identical() {
             adaptive,
             "-q",
         ];
-        let run = |args: &[&str]| {
-            let o = Command::new(bin).args(args).output().unwrap();
-            assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        };
-        let mut a = vec![
-            "render",
-            scene.to_str().unwrap(),
-            "--spp",
-            "48",
-            "--out",
-            full.to_str().unwrap(),
-        ];
-        a.extend(common);
-        run(&a);
-        let mut b = vec![
-            "render",
-            scene.to_str().unwrap(),
-            "--spp",
-            "20",
-            "--out",
-            part.to_str().unwrap(),
-            "--checkpoint",
-            ckpt.to_str().unwrap(),
-        ];
-        b.extend(common);
-        run(&b);
-        run(&[
-            "render",
-            "--resume",
-            ckpt.to_str().unwrap(),
-            "--spp",
-            "48",
-            "--out",
-            resumed.to_str().unwrap(),
-            "-q",
-        ]);
+        let (full, part, resumed) = render_and_resume(d.path(), &scene, &args, (20, 48), adaptive);
         let (f, r) = (exr_bits(&full), exr_bits(&resumed));
         let differing = f.iter().zip(&r).filter(|(a, b)| a != b).count();
         assert_eq!(

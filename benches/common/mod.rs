@@ -1,7 +1,8 @@
 //! Helpers shared by the benchmarks.
 #![allow(dead_code)]
 
-use std::time::Duration;
+use std::hint::black_box;
+use std::time::{Duration, Instant};
 
 /// A size from the environment (`1_000_000` style underscores allowed), or `default`.
 pub fn env_usize(name: &str, default: usize) -> usize {
@@ -20,4 +21,17 @@ pub fn thread_cpu_time() -> Option<Duration> {
         .parse()
         .ok()
         .map(Duration::from_nanos)
+}
+
+/// Runs `f` `iters` times and returns the time it took: this thread's CPU time, or wall time
+/// when `wall_clock` is set or the kernel gives no CPU time (criterion's `iter_custom`).
+pub fn time<O>(iters: u64, wall_clock: bool, mut f: impl FnMut() -> O) -> Duration {
+    let (wall, cpu) = (Instant::now(), thread_cpu_time());
+    for _ in 0..iters {
+        black_box(f());
+    }
+    match (wall_clock, cpu) {
+        (false, Some(c)) => thread_cpu_time().unwrap_or_default().saturating_sub(c),
+        _ => wall.elapsed(),
+    }
 }

@@ -19,13 +19,13 @@ pub const COSINE_KAPPA: f32 = 2.18853;
 /// fewer exponentials per density evaluation at every guided vertex.
 pub const PRUNE: f32 = 0.005;
 
-/// `mixture` × vMF(n, [`COSINE_KAPPA`]), normalised ([`VmfMixture::product_with_lobe`]),
-/// lobes below [`PRUNE`] of the mass dropped. Falls back to `mixture` if nothing is left.
-#[inline]
-pub fn product_with_cosine(mixture: &VmfMixture, n: Vec3) -> VmfMixture {
-    mixture
-        .product_with_lobe(n, COSINE_KAPPA, PRUNE)
-        .unwrap_or_else(|| mixture.clone())
+/// `mixture` × vMF(n, [`COSINE_KAPPA`]), normalised ([`VmfMixture::product_into`]), lobes
+/// below `prune` of the mass dropped; `mixture` itself if nothing is left. The path loop calls
+/// `product_into` on a reused buffer; this is the allocating form.
+pub fn product_with_cosine(mixture: &VmfMixture, n: Vec3, prune: f32) -> VmfMixture {
+    let mut m = mixture.clone();
+    mixture.product_into(n, COSINE_KAPPA, prune, &mut m);
+    m
 }
 
 #[cfg(test)]
@@ -57,7 +57,7 @@ mod tests {
         .unwrap();
         let n = Vec3::new(0.1, 1.0, -0.2).normalize();
         // Unpruned, so the product is exactly proportional.
-        let p = m.product_with_lobe(n, COSINE_KAPPA, 0.0).unwrap();
+        let p = product_with_cosine(&m, n, 0.0);
         let mut ratios = Vec::new();
         for i in 0..200 {
             let mut s = crate::sampling::SampleStream::new(3, i, 0);
@@ -70,6 +70,25 @@ mod tests {
         for r in &ratios {
             assert!((r / r0 - 1.0).abs() < 2e-3, "ratio {r} vs {r0}");
         }
+        // The normalising constant is ∫ mixture · lobe (what the adjoint uses): the cheap form,
+        // the product's own and a numerical integral agree.
+        let integral = m.integral_with_lobe(n, COSINE_KAPPA);
+        let (_, from_product) = m.product_into(n, COSINE_KAPPA, 0.0, &mut m.clone());
+        let numeric = crate::sampling::chi2::integrate_sphere(
+            |w| m.pdf(w) * lobe_pdf(n, COSINE_KAPPA, w),
+            128,
+            256,
+        ) as f32;
+        assert!((integral / from_product - 1.0).abs() < 1e-5);
+        assert!(
+            (integral / numeric - 1.0).abs() < 3e-3,
+            "{integral} vs {numeric}"
+        );
+        assert!(
+            (r0 * integral - 1.0).abs() < 3e-3,
+            "1/ratio {} vs {integral}",
+            1.0 / r0
+        );
         // Little mass below the surface: the product's lower hemisphere holds < 10%.
         let below = crate::sampling::chi2::integrate_sphere(
             |w| if w.dot(n) < 0.0 { p.pdf(w) } else { 0.0 },
@@ -91,7 +110,7 @@ mod tests {
             weight: 1.0,
         }])
         .unwrap();
-        let p = product_with_cosine(&m, Vec3::Y);
+        let p = product_with_cosine(&m, Vec3::Y, PRUNE);
         let l = p.lobe(0).unwrap();
         assert!(l.kappa.is_finite() && l.mean.is_finite());
         assert!(l.mean.dot(Vec3::new(0.0, 0.6, 0.8)) > 0.9999);
@@ -102,7 +121,7 @@ mod tests {
             weight: 1.0,
         }])
         .unwrap();
-        let q = product_with_cosine(&down, Vec3::Y);
+        let q = product_with_cosine(&down, Vec3::Y, PRUNE);
         let s: f32 = q.lobes().map(|l| l.weight).sum();
         assert!((s - 1.0).abs() < 1e-5);
     }

@@ -256,47 +256,41 @@ impl VmfMixture {
         self.scale[i] = weight * lobe_normalization(kappa);
     }
 
-    /// The product of this mixture with the vMF lobe (`n`, `kc`), normalised, dropping lobes
-    /// whose share of the product is below `prune` (a share of the mass, so the result is an
-    /// exact mixture of the lobes kept; guiding samples and evaluates that same mixture). The
-    /// product of two lobes is a lobe: κ'μ' = κμ + κ_c n, with scale
-    /// w·N(κ)·N(κ_c)·e^{κ' − κ − κ_c} (N the normalisation; the exponent is ≤ 0). All in f32
-    /// on the cached scales: this runs at every guided vertex. `None` if nothing is left.
-    pub fn product_with_lobe(&self, n: Vec3, kc: f32, prune: f32) -> Option<VmfMixture> {
-        self.product_and_integral(n, kc, prune).0
+    /// Lobe `i` times the vMF lobe (`n`, `kc`; `nc` its normalisation): the product of two
+    /// lobes is a lobe, κ'μ' = κμ + κ_c n, with scale w·N(κ)·N(κ_c)·e^{κ' − κ − κ_c} (N the
+    /// normalisation; the exponent is ≤ 0, so nothing overflows) and unnormalised weight
+    /// scale / N(κ'), its integral. Returns (μ', κ', weight, scale), `None` for a degenerate
+    /// product. All in f32 on the cached scales: this runs at every guided vertex.
+    #[inline]
+    fn lobe_product(&self, i: usize, n: Vec3, kc: f32, nc: f32) -> Option<(Vec3, f32, f32, f32)> {
+        let k = self.kappa[i];
+        let v = self.mean[i] * k + n * kc;
+        let kp = v.length();
+        if !(kp > KAPPA_UNIFORM) {
+            return None;
+        }
+        let scale = self.scale[i] * nc * (kp - k - kc).exp();
+        let weight = scale / lobe_normalization(kp.min(KAPPA_MAX));
+        (weight > 0.0 && weight.is_finite()).then(|| (v / kp, kp.min(KAPPA_MAX), weight, scale))
     }
 
-    /// [`Self::product_with_lobe`] and [`Self::integral_with_lobe`] in one pass.
-    pub fn product_and_integral(&self, n: Vec3, kc: f32, prune: f32) -> (Option<VmfMixture>, f32) {
-        let mut m = Self::empty();
-        let (ok, integral) = self.product_into(n, kc, prune, &mut m);
-        (ok.then_some(m), integral)
-    }
-
-    /// Writes the product of [`Self::product_with_lobe`] into `m` (a reused buffer: the path
-    /// loop keeps one per camera sample, so no mixture is built or moved per vertex) and
-    /// returns whether it holds one, and ∫ mixture · lobe. When it returns false, `m` is left
-    /// in an unspecified but valid state.
+    /// Writes the product of this mixture with the vMF lobe (`n`, `kc`) into `m`, normalised,
+    /// dropping lobes whose share of the product is below `prune` (a share of the mass, so the
+    /// result is an exact mixture of the lobes kept; guiding samples and evaluates that same
+    /// mixture). `m` is a reused buffer: the path loop keeps one per camera sample, so no
+    /// mixture is built or moved per vertex. Returns whether `m` holds the product (if not,
+    /// `m` is a copy of this mixture) and ∫ mixture · lobe.
     pub fn product_into(&self, n: Vec3, kc: f32, prune: f32, m: &mut VmfMixture) -> (bool, f32) {
         let nc = lobe_normalization(kc);
         m.len = 0;
         let mut total = 0.0f32;
         for i in 0..self.len {
-            let k = self.kappa[i];
-            let v = self.mean[i] * k + n * kc;
-            let kp = v.length();
-            if !(kp > KAPPA_UNIFORM) {
+            let Some((mean, kappa, weight, scale)) = self.lobe_product(i, n, kc, nc) else {
                 continue;
-            }
-            // scale' = w' N(κ') = w N(κ) N(κ_c) e^{κ' − κ − κ_c}.
-            let scale = self.scale[i] * nc * (kp - k - kc).exp();
-            let weight = scale / lobe_normalization(kp.min(KAPPA_MAX));
-            if !(weight > 0.0) || !weight.is_finite() {
-                continue;
-            }
+            };
             let j = m.len;
-            m.mean[j] = v / kp;
-            m.kappa[j] = kp.min(KAPPA_MAX);
+            m.mean[j] = mean;
+            m.kappa[j] = kappa;
             m.weight[j] = weight;
             m.scale[j] = scale;
             m.len += 1;
@@ -336,20 +330,14 @@ impl VmfMixture {
         (true, integral)
     }
 
-    /// ∫ mixture(ω) · vMF(ω; n, kc) dω: the sum of the unnormalised product scales of
-    /// [`Self::product_with_lobe`], without building the product.
+    /// ∫ mixture(ω) · vMF(ω; n, kc) dω: the total weight of [`Self::product_into`]'s
+    /// product, without building it (the adjoint needs only this).
     pub fn integral_with_lobe(&self, n: Vec3, kc: f32) -> f32 {
         let nc = lobe_normalization(kc);
-        let mut total = 0.0f32;
-        for i in 0..self.len {
-            let k = self.kappa[i];
-            let kp = (self.mean[i] * k + n * kc).length();
-            if kp > KAPPA_UNIFORM {
-                total += self.scale[i] * nc * (kp - k - kc).exp()
-                    / lobe_normalization(kp.min(KAPPA_MAX));
-            }
-        }
-        total
+        (0..self.len)
+            .filter_map(|i| self.lobe_product(i, n, kc, nc))
+            .map(|(_, _, weight, _)| weight)
+            .sum()
     }
 
     /// Number of lobes (at least 1).

@@ -73,8 +73,10 @@ pub struct PathVertex {
     /// Relative index of refraction of the material (η), and its GGX roughness α.
     pub eta: f32,
     pub roughness: f32,
-    /// Selection probability of the guide at this vertex (0 when unguided).
+    /// Selection probability of the guide at this vertex (0 when unguided), and the guide's
+    /// own density at `wi` (0 when unguided or the recorder is not `DETAILED`).
     pub guide_probability: f32,
+    pub guide_pdf: f32,
     /// The adjoint and pixel estimates the termination policy saw here, if any.
     pub adjoint: Option<f32>,
     pub pixel_estimate: Option<f32>,
@@ -109,6 +111,8 @@ pub type VertexId = u32;
 pub trait PathRecorder {
     /// `false` lets the integrator skip building vertices at all.
     const ENABLED: bool;
+    /// Also fill the fields that cost extra work and only traces read (`guide_pdf`).
+    const DETAILED: bool = false;
     /// A scattering vertex, found by the ray sampled at `parent` (None: the camera ray).
     fn record_vertex(&mut self, parent: Option<VertexId>, vertex: &PathVertex) -> VertexId;
     /// `c` (throughput-weighted) reached the camera through vertex `through` and all its

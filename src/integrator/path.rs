@@ -451,6 +451,10 @@ impl<'a> PathTracer<'a> {
                 eta: m.ior,
                 roughness: scatter.bsdf.alpha(),
                 guide_probability: scatter.guide_probability(),
+                guide_pdf: match sample {
+                    Some(s) if R::DETAILED => scatter.guide_pdf(s.wi),
+                    _ => 0.0,
+                },
                 adjoint: vertex_adjoint,
                 pixel_estimate: ctx.pixel_estimate,
             };

@@ -33,7 +33,7 @@ impl GuideField<'_> {
     /// is asked for) the adjoint estimate there, from one lookup.
     ///
     /// Guiding: at a surface that only reflects, the guide is the region's mixture times the
-    /// clamped cosine around `n` ([`product_with_cosine`]), so nothing is wasted below the
+    /// clamped cosine around `n` ([`product_with_cosine`](crate::guiding::product::product_with_cosine)), so nothing is wasted below the
     /// surface; BSDFs that are delta-only, or without a diffuse part and smoother than
     /// `min_roughness`, are left to BSDF sampling.
     ///

@@ -274,3 +274,68 @@ pub fn mitsuba_figure(scene: &str) -> f64 {
         })
         .unwrap_or_else(|| panic!("{scene} not in figures.tsv"))
 }
+
+/// The RGB of an EXR as bits, for exact comparisons.
+pub fn exr_bits(path: &Path) -> Vec<u32> {
+    let (_, _, px) = lodestar::film::output::read_exr_rgb(path).unwrap();
+    px.iter()
+        .flat_map(|p| p.to_array().map(f32::to_bits))
+        .collect()
+}
+
+/// Renders `scene` with the CLI three ways, with `args` each time: `full` spp in one go, `part`
+/// spp with a checkpoint, and that checkpoint resumed to `full` spp. Returns the images
+/// (full, part, resumed) written in `dir`, named by `tag`.
+pub fn render_and_resume(
+    dir: &Path,
+    scene: &Path,
+    args: &[&str],
+    (part, full): (u32, u32),
+    tag: &str,
+) -> (PathBuf, PathBuf, PathBuf) {
+    let bin = env!("CARGO_BIN_EXE_lodestar");
+    let out = |what: &str| dir.join(format!("{what}_{tag}.exr"));
+    let (full_exr, part_exr, resumed_exr) = (out("full"), out("part"), out("resumed"));
+    let ckpt = dir.join(format!("c_{tag}.ckpt"));
+    let run = |extra: Vec<String>| {
+        let o = std::process::Command::new(bin)
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    };
+    let with = |mut v: Vec<String>| {
+        v.extend(args.iter().map(|a| a.to_string()));
+        v
+    };
+    let s = |p: &Path| p.display().to_string();
+    run(with(vec![
+        "render".into(),
+        s(scene),
+        "--spp".into(),
+        full.to_string(),
+        "--out".into(),
+        s(&full_exr),
+    ]));
+    run(with(vec![
+        "render".into(),
+        s(scene),
+        "--spp".into(),
+        part.to_string(),
+        "--out".into(),
+        s(&part_exr),
+        "--checkpoint".into(),
+        s(&ckpt),
+    ]));
+    run(vec![
+        "render".into(),
+        "--resume".into(),
+        s(&ckpt),
+        "--spp".into(),
+        full.to_string(),
+        "--out".into(),
+        s(&resumed_exr),
+        "-q".into(),
+    ]);
+    (full_exr, part_exr, resumed_exr)
+}
