@@ -51,6 +51,7 @@ fn training_sample(i: u64) -> TrainingSample {
         direction,
         radiance: if lit { Vec3::ONE } else { Vec3::splat(0.02) },
         pdf: UNIFORM_SPHERE_PDF,
+        ..Default::default()
     }
 }
 

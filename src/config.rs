@@ -37,8 +37,13 @@ pub struct GuidingConfig {
     pub components: usize,
     /// Training samples a region sees before it splits in two.
     pub split_threshold: usize,
-    /// Probability of sampling the BSDF (not the guide) at a guided vertex, in (0, 1).
+    /// Probability of sampling the BSDF (not the guide) at a guided vertex, in (0, 1): every
+    /// vertex with `selection = "fixed"`, and regions that have not judged theirs yet.
     pub bsdf_fraction: f32,
+    /// How a region decides how often to sample its guide: `learned` (from its own samples,
+    /// where the guide lowers variance enough to pay for its cost; 0 turns it off there) or
+    /// `fixed` (1 − `bsdf_fraction` everywhere).
+    pub selection: GuideSelection,
     /// Training passes on the doubling schedule (1, 2, 4, … spp); the field is frozen after
     /// them. 0 = train on every pass.
     pub training_passes: u32,
@@ -57,11 +62,20 @@ impl Default for GuidingConfig {
             components: 8,
             split_threshold: 16000,
             bsdf_fraction: 0.5,
+            selection: GuideSelection::Learned,
             training_passes: 8,
             max_samples_per_pass: 1_000_000,
             min_roughness: 0.1,
         }
     }
+}
+
+/// The `guiding.selection` setting.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum GuideSelection {
+    Learned,
+    Fixed,
 }
 
 /// Adaptive sampling (see `film::adaptive` for the estimators and the allocation).

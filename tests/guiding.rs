@@ -19,12 +19,20 @@ fn render(config: &Config) -> (Film, lodestar::render::RenderStats) {
 }
 
 /// The four combinations the comparisons run.
-const VARIANTS: [(&str, &[&str]); 3] = [
-    ("guided", &["guiding.enabled=true"]),
+const VARIANTS: [(&str, &[&str]); 4] = [
+    (
+        "guided",
+        &["guiding.enabled=true", "guiding.selection=\"fixed\""],
+    ),
+    ("learned selection", &["guiding.enabled=true"]),
     ("adjoint", &["integrator.rr=\"adjoint\""]),
     (
         "guided + adjoint",
-        &["guiding.enabled=true", "integrator.rr=\"adjoint\""],
+        &[
+            "guiding.enabled=true",
+            "guiding.selection=\"fixed\"",
+            "integrator.rr=\"adjoint\"",
+        ],
     ),
 ];
 
@@ -40,6 +48,7 @@ fn guided_and_adjoint_renders_converge_to_the_plain_image_on_cornell() {
         "guiding.split_threshold=2000",
     ];
     let (plain, _) = render(&shared("cornell", &base));
+    let mut shares = Vec::new();
     for (i, (name, sets)) in VARIANTS.iter().enumerate() {
         let mut all: Vec<&str> = base.to_vec();
         all.extend_from_slice(sets);
@@ -55,8 +64,17 @@ fn guided_and_adjoint_renders_converge_to_the_plain_image_on_cornell() {
                 l.guided_share
             );
         }
+        shares.push(l.guided_share);
         assert_same_image_z(&plain, &film, &format!("cornell: plain vs {name}"));
     }
+    // In the Cornell box the light is direct (next-event estimation covers it) and the
+    // indirect light broad: the learned selection turns the guide off in most regions.
+    assert!(
+        shares[1] < 0.5 * shares[0],
+        "learned guided share {} vs fixed {}",
+        shares[1],
+        shares[0]
+    );
 }
 
 /// indirect_room (the case guiding is for; depth 18): the guided + adjoint image agrees with
@@ -72,7 +90,7 @@ fn guided_adjoint_converges_on_the_indirect_room() {
     ];
     let (plain, _) = render(&shared("indirect_room", &base));
     let mut all: Vec<&str> = base.to_vec();
-    all.extend_from_slice(VARIANTS[2].1);
+    all.extend_from_slice(VARIANTS[3].1);
     let mut c = shared("indirect_room", &all);
     c.render.seed = 3;
     let (guided, stats) = render(&c);
@@ -273,6 +291,7 @@ fn min_roughness_decides_which_glossy_vertices_are_guided() {
                 "render.spp=15",
                 "integrator.max_depth=6",
                 "guiding.enabled=true",
+                "guiding.selection=\"fixed\"",
             ],
         );
         c.guiding.min_roughness = min_roughness;

@@ -29,6 +29,7 @@
 //! the result. Callers merge per-thread buffers in a fixed order (see
 //! [`super::samples::SampleStorage::append`]).
 
+use super::product::{COSINE_KAPPA, PRUNE};
 use super::samples::{TrainingSample, luminance};
 use super::vmm::{
     DirectionalSample, FitParams, MAX_COMPONENTS, VmfMixture, VmfStatistics, fit_step,
@@ -57,7 +58,27 @@ pub struct FieldParams {
     pub max_depth: u32,
     /// How each region's mixture is fitted.
     pub fit: FitParams,
+    /// Learn each region's guide selection probability from its samples
+    /// ([`Region::selection`])? Off, every region guides with the tracer's fixed probability.
+    pub learn_selection: bool,
+    /// Extra cost of a guided vertex over a BSDF-sampled one, as a fraction of a vertex's
+    /// cost (the learned selection turns a region's guide off unless it lowers the variance by
+    /// more than this). Default [`GUIDED_VERTEX_COST`].
+    pub guided_cost: f32,
 }
+
+/// A guided vertex's extra cost (lookup, cosine product, mixture sampling and two mixture
+/// pdfs) as a fraction of a plain vertex (intersection, shading, light sample): measured with
+/// `cargo bench --bench guiding` against the per-vertex time of `lodestar bench` on the shared
+/// scenes, 0.2–0.35; the larger is taken so guiding has to pay for itself.
+pub const GUIDED_VERTEX_COST: f32 = 0.35;
+
+/// Selection probabilities a region chooses from (0: the region does not guide).
+pub const SELECTION_CANDIDATES: [f32; 4] = [0.0, 0.25, 0.5, 0.75];
+/// Samples of one update a region judges its selection on, at most (evenly strided), and at
+/// least (fewer keep the previous choice).
+const SELECTION_MAX_SAMPLES: usize = 256;
+const SELECTION_MIN_SAMPLES: usize = 64;
 
 impl Default for FieldParams {
     fn default() -> Self {
@@ -67,6 +88,8 @@ impl Default for FieldParams {
             split_threshold: 16_000,
             max_depth: 24,
             fit: FitParams::default(),
+            learn_selection: false,
+            guided_cost: GUIDED_VERTEX_COST,
         }
     }
 }
@@ -124,6 +147,68 @@ pub struct Region {
     /// Running mean of radiance / pdf: Σ and count (inherited share included).
     radiance_sum: [f64; 3],
     radiance_count: f64,
+    /// The learned guide selection probability, once judged (see [`Region::selection`]).
+    #[serde(default)]
+    selection: Option<f32>,
+    /// Normal bins ([`normal_bin`], sorted) this region's training vertices had, and the
+    /// guide's cosine product for each bin's central normal ([`Region::cached_product`]);
+    /// the products are rebuilt from the mixture after a checkpoint is read.
+    #[serde(default)]
+    product_bins: Vec<u16>,
+    #[serde(skip)]
+    products: Vec<CachedProduct>,
+}
+
+/// The guide of one normal bin: the mixture × cosine product, whether it is one (if not, the
+/// mixture itself), and ∫ mixture · cosine lobe.
+#[derive(Clone, Debug)]
+pub struct CachedProduct {
+    pub mixture: VmfMixture,
+    pub is_product: bool,
+    pub integral: f32,
+}
+
+/// Resolution of the octahedral normal bins (per axis): 16 × 16 bins, each within 15° of
+/// its centre (≈ 5° on average). The guide of a vertex is the product for its bin's central normal: a valid
+/// density in its own right (sampling and MIS use the same one), only slightly less well
+/// shaped than the exact product, at the cost of one bin lookup instead of a product.
+pub const NORMAL_BINS: u32 = 16;
+/// Bins a region caches at most: its most frequent ones (a region with more distinct normals
+/// than this is curved, and keeps the exact product for the rarer bins).
+const MAX_CACHED_BINS: usize = 48;
+
+/// The octahedral bin of unit vector `n` (`None` for a zero or non-finite vector).
+pub fn normal_bin(n: Vec3) -> Option<u16> {
+    let l1 = n.x.abs() + n.y.abs() + n.z.abs();
+    if !(l1 > 0.0) || !l1.is_finite() {
+        return None;
+    }
+    let (mut x, mut y) = (n.x / l1, n.y / l1);
+    if n.z < 0.0 {
+        let (ax, ay) = (x, y);
+        x = (1.0 - ay.abs()) * if ax >= 0.0 { 1.0 } else { -1.0 };
+        y = (1.0 - ax.abs()) * if ay >= 0.0 { 1.0 } else { -1.0 };
+    }
+    let cell =
+        |v: f32| ((v * 0.5 + 0.5) * NORMAL_BINS as f32).clamp(0.0, NORMAL_BINS as f32 - 1.0) as u32;
+    Some((cell(y) * NORMAL_BINS + cell(x)) as u16)
+}
+
+/// The unit normal at the centre of bin `b`.
+pub fn bin_normal(b: u16) -> Vec3 {
+    let (i, j) = (u32::from(b) % NORMAL_BINS, u32::from(b) / NORMAL_BINS);
+    let x = (i as f32 + 0.5) / NORMAL_BINS as f32 * 2.0 - 1.0;
+    let y = (j as f32 + 0.5) / NORMAL_BINS as f32 * 2.0 - 1.0;
+    let z = 1.0 - x.abs() - y.abs();
+    let (x, y) = if z < 0.0 {
+        (
+            (1.0 - y.abs()) * if x >= 0.0 { 1.0 } else { -1.0 },
+            (1.0 - x.abs()) * if y >= 0.0 { 1.0 } else { -1.0 },
+        )
+    } else {
+        (x, y)
+    };
+    Vec3::new(x, y, z).normalize()
 }
 
 impl Region {
@@ -141,6 +226,146 @@ impl Region {
             position_sq: [0.0; 3],
             radiance_sum: [0.0; 3],
             radiance_count: 0.0,
+            selection: None,
+            product_bins: Vec::new(),
+            products: Vec::new(),
+        }
+    }
+
+    /// The guide's cosine product for normal `n`, if this region caches its bin.
+    #[inline]
+    pub fn cached_product(&self, n: Vec3) -> Option<&CachedProduct> {
+        let b = normal_bin(n)?;
+        let i = self.product_bins.binary_search(&b).ok()?;
+        self.products.get(i)
+    }
+
+    /// Adds the normal bins of this update's samples (up to [`MAX_CACHED_BINS`], in bin
+    /// order) and recomputes every cached product from the current mixture.
+    fn cache_products(&mut self, samples: &[TrainingSample], batch: &[usize]) {
+        let mut seen: Vec<u16> = batch
+            .iter()
+            .filter_map(|&i| normal_bin(samples[i].strategy.normal))
+            .collect();
+        seen.sort_unstable();
+        // (count, bin) of every bin seen; bins cached before count as seen once more.
+        let mut counts: Vec<(usize, u16)> = Vec::new();
+        for b in seen {
+            match counts.last_mut() {
+                Some((c, last)) if *last == b => *c += 1,
+                _ => counts.push((1, b)),
+            }
+        }
+        for &b in &self.product_bins {
+            match counts.binary_search_by_key(&b, |&(_, x)| x) {
+                Ok(i) => counts[i].0 += 1,
+                Err(i) => counts.insert(i, (1, b)),
+            }
+        }
+        // The most frequent bins (ties: the lower bin), then in bin order for the lookup.
+        counts.sort_unstable_by(|a, b| b.0.cmp(&a.0).then(a.1.cmp(&b.1)));
+        let mut bins: Vec<u16> = counts
+            .iter()
+            .take(MAX_CACHED_BINS)
+            .map(|&(_, b)| b)
+            .collect();
+        bins.sort_unstable();
+        self.product_bins = bins;
+        self.rebuild_products();
+    }
+
+    /// The products of [`Self::product_bins`] from the current mixture.
+    fn rebuild_products(&mut self) {
+        let mixture = &self.mixture;
+        self.products = self
+            .product_bins
+            .iter()
+            .map(|&b| {
+                let mut m = VmfMixture::uniform();
+                let (is_product, integral) =
+                    mixture.product_into(bin_normal(b), COSINE_KAPPA, PRUNE, &mut m);
+                CachedProduct {
+                    mixture: m,
+                    is_product,
+                    integral,
+                }
+            })
+            .collect();
+    }
+
+    /// The learned probability of sampling the guide here (`None`: not learned, use the fixed
+    /// one; 0: do not guide here). Chosen after each update from the update's samples, among
+    /// [`SELECTION_CANDIDATES`], to minimise variance × cost of the one-sample estimate of the
+    /// light a vertex's sampled direction brings, F = f·|cos|·L_mis (the incident radiance with
+    /// directly hit emission MIS-weighted, so light that next-event estimation already covers
+    /// does not count for the guide). For a density p_α = α·p_guide + (1 − α)·p_bsdf and
+    /// samples drawn from p_s, E_pα[(F/p_α)²] = E_ps[F² / (p_α·p_s)], so every candidate is
+    /// judged on the same samples whatever strategy drew them (Müller et al. 2020's learned
+    /// selection, here by direct second-moment estimates instead of gradient steps). The
+    /// variance is multiplied by 1 for α = 0 and by 1 + `guided_cost` otherwise: a guide must
+    /// pay for its own cost. Fixed during a pass, so every pass stays unbiased.
+    pub fn selection(&self) -> Option<f32> {
+        self.selection
+    }
+
+    /// Judges [`Self::selection`] on this update's samples with the freshly fitted mixture.
+    fn judge_selection(&mut self, samples: &[TrainingSample], batch: &[usize], cost: f32) {
+        let stride = batch.len().div_ceil(SELECTION_MAX_SAMPLES).max(1);
+        let mut exact = VmfMixture::uniform();
+        let (mut n, mut mean) = (0usize, 0.0f64);
+        let mut second = [0.0f64; SELECTION_CANDIDATES.len()];
+        for &i in batch.iter().step_by(stride) {
+            let s = &samples[i];
+            let st = &s.strategy;
+            if !(st.bsdf_pdf > 0.0) || !st.bsdf_pdf.is_finite() || !(s.pdf > 0.0) {
+                continue;
+            }
+            let f = st.bsdf_cos * st.radiance_mis;
+            if !(f >= 0.0) || !f.is_finite() {
+                continue;
+            }
+            n += 1;
+            if f == 0.0 {
+                continue;
+            }
+            // The guide exactly as the tracer will build it (cached bin or exact product).
+            let p_guide = match self.cached_product(st.normal) {
+                Some(c) => c.mixture.pdf(s.direction),
+                None => {
+                    let (is_product, _) =
+                        self.mixture
+                            .product_into(st.normal, COSINE_KAPPA, PRUNE, &mut exact);
+                    if is_product {
+                        exact.pdf(s.direction)
+                    } else {
+                        self.mixture.pdf(s.direction)
+                    }
+                }
+            };
+            let (f, ps) = (f64::from(f), f64::from(s.pdf));
+            mean += f / ps;
+            for (m, &a) in second.iter_mut().zip(&SELECTION_CANDIDATES) {
+                let a = f64::from(a);
+                let p = a * f64::from(p_guide) + (1.0 - a) * f64::from(st.bsdf_pdf);
+                *m += f * f / (p * ps);
+            }
+        }
+        if n < SELECTION_MIN_SAMPLES {
+            return;
+        }
+        let nf = n as f64;
+        let mu2 = (mean / nf).powi(2);
+        let mut best = (f64::INFINITY, 0.0f32);
+        for (m, &a) in second.iter().zip(&SELECTION_CANDIDATES) {
+            let variance = (m / nf - mu2).max(0.0);
+            let c = if a > 0.0 { 1.0 + f64::from(cost) } else { 1.0 };
+            let e = variance * c;
+            if e.is_finite() && e < best.0 {
+                best = (e, a);
+            }
+        }
+        if best.0.is_finite() {
+            self.selection = Some(best.1);
         }
     }
 
@@ -247,6 +472,9 @@ impl Region {
         c.stats = self.stats.scaled(INHERITED_FIT);
         c.radiance_sum = self.radiance_sum.map(|s| s * INHERITED_RADIANCE);
         c.radiance_count = self.radiance_count * INHERITED_RADIANCE;
+        c.selection = self.selection;
+        c.product_bins = self.product_bins.clone();
+        c.products = self.products.clone();
         c
     }
 
@@ -376,6 +604,14 @@ impl GuidingField {
     /// builds a deep tree at once), then fits every leaf that received samples with
     /// [`fit_step`] on weights luminance(radiance) / pdf, leaves in parallel. Deterministic for
     /// a given slice (see the module docs).
+    /// Recomputes the regions' cached guide products (not stored in checkpoints) from their
+    /// mixtures, after deserialisation.
+    pub fn rebuild_caches(&mut self) {
+        self.regions
+            .par_iter_mut()
+            .for_each(|r| r.rebuild_products());
+    }
+
     pub fn update(&mut self, samples: &[TrainingSample]) {
         let mut batches: Vec<Vec<usize>> = vec![Vec::new(); self.regions.len()];
         let mut accepted = 0u64;
@@ -400,10 +636,19 @@ impl GuidingField {
             r += 1;
         }
         let fit = self.params.fit;
+        let (learn, cost) = (self.params.learn_selection, self.params.guided_cost);
         self.regions
             .par_iter_mut()
             .zip(batches.par_iter())
-            .for_each(|(region, batch)| region.train(samples, batch, &fit));
+            .for_each(|(region, batch)| {
+                region.train(samples, batch, &fit);
+                if region.is_trained() && !batch.is_empty() {
+                    region.cache_products(samples, batch);
+                    if learn {
+                        region.judge_selection(samples, batch, cost);
+                    }
+                }
+            });
         self.samples_total += accepted;
         self.updates += 1;
     }
@@ -493,6 +738,7 @@ impl GuidingField {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::guiding::samples::StrategyRecord;
     use crate::sampling::rng::{mix64, to_unit_f32};
     use crate::sampling::warp::{UNIFORM_SPHERE_PDF, square_to_uniform_sphere};
     use glam::Vec2;
@@ -525,6 +771,7 @@ mod tests {
             direction,
             radiance: if lit { l0 } else { Vec3::ZERO },
             pdf: UNIFORM_SPHERE_PDF,
+            ..Default::default()
         }
     }
 
@@ -769,5 +1016,126 @@ mod tests {
         field.update(&[bad; 100]);
         assert_eq!((field.samples_total(), field.updates()), (0, 0));
         assert!(field.bounds().0.is_finite() && field.bounds().1.is_finite());
+    }
+
+    /// Samples of a diffuse (albedo 1) vertex facing +z, directions uniform over the upper
+    /// hemisphere, incident radiance `light(direction)` (no direct emission to MIS-weight).
+    fn hemisphere_batch(
+        seed: u64,
+        start: u64,
+        n: u64,
+        light: impl Fn(Vec3) -> f32,
+    ) -> Vec<TrainingSample> {
+        (start..start + n)
+            .map(|i| {
+                let d =
+                    square_to_uniform_sphere(Vec2::new(uniform(seed, i, 3), uniform(seed, i, 4)));
+                let d = Vec3::new(d.x, d.y, d.z.abs());
+                let l = light(d);
+                TrainingSample {
+                    position: Vec3::new(
+                        uniform(seed, i, 0),
+                        uniform(seed, i, 1),
+                        uniform(seed, i, 2),
+                    ),
+                    direction: d,
+                    radiance: Vec3::splat(l),
+                    pdf: 2.0 * UNIFORM_SPHERE_PDF,
+                    strategy: StrategyRecord {
+                        normal: Vec3::Z,
+                        bsdf_cos: d.z * std::f32::consts::FRAC_1_PI,
+                        bsdf_pdf: d.z * std::f32::consts::FRAC_1_PI,
+                        radiance_mis: l,
+                    },
+                }
+            })
+            .collect()
+    }
+
+    fn learned_selection(light: impl Fn(Vec3) -> f32 + Copy) -> Option<f32> {
+        let params = FieldParams {
+            learn_selection: true,
+            ..small_params(1_000_000)
+        };
+        let mut field = GuidingField::new(Vec3::ZERO, Vec3::ONE, params);
+        for b in 0..6 {
+            field.update(&hemisphere_batch(21, b * 4000, 4000, light));
+        }
+        assert_eq!(field.leaf_count(), 1);
+        field.regions()[0].selection()
+    }
+
+    /// The learned selection turns the guide on where light arrives from a narrow cone (BSDF
+    /// sampling rarely finds it) and off where the incident light is uniform (cosine sampling
+    /// is then exact, so any guide share only adds variance and cost).
+    #[test]
+    fn learned_selection_guides_only_where_it_pays() {
+        let cone = learned_selection(|d| if d.z > 0.97 { 50.0 } else { 0.0 });
+        assert!(cone.is_some_and(|a| a >= 0.5), "cone: {cone:?}");
+        let uniform_light = learned_selection(|_| 1.0);
+        assert_eq!(uniform_light, Some(0.0));
+        // Off by default: no region judges its selection.
+        let mut field = GuidingField::new(Vec3::ZERO, Vec3::ONE, small_params(1_000_000));
+        field.update(&hemisphere_batch(21, 0, 4000, |_| 1.0));
+        assert_eq!(field.regions()[0].selection(), None);
+    }
+
+    /// Normal bins: every unit vector lands in a bin whose centre is within the bin's size.
+    #[test]
+    fn normal_bins_cover_the_sphere() {
+        let mut worst = 1.0f32;
+        for i in 0..20_000u64 {
+            let n = square_to_uniform_sphere(Vec2::new(uniform(5, i, 0), uniform(5, i, 1)));
+            let b = normal_bin(n).unwrap();
+            assert!(u32::from(b) < NORMAL_BINS * NORMAL_BINS);
+            worst = worst.min(bin_normal(b).dot(n));
+        }
+        // 16 × 16 octahedral bins: each within 15 degrees of its centre (the measured worst
+        // case is 14.7°, at the fold of the octahedron).
+        assert!(worst > 15f32.to_radians().cos(), "worst cos {worst}");
+        for axis in [Vec3::X, Vec3::Y, Vec3::Z, -Vec3::X, -Vec3::Y, -Vec3::Z] {
+            assert!(bin_normal(normal_bin(axis).unwrap()).dot(axis) > 0.99);
+        }
+        assert_eq!(normal_bin(Vec3::ZERO), None);
+        assert_eq!(normal_bin(Vec3::NAN), None);
+    }
+
+    /// The cached products are the product for the bin's centre, survive a checkpoint round
+    /// trip (rebuilt from the mixture), and answer for normals in that bin.
+    #[test]
+    fn cached_products_match_the_bin_product_and_survive_serialisation() {
+        let mut field = GuidingField::new(Vec3::ZERO, Vec3::ONE, small_params(1_000_000));
+        for b in 0..3 {
+            field.update(&hemisphere_batch(3, b * 4000, 4000, |d| {
+                if d.x > 0.8 { 5.0 } else { 0.1 }
+            }));
+        }
+        let region = &field.regions()[0];
+        let c = region
+            .cached_product(Vec3::Z)
+            .expect("the samples' bin is cached");
+        let mut exact = VmfMixture::uniform();
+        let (is_product, integral) = region.mixture().product_into(
+            bin_normal(normal_bin(Vec3::Z).unwrap()),
+            COSINE_KAPPA,
+            PRUNE,
+            &mut exact,
+        );
+        assert_eq!((c.is_product, c.integral), (is_product, integral));
+        let w = Vec3::new(0.6, 0.0, 0.8);
+        assert_eq!(c.mixture.pdf(w), exact.pdf(w));
+        assert!(region.cached_product(-Vec3::Z).is_none());
+        let json = serde_json::to_string(&field).unwrap();
+        let mut back: GuidingField = serde_json::from_str(&json).unwrap();
+        assert!(back.regions()[0].cached_product(Vec3::Z).is_none());
+        back.rebuild_caches();
+        assert_eq!(
+            back.regions()[0]
+                .cached_product(Vec3::Z)
+                .unwrap()
+                .mixture
+                .pdf(w),
+            exact.pdf(w)
+        );
     }
 }

@@ -22,6 +22,7 @@
 //!     direction: Vec3::Z,
 //!     radiance: Vec3::ONE,
 //!     pdf: 0.25,
+//!     ..Default::default()
 //! }]);
 //! // During a pass: sample a direction and evaluate its density.
 //! if let Some(region) = field.lookup(Vec3::new(0.4, 0.5, 0.6)) {
@@ -36,5 +37,5 @@ pub mod samples;
 pub mod vmm;
 
 pub use field::{FieldParams, GuidingField, Region};
-pub use samples::{SampleStorage, TrainingSample};
+pub use samples::{SampleStorage, StrategyRecord, TrainingSample};
 pub use vmm::{DirectionalSample, FitParams, VmfLobe, VmfMixture, VmfStatistics, fit_step};

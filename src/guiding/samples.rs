@@ -8,7 +8,7 @@ use glam::Vec3;
 pub use crate::color::luminance;
 
 /// What a path vertex teaches the field: light arrived at `position` from `direction`.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct TrainingSample {
     /// Where the vertex is (world space).
     pub position: Vec3,
@@ -20,6 +20,26 @@ pub struct TrainingSample {
     pub radiance: Vec3,
     /// Solid-angle pdf `direction` was sampled with.
     pub pdf: f32,
+    /// What the vertex's strategies did there, for the learned selection probability.
+    pub strategy: StrategyRecord,
+}
+
+/// A training sample's view of the vertex's sampling strategies: enough to estimate, for any
+/// guide selection probability α, the second moment of the one-sample estimate of the light
+/// the sampled direction brings (see [`crate::guiding::field::Region::selection`]). A
+/// `bsdf_pdf` of 0 means "not recorded" (the sample then only trains the mixture).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StrategyRecord {
+    /// Shading normal at the vertex, as the BSDF used it (the guide's cosine product is taken
+    /// around it).
+    pub normal: Vec3,
+    /// Luminance of f·|cos θ| at `direction`.
+    pub bsdf_cos: f32,
+    /// The BSDF's own solid-angle density at `direction`.
+    pub bsdf_pdf: f32,
+    /// Luminance of the incident radiance with the emission found by the vertex's own ray
+    /// MIS-weighted: what sampling `direction` contributes next to the light sample.
+    pub radiance_mis: f32,
 }
 
 impl TrainingSample {
@@ -98,6 +118,7 @@ mod tests {
             direction: Vec3::Z,
             radiance: Vec3::ONE,
             pdf: 0.5,
+            ..Default::default()
         }
     }
 

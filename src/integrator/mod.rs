@@ -77,6 +77,8 @@ pub struct PathVertex {
     /// own density at `wi` (0 when unguided or the recorder is not `DETAILED`).
     pub guide_probability: f32,
     pub guide_pdf: f32,
+    /// The BSDF's own density at `wi` (0 for delta lobes or when sampling failed).
+    pub bsdf_pdf: f32,
     /// The adjoint and pixel estimates the termination policy saw here, if any.
     pub adjoint: Option<f32>,
     pub pixel_estimate: Option<f32>,

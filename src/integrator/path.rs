@@ -455,6 +455,7 @@ impl<'a> PathTracer<'a> {
                     Some(s) if R::DETAILED => scatter.guide_pdf(s.wi),
                     _ => 0.0,
                 },
+                bsdf_pdf: sample.map_or(0.0, |s| s.bsdf_pdf),
                 adjoint: vertex_adjoint,
                 pixel_estimate: ctx.pixel_estimate,
             };

@@ -20,6 +20,9 @@ pub struct RecordedVertex {
     pub parent: Option<VertexId>,
     /// Radiance that arrived along `vertex.wi` (an unbiased estimate; 0 if the path ended).
     pub incident: Vec3,
+    /// The same with the emission found by this vertex's own ray MIS-weighted: the part of
+    /// `incident` that sampling `wi` actually contributed next to the vertex's light sample.
+    pub incident_mis: Vec3,
     /// Distance to the next vertex along `vertex.wi` (∞: the ray left the scene; 0: no ray).
     pub distance: f32,
 }
@@ -50,7 +53,9 @@ impl<S: VertexSink> IncidentRecorder<S> {
     fn spread(&mut self, mut through: Option<VertexId>, c: Vec3) {
         while let Some(i) = through {
             let v = &mut self.current[i as usize];
-            v.incident += unweight(c, v.vertex.throughput * v.vertex.weight);
+            let u = unweight(c, v.vertex.throughput * v.vertex.weight);
+            v.incident += u;
+            v.incident_mis += u;
             through = v.parent;
         }
     }
@@ -71,6 +76,7 @@ impl<S: VertexSink> PathRecorder for IncidentRecorder<S> {
             vertex: *vertex,
             parent,
             incident: Vec3::ZERO,
+            incident_mis: Vec3::ZERO,
             distance: 0.0,
         });
         (self.current.len() - 1) as VertexId
@@ -83,7 +89,9 @@ impl<S: VertexSink> PathRecorder for IncidentRecorder<S> {
     fn ray_hit(&mut self, id: VertexId, t: f32, le: Vec3, c: Vec3) {
         let v = &mut self.current[id as usize];
         v.distance = t;
-        v.incident += unweight(le, v.vertex.throughput * v.vertex.weight);
+        let beta = v.vertex.throughput * v.vertex.weight;
+        v.incident += unweight(le, beta);
+        v.incident_mis += unweight(c, beta);
         let parent = v.parent;
         self.spread(parent, c);
     }

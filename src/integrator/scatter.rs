@@ -16,7 +16,8 @@ use glam::{Vec2, Vec3};
 #[derive(Clone, Copy)]
 pub struct GuideField<'a> {
     pub field: &'a GuidingField,
-    /// Probability of sampling the guide at a guided vertex (1 − `guiding.bsdf_fraction`).
+    /// Probability of sampling the guide at a guided vertex (1 − `guiding.bsdf_fraction`),
+    /// where the region has not learned its own ([`crate::guiding::Region::selection`]).
     pub probability: f32,
     /// BSDFs without a diffuse part and rougher than nothing below this are not guided.
     pub min_roughness: f32,
@@ -51,18 +52,32 @@ impl GuideField<'_> {
         adjoint: bool,
         scratch: &'b mut VmfMixture,
     ) -> (Scatter<'b>, Option<f32>) {
-        let guide = self.sample_directions
+        let may_guide = self.sample_directions
             && !bsdf.is_delta_only()
             && (bsdf.diffuse_probability() > 0.0 || bsdf.alpha() >= self.min_roughness);
-        if !guide && !adjoint {
+        if !may_guide && !adjoint {
             return (Scatter::new(bsdf), None);
         }
         let Some(region) = self.field.lookup(p).filter(|r| r.is_trained()) else {
             return (Scatter::new(bsdf), None);
         };
+        // The region's learned selection probability, where it has one (0: not guided here).
+        let probability = region.selection().unwrap_or(self.probability);
+        let guide = may_guide && probability > 0.0;
+        if !guide && !adjoint {
+            return (Scatter::new(bsdf), None);
+        }
         let transmits = bsdf.transmits();
+        // The product for the normal's bin when the region caches it, else the exact one.
+        let cached = if transmits {
+            None
+        } else {
+            region.cached_product(n)
+        };
         let (product, integral) = if transmits {
             (false, 0.0)
+        } else if let Some(c) = cached {
+            (c.is_product, c.integral)
         } else if guide {
             region
                 .mixture()
@@ -84,12 +99,16 @@ impl GuideField<'_> {
         if !guide {
             return (Scatter::new(bsdf), l);
         }
-        let distribution: &VmfMixture = if product { scratch } else { region.mixture() };
+        let distribution: &VmfMixture = match cached {
+            Some(c) => &c.mixture,
+            None if product => scratch,
+            None => region.mixture(),
+        };
         let scatter = Scatter::guided(
             bsdf,
             Guide {
                 distribution,
-                probability: self.probability,
+                probability,
             },
         );
         (scatter, l)
@@ -111,6 +130,9 @@ pub struct ScatterSample {
     pub lobe: Lobe,
     /// Was `wi` drawn from the guide (not the BSDF)?
     pub guided: bool,
+    /// The BSDF's own solid-angle density at `wi` (0 for delta lobes): what a learner weighs
+    /// the strategies with.
+    pub bsdf_pdf: f32,
 }
 
 /// A learned directional distribution mixed into a vertex's sampling.
@@ -196,6 +218,7 @@ impl<'b> Scatter<'b> {
                 pdf,
                 lobe,
                 guided: true,
+                bsdf_pdf: pdf_bsdf,
             });
         }
         let ub = ((u_lobe - a) / (1.0 - a)).min(ONE_MINUS_EPS);
@@ -209,6 +232,7 @@ impl<'b> Scatter<'b> {
                 pdf: s.pdf * b,
                 lobe: s.lobe,
                 guided: false,
+                bsdf_pdf: 0.0,
             });
         }
         // f·cos from the BSDF's own weight and pdf (no second evaluation).
@@ -223,6 +247,7 @@ impl<'b> Scatter<'b> {
             pdf,
             lobe: s.lobe,
             guided: false,
+            bsdf_pdf: s.pdf,
         })
     }
 
@@ -257,5 +282,6 @@ fn plain(s: BsdfSample, guided: bool) -> ScatterSample {
         pdf: s.pdf,
         lobe: s.lobe,
         guided,
+        bsdf_pdf: if s.lobe.is_delta() { 0.0 } else { s.pdf },
     }
 }

@@ -17,7 +17,7 @@
 use super::learner::{Learner, LearnerStats};
 use crate::config::Config;
 use crate::film::Film;
-use crate::guiding::{FieldParams, GuidingField, TrainingSample};
+use crate::guiding::{FieldParams, GuidingField, StrategyRecord, TrainingSample};
 use crate::integrator::recorder::{IncidentRecorder, RecordedVertex, VertexSink};
 use crate::integrator::{GuideField, PathTracer};
 use crate::sampling::rng::{mix64, to_unit_f32};
@@ -65,6 +65,12 @@ impl VertexSink for GuidingSink {
                 direction: x.wi,
                 radiance: v.incident,
                 pdf: x.pdf,
+                strategy: StrategyRecord {
+                    normal: x.normal,
+                    bsdf_cos: crate::color::luminance(x.weight * x.pdf),
+                    bsdf_pdf: x.bsdf_pdf,
+                    radiance_mis: crate::color::luminance(v.incident_mis),
+                },
             });
         }
     }
@@ -105,6 +111,7 @@ impl GuidingLearner {
         let params = FieldParams {
             components: g.components,
             split_threshold: g.split_threshold,
+            learn_selection: g.selection == crate::config::GuideSelection::Learned,
             ..FieldParams::default()
         };
         Self {
@@ -212,6 +219,7 @@ impl Learner for GuidingLearner {
         let s: LearnerState = serde_json::from_value(state.clone())
             .map_err(|e| format!("not a guiding field of this lodestar ({e})"))?;
         self.field = s.field;
+        self.field.rebuild_caches();
         self.estimate = s.estimate;
         self.passes = s.passes;
         self.samples_per_camera_sample = s.samples_per_camera_sample;
