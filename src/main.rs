@@ -468,6 +468,12 @@ fn run_render(args: &RenderArgs) -> Result<(), String> {
             100.0 * l.update_seconds / s.render_seconds.max(1e-9),
             100.0 * l.guided_share
         );
+        if let Some(p) = l.stopped_after {
+            eprintln!(
+                "{}: training stopped after pass {p}: the guide no longer paid in the regions the paths visit",
+                l.name
+            );
+        }
     }
     if s.invalid_samples > 0 {
         eprintln!(

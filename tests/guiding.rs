@@ -248,6 +248,7 @@ fn training_schedule_and_sample_cap_are_honoured() {
             "render.spp=31",
             "integrator.max_depth=8",
             "guiding.enabled=true",
+            "guiding.selection=\"fixed\"",
         ];
         a.extend_from_slice(extra);
         render(&shared("cornell", &a))
@@ -302,4 +303,34 @@ fn min_roughness_decides_which_glossy_vertices_are_guided() {
     let (smooth_only, all_rough) = (share(0.5), share(0.1));
     assert_eq!(smooth_only, 0.0);
     assert!(all_rough > 0.3, "guided share {all_rough}");
+}
+
+/// Guiding alone with the learned selection stops training once the guide is off in the
+/// regions the paths visit (the furnace: light from everywhere, cosine sampling is right), and
+/// keeps training where it pays (the indirect room); the frozen render still converges.
+#[test]
+fn training_stops_early_where_the_guide_does_not_pay() {
+    let base = [
+        "render.width=128",
+        "render.height=128",
+        "render.spp=32",
+        "integrator.max_depth=18",
+        "guiding.enabled=true",
+    ];
+    let (_, furnace) = render(&shared("furnace", &base));
+    let l = furnace.learner.expect("a learner ran");
+    assert_eq!(l.stopped_after, Some(4), "{l:?}");
+    let (_, room) = render(&shared("indirect_room", &base));
+    let l = room.learner.expect("a learner ran");
+    assert_eq!(l.stopped_after, None, "{l:?}");
+    // Too few samples to judge (32², 15 spp by pass 4): training goes on.
+    let mut small = base.to_vec();
+    small.extend_from_slice(&["render.width=32", "render.height=32"]);
+    let (_, f) = render(&shared("furnace", &small));
+    assert_eq!(f.learner.unwrap().stopped_after, None);
+    // Fixed selection never stops early.
+    let mut fixed = base.to_vec();
+    fixed.push("guiding.selection=\"fixed\"");
+    let (_, f) = render(&shared("furnace", &fixed));
+    assert_eq!(f.learner.unwrap().stopped_after, None);
 }

@@ -604,6 +604,23 @@ impl GuidingField {
     /// builds a deep tree at once), then fits every leaf that received samples with
     /// [`fit_step`] on weights luminance(radiance) / pdf, leaves in parallel. Deterministic for
     /// a given slice (see the module docs).
+    /// Share of `samples` (every 8th of them) whose region guides (its learned selection is
+    /// not 0).
+    pub fn guided_fraction(&self, samples: &[TrainingSample]) -> f64 {
+        let (mut n, mut guided) = (0u64, 0u64);
+        for s in samples.iter().step_by(8) {
+            if let Some(r) = self.lookup(s.position) {
+                n += 1;
+                guided += u64::from(r.selection() != Some(0.0));
+            }
+        }
+        if n == 0 {
+            0.0
+        } else {
+            guided as f64 / n as f64
+        }
+    }
+
     /// Recomputes the regions' cached guide products (not stored in checkpoints) from their
     /// mixtures, after deserialisation.
     pub fn rebuild_caches(&mut self) {

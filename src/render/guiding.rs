@@ -102,7 +102,19 @@ pub struct GuidingLearner {
     seed: u64,
     update_seconds: f64,
     training_samples: u64,
+    learn_selection: bool,
+    split_threshold: usize,
+    /// Training stopped early after this many passes (see `after_pass`).
+    stopped_after: Option<u32>,
 }
+
+/// Passes (1 + 2 + 4 + 8 = 15 spp) before training may stop for lack of guided regions, and
+/// the share of a pass's vertices in guided regions below which it does.
+const STOP_MIN_PASSES: u32 = 4;
+const STOP_GUIDED_FRACTION: f64 = 0.05;
+/// Training samples seen before training may stop, in regions' worth (`split_threshold`
+/// samples each): a field judged on fewer has not had the chance to learn.
+const STOP_MIN_REGIONS: u64 = 4;
 
 impl GuidingLearner {
     /// A learner for `config`'s `[guiding]` settings over the scene bounds `(min, max)`.
@@ -130,6 +142,9 @@ impl GuidingLearner {
             seed: config.render.seed,
             update_seconds: 0.0,
             training_samples: 0,
+            learn_selection: g.selection == crate::config::GuideSelection::Learned,
+            stopped_after: None,
+            split_threshold: g.split_threshold,
         }
     }
 
@@ -197,11 +212,25 @@ impl Learner for GuidingLearner {
         self.field.update(&samples);
         self.training_samples += n as u64;
         self.passes += 1;
+        // Guiding alone with learned selection: once the regions the pass's vertices fell in
+        // have (nearly) all switched their guide off, more training costs without paying, so
+        // the field is frozen (deterministically: it depends on the samples only). Adjoint
+        // roulette keeps training (it needs the field's radiance estimates).
+        if self.sample_directions
+            && !self.adjoint
+            && self.learn_selection
+            && self.passes >= STOP_MIN_PASSES
+            && self.training_samples >= STOP_MIN_REGIONS * self.split_threshold as u64
+            && self.field.guided_fraction(&samples) < STOP_GUIDED_FRACTION
+        {
+            self.stopped_after = Some(self.passes);
+        }
         self.update_seconds += t0.elapsed().as_secs_f64();
     }
 
     fn is_learning(&self) -> bool {
-        self.training_passes == 0 || self.passes < self.training_passes
+        self.stopped_after.is_none()
+            && (self.training_passes == 0 || self.passes < self.training_passes)
     }
 
     fn state(&self) -> Option<serde_json::Value> {
@@ -209,6 +238,7 @@ impl Learner for GuidingLearner {
             field: self.field.clone(),
             estimate: self.estimate.clone(),
             passes: self.passes,
+            stopped_after: self.stopped_after,
             samples_per_camera_sample: self.samples_per_camera_sample,
             training_samples: self.training_samples,
         })
@@ -222,6 +252,7 @@ impl Learner for GuidingLearner {
         self.field.rebuild_caches();
         self.estimate = s.estimate;
         self.passes = s.passes;
+        self.stopped_after = s.stopped_after;
         self.samples_per_camera_sample = s.samples_per_camera_sample;
         self.training_samples = s.training_samples;
         Ok(())
@@ -240,6 +271,7 @@ impl Learner for GuidingLearner {
             nodes: self.field.node_count(),
             memory_bytes: self.field.memory_bytes(),
             guided_share: 0.0,
+            stopped_after: self.stopped_after,
         })
     }
 }
@@ -251,6 +283,8 @@ struct LearnerState {
     field: GuidingField,
     estimate: Vec<f32>,
     passes: u32,
+    #[serde(default)]
+    stopped_after: Option<u32>,
     samples_per_camera_sample: f64,
     training_samples: u64,
 }

@@ -23,6 +23,9 @@ pub struct LearnerStats {
     pub memory_bytes: usize,
     /// Share of scattering decisions that used the learned distribution.
     pub guided_share: f64,
+    /// Training stopped after this many passes because the learned structure no longer paid
+    /// (None: it trained on its full schedule, or still does).
+    pub stopped_after: Option<u32>,
 }
 
 /// A technique that learns between passes.
