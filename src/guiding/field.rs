@@ -242,10 +242,10 @@ impl Region {
 
     /// Adds the normal bins of this update's samples (up to [`MAX_CACHED_BINS`], in bin
     /// order) and recomputes every cached product from the current mixture.
-    fn cache_products(&mut self, samples: &[TrainingSample], batch: &[usize]) {
+    fn cache_products(&mut self, batch: &[TrainingSample]) {
         let mut seen: Vec<u16> = batch
             .iter()
-            .filter_map(|&i| normal_bin(samples[i].strategy.normal))
+            .filter_map(|s| normal_bin(s.strategy.normal))
             .collect();
         seen.sort_unstable();
         // (count, bin) of every bin seen; bins cached before count as seen once more.
@@ -281,7 +281,7 @@ impl Region {
             .product_bins
             .iter()
             .map(|&b| {
-                let mut m = VmfMixture::uniform();
+                let mut m = mixture.clone();
                 let (is_product, integral) =
                     mixture.product_into(bin_normal(b), COSINE_KAPPA, PRUNE, &mut m);
                 CachedProduct {
@@ -309,13 +309,12 @@ impl Region {
     }
 
     /// Judges [`Self::selection`] on this update's samples with the freshly fitted mixture.
-    fn judge_selection(&mut self, samples: &[TrainingSample], batch: &[usize], cost: f32) {
+    fn judge_selection(&mut self, batch: &[TrainingSample], cost: f32) {
         let stride = batch.len().div_ceil(SELECTION_MAX_SAMPLES).max(1);
-        let mut exact = VmfMixture::uniform();
+        let mut exact = self.mixture.clone();
         let (mut n, mut mean) = (0usize, 0.0f64);
         let mut second = [0.0f64; SELECTION_CANDIDATES.len()];
-        for &i in batch.iter().step_by(stride) {
-            let s = &samples[i];
+        for s in batch.iter().step_by(stride) {
             let st = &s.strategy;
             if !(st.bsdf_pdf > 0.0) || !st.bsdf_pdf.is_finite() || !(s.pdf > 0.0) {
                 continue;
@@ -478,15 +477,14 @@ impl Region {
         c
     }
 
-    /// Learns from this update's samples (`batch` indexes `samples`; all valid).
-    fn train(&mut self, samples: &[TrainingSample], batch: &[usize], fit: &FitParams) {
+    /// Learns from this update's samples (all valid).
+    fn train(&mut self, batch: &[TrainingSample], fit: &FitParams) {
         if batch.is_empty() {
             return;
         }
         self.samples_seen += batch.len() as u64;
         let mut directional = Vec::with_capacity(batch.len());
-        for &i in batch {
-            let s = &samples[i];
+        for s in batch {
             let Some(q) = s.radiance_over_pdf() else {
                 continue;
             };
@@ -630,14 +628,16 @@ impl GuidingField {
     }
 
     pub fn update(&mut self, samples: &[TrainingSample]) {
-        let mut batches: Vec<Vec<usize>> = vec![Vec::new(); self.regions.len()];
+        // Each leaf's samples are copied out contiguously (one sequential pass over `samples`),
+        // so the per-leaf work below reads memory in order instead of gathering by index.
+        let mut batches: Vec<Vec<TrainingSample>> = vec![Vec::new(); self.regions.len()];
         let mut accepted = 0u64;
-        for (i, s) in samples.iter().enumerate() {
+        for s in samples {
             if s.radiance_over_pdf().is_none() {
                 continue;
             }
             if let Some(r) = self.leaf_index(s.position) {
-                batches[r].push(i);
+                batches[r].push(*s);
                 accepted += 1;
             }
         }
@@ -645,11 +645,11 @@ impl GuidingField {
             return;
         }
         for (region, batch) in self.regions.iter_mut().zip(&batches) {
-            region.add_positions(batch.iter().map(|&i| samples[i].position));
+            region.add_positions(batch.iter().map(|s| s.position));
         }
         let mut r = 0;
         while r < batches.len() {
-            while self.should_split(r, batches[r].len()) && self.split(r, samples, &mut batches) {}
+            while self.should_split(r, batches[r].len()) && self.split(r, &mut batches) {}
             r += 1;
         }
         let fit = self.params.fit;
@@ -658,11 +658,11 @@ impl GuidingField {
             .par_iter_mut()
             .zip(batches.par_iter())
             .for_each(|(region, batch)| {
-                region.train(samples, batch, &fit);
+                region.train(batch, &fit);
                 if region.is_trained() && !batch.is_empty() {
-                    region.cache_products(samples, batch);
+                    region.cache_products(batch);
                     if learn {
-                        region.judge_selection(samples, batch, cost);
+                        region.judge_selection(batch, cost);
                     }
                 }
             });
@@ -679,12 +679,7 @@ impl GuidingField {
 
     /// Splits leaf region `r` in two (the left child keeps index `r`, the right one is
     /// appended) and divides its pending `batches[r]` between them. `false` if it cannot.
-    fn split(
-        &mut self,
-        r: usize,
-        samples: &[TrainingSample],
-        batches: &mut Vec<Vec<usize>>,
-    ) -> bool {
+    fn split(&mut self, r: usize, batches: &mut Vec<Vec<TrainingSample>>) -> bool {
         let parent = &self.regions[r];
         let Some((axis, split)) = parent.split_plane() else {
             return false;
@@ -704,11 +699,12 @@ impl GuidingField {
         let mut right = parent.child(right_min, parent.max, left_node + 1);
 
         // The same comparison as `leaf_index`.
-        let (left_batch, right_batch): (Vec<usize>, Vec<usize>) = std::mem::take(&mut batches[r])
-            .into_iter()
-            .partition(|&i| samples[i].position[axis] < split);
-        left.add_positions(left_batch.iter().map(|&i| samples[i].position));
-        right.add_positions(right_batch.iter().map(|&i| samples[i].position));
+        let (left_batch, right_batch): (Vec<TrainingSample>, Vec<TrainingSample>) =
+            std::mem::take(&mut batches[r])
+                .into_iter()
+                .partition(|s| s.position[axis] < split);
+        left.add_positions(left_batch.iter().map(|s| s.position));
+        right.add_positions(right_batch.iter().map(|s| s.position));
 
         self.nodes[node] = Node {
             axis: axis as u32,
