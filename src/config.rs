@@ -116,6 +116,9 @@ pub struct SceneConfig {
     pub camera: String,
     /// KHR_lights_punctual photometric → radiometric conversion (lm/W).
     pub lumens_per_watt: f32,
+    /// Let the glTF's buffer URIs name files outside its folder (absolute paths, `..`), as
+    /// glTF viewers refuse by default.
+    pub allow_external_paths: bool,
 }
 
 #[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
@@ -186,6 +189,7 @@ impl Default for SceneConfig {
             file: String::new(),
             camera: String::new(),
             lumens_per_watt: 683.0,
+            allow_external_paths: false,
         }
     }
 }
@@ -327,9 +331,15 @@ impl ConfigBuilder {
     /// Sets one key, `section.key`, to a TOML value (`128`, `"mis"`, `[1, 2, 3]`); text that
     /// does not parse as a TOML value is taken as a string.
     pub fn set(&mut self, assignment: &str) -> Result<(), String> {
+        self.set_from(&format!("--set {assignment}"), assignment)
+    }
+
+    /// [`Self::set`] for a value that came from `origin` (a named flag such as `--width 0`),
+    /// which its errors name instead of `--set`.
+    pub fn set_from(&mut self, origin: &str, assignment: &str) -> Result<(), String> {
         let (key, value) = assignment
             .split_once('=')
-            .ok_or_else(|| format!("--set {assignment}: expected section.key=value"))?;
+            .ok_or_else(|| format!("{origin}: expected section.key=value"))?;
         let key = key.trim();
         let value = value.trim();
         let parsed: toml::Value = match format!("v = {value}").parse::<toml::Table>() {
@@ -341,7 +351,7 @@ impl ConfigBuilder {
         let parts: Vec<&str> = key.split('.').collect();
         if parts.len() != 2 || parts.iter().any(|p| p.is_empty()) {
             return Err(format!(
-                "--set {assignment}: expected section.key=value (e.g. render.spp=128)"
+                "{origin}: expected section.key=value (e.g. render.spp=128)"
             ));
         }
         let mut layer = toml::Table::new();
@@ -350,9 +360,21 @@ impl ConfigBuilder {
         layer.insert(parts[0].to_string(), toml::Value::Table(inner));
         toml::Value::Table(layer.clone())
             .try_into::<Config>()
-            .map_err(|e| format!("--set {assignment}: {}", tidy(&e.to_string())))?;
+            .map_err(|e| format!("{origin}: {}", tidy(&e.to_string())))?;
         merge(&mut self.table, layer);
         Ok(())
+    }
+
+    /// The `scene.file` the layers so far name (relative paths already made relative to
+    /// the TOML that named them; "" if none).
+    pub fn scene_file(&self) -> Result<String, String> {
+        Ok(self
+            .table
+            .get("scene")
+            .and_then(|s| s.get("file"))
+            .and_then(|f| f.as_str())
+            .unwrap_or_default()
+            .to_string())
     }
 
     pub fn build(self) -> Result<Config, String> {
@@ -428,6 +450,19 @@ impl Config {
         }
         if a.step == 0 {
             return Err("adaptive.step must be ≥ 1".into());
+        }
+        let aovs = &self.output.aovs;
+        if let Some((i, a)) = aovs
+            .iter()
+            .enumerate()
+            .find(|(i, a)| aovs[..*i].contains(a))
+        {
+            let name = serde_json::to_value(a).map_or(String::new(), |v| v.to_string());
+            return Err(format!(
+                "output.aovs names {name} twice (entries {} and {}): each AOV is one set of EXR channels",
+                aovs.iter().position(|b| b == a).unwrap_or(0) + 1,
+                i + 1
+            ));
         }
         if !self.output.exposure.is_finite() {
             return Err("output.exposure must be finite".into());

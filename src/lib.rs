@@ -21,6 +21,7 @@
 //! | [`guiding`] | path guiding: vMF mixtures fitted by on-line EM in an adaptive spatial tree (knows no BSDF) |
 //! | [`integrator`] | the path tracer (`bsdf`, `nee`, `mis`), termination policies, path recording |
 //! | [`film`] | per-pixel statistics and AOVs; EXR/PNG output |
+//! | [`memory`] | checks that an input-sized allocation (a film, an EXR) fits before it is made |
 //! | [`render`] | the driver: passes, budgets, threads, progress, interruption, stats |
 //! | [`compare`] | error metrics, reference renders, equal-time comparisons, plots, reports |
 
@@ -39,6 +40,7 @@ pub mod film;
 pub mod guiding;
 pub mod integrator;
 pub mod light;
+pub mod memory;
 pub mod render;
 pub mod sampling;
 pub mod scene;

@@ -54,9 +54,9 @@ struct RenderArgs {
     /// Write the full render state here at the end (and every --checkpoint-every seconds).
     #[arg(long)]
     checkpoint: Option<PathBuf>,
-    /// Seconds between checkpoints (0 = only at the end).
-    #[arg(long, default_value_t = 0.0)]
-    checkpoint_every: f64,
+    /// Seconds between checkpoints (0 = only at the end; needs --checkpoint).
+    #[arg(long, value_name = "S")]
+    checkpoint_every: Option<f64>,
     /// Continue a checkpointed render (its settings, with --spp/--time/--out/... overriding).
     #[arg(long)]
     resume: Option<PathBuf>,
@@ -109,14 +109,18 @@ struct CommonArgs {
     /// An extra TOML layer applied over the scene's settings.
     #[arg(long)]
     config: Option<PathBuf>,
+    /// Image width in pixels (1–32768; render.width).
     #[arg(long)]
     width: Option<u32>,
+    /// Image height in pixels (1–32768; render.height).
     #[arg(long)]
     height: Option<u32>,
-    /// Worker threads (0 = one per core).
+    /// Worker threads (0 = one per core; at most 4 per core, more are capped with a warning).
     #[arg(long)]
     threads: Option<usize>,
-    #[arg(long)]
+    /// Random seed, 0–9223372036854775807: the image depends only on it and the sample
+    /// count (render.seed).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(0..=i64::MAX as u64))]
     seed: Option<u64>,
     /// Any config key: --set section.key=value (repeatable).
     #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
@@ -127,27 +131,28 @@ struct CommonArgs {
 }
 
 impl CommonArgs {
-    /// The overrides the named flags give, without the `--set` ones.
-    fn flag_sets(&self) -> Vec<String> {
+    /// The overrides the named flags give, without the `--set` ones: (the flag as typed, its
+    /// `section.key=value`).
+    fn flag_sets(&self) -> Vec<(String, String)> {
         let mut v = Vec::new();
         if let Some(x) = self.width {
-            v.push(format!("render.width={x}"));
+            v.push((format!("--width {x}"), format!("render.width={x}")));
         }
         if let Some(x) = self.height {
-            v.push(format!("render.height={x}"));
+            v.push((format!("--height {x}"), format!("render.height={x}")));
         }
         if let Some(x) = self.threads {
-            v.push(format!("render.threads={x}"));
+            v.push((format!("--threads {x}"), format!("render.threads={x}")));
         }
         if let Some(x) = self.seed {
-            v.push(format!("render.seed={x}"));
+            v.push((format!("--seed {x}"), format!("render.seed={x}")));
         }
         v
     }
 
     /// All overrides: the named flags', then `--set`'s (which win).
     fn sets(&self) -> Vec<String> {
-        let mut v = self.flag_sets();
+        let mut v: Vec<String> = self.flag_sets().into_iter().map(|(_, s)| s).collect();
         v.extend(self.set.iter().cloned());
         v
     }
@@ -206,10 +211,13 @@ struct CompareArgs {
 fn build_config(args: &RenderArgs) -> Result<Config, String> {
     let mut b = ConfigBuilder::new();
     match (&args.resume, &args.scene) {
-        (Some(ckpt), _) => {
+        (Some(ckpt), scene) => {
             // The checkpoint's settings are the base layer; flags still override them.
-            let text = lodestar::checkpoint::read_config_text(ckpt)?;
-            b.add_str(&text, ckpt)?;
+            let (stored, _, _) = lodestar::checkpoint::read(ckpt)?;
+            if let Some(scene) = scene {
+                check_resume_scene(scene, &stored, ckpt)?;
+            }
+            b.add_str(&stored.to_toml_string()?, ckpt)?;
         }
         (None, Some(scene)) => b.add_scene(scene)?,
         (None, None) => return Err("give a SCENE or --resume CHECKPOINT".into()),
@@ -218,27 +226,31 @@ fn build_config(args: &RenderArgs) -> Result<Config, String> {
         b.add_file(c)?;
     }
     let q = lodestar::config::toml_string;
+    let path = |p: &PathBuf| q(&p.to_string_lossy());
     if let Some(v) = args.spp {
-        b.set(&format!("render.spp={v}"))?;
+        b.set_from(&format!("--spp {v}"), &format!("render.spp={v}"))?;
     }
     if let Some(v) = args.time {
-        b.set(&format!("render.time={v:?}"))?;
+        b.set_from(&format!("--time {v}"), &format!("render.time={v:?}"))?;
         if args.spp.is_none() {
             // --time alone renders for that long whatever sample count the config names.
             b.set("render.spp=0")?;
         }
     }
     if let Some(v) = &args.out {
-        b.set(&format!("output.file={}", q(&v.to_string_lossy())))?;
+        b.set_from("--out", &format!("output.file={}", path(v)))?;
     }
-    for v in args.common.flag_sets() {
-        b.set(&v)?;
+    for (flag, v) in args.common.flag_sets() {
+        b.set_from(&flag, &v)?;
     }
     if let Some(v) = &args.integrator {
-        b.set(&format!("integrator.kind={}", q(v)))?;
+        b.set_from(
+            &format!("--integrator {v}"),
+            &format!("integrator.kind={}", q(v)),
+        )?;
     }
     if let Some(v) = &args.stats {
-        b.set(&format!("output.stats={}", q(&v.to_string_lossy())))?;
+        b.set_from("--stats", &format!("output.stats={}", path(v)))?;
     }
     if let Some(v) = &args.adaptive {
         b.set(&format!("adaptive.enabled={}", v == "on"))?;
@@ -247,15 +259,75 @@ fn build_config(args: &RenderArgs) -> Result<Config, String> {
         b.set(&format!("guiding.enabled={}", v == "on"))?;
     }
     if let Some(v) = args.threshold {
-        b.set(&format!("adaptive.threshold={v:?}"))?;
+        b.set_from(
+            &format!("--threshold {v}"),
+            &format!("adaptive.threshold={v:?}"),
+        )?;
     }
     if let Some(v) = &args.spp_map {
-        b.set(&format!("output.spp_map={}", q(&v.to_string_lossy())))?;
+        b.set_from("--spp-map", &format!("output.spp_map={}", path(v)))?;
     }
     for s in &args.common.set {
         b.set(s)?;
     }
     b.build()
+}
+
+/// `render SCENE --resume CK` continues CK's scene: a SCENE that names another glTF is an
+/// error, not silently replaced by the checkpoint's.
+fn check_resume_scene(scene: &Path, stored: &Config, ckpt: &Path) -> Result<(), String> {
+    let mut b = ConfigBuilder::new();
+    b.add_scene(scene)?;
+    let given = b.scene_file()?;
+    let same = |a: &str, b: &str| {
+        let c = |p: &str| std::fs::canonicalize(p).unwrap_or_else(|_| PathBuf::from(p));
+        c(a) == c(b)
+    };
+    if given.is_empty() || same(&given, &stored.scene.file) {
+        return Ok(());
+    }
+    Err(format!(
+        "{} renders {given}, but the checkpoint {} is of {}: a resume continues the checkpoint's scene — drop the SCENE argument, or start a new render",
+        scene.display(),
+        ckpt.display(),
+        stored.scene.file
+    ))
+}
+
+/// The files a render writes, checked before it starts (writable, none the same as another).
+fn check_render_outputs(config: &Config, checkpoint: Option<&PathBuf>) -> Result<(), String> {
+    let exr = config.output_path();
+    let mut outputs = vec![("the output (--out)", exr.clone())];
+    if config.output.png {
+        outputs.push((
+            "the PNG preview (--out with .png)",
+            exr.with_extension("png"),
+        ));
+    }
+    if !config.output.stats.is_empty() {
+        outputs.push(("--stats", PathBuf::from(&config.output.stats)));
+    }
+    if !config.output.spp_map.is_empty() {
+        outputs.push(("--spp-map", PathBuf::from(&config.output.spp_map)));
+    }
+    if let Some(c) = checkpoint {
+        outputs.push(("--checkpoint", c.clone()));
+    }
+    lodestar::film::output::check_outputs(&outputs)
+}
+
+/// `--checkpoint-every S`: a finite S ≥ 0, and only with `--checkpoint`.
+fn checkpoint_every(args: &RenderArgs) -> Result<f64, String> {
+    match (args.checkpoint_every, &args.checkpoint) {
+        (None, _) => Ok(0.0),
+        (Some(s), _) if !(s.is_finite() && s >= 0.0) => Err(format!(
+            "--checkpoint-every {s}: expected a number of seconds ≥ 0 (0 = only at the end)"
+        )),
+        (Some(_), None) => Err(
+            "--checkpoint-every needs --checkpoint FILE (the file the checkpoints go to)".into(),
+        ),
+        (Some(s), Some(_)) => Ok(s),
+    }
 }
 
 /// Prints each vertex of the paths it is handed.
@@ -397,46 +469,99 @@ fn run_debug_pixel(args: &RenderArgs, spec: &str) -> Result<(), String> {
 }
 
 fn run_render(args: &RenderArgs) -> Result<(), String> {
+    // First, so Ctrl-C / SIGTERM are handled from the start: during loading and the BVH
+    // build they stop the render before it begins.
+    let cancel = interrupt_token();
     if let Some(spec) = &args.debug_pixel {
         return run_debug_pixel(args, spec);
     }
-    let config = build_config(args)?;
-    let out = config.output_path();
-    lodestar::film::output::check_writable(&out)?;
-    let prepared = render::prepare(&config)?;
-    for w in &prepared.scene.report.warnings {
-        eprintln!("warning: {w}");
+    let every = checkpoint_every(args)?;
+    let mut config = build_config(args)?;
+    let threads = render::worker_threads(config.render.threads);
+    if config.render.threads > threads {
+        eprintln!(
+            "warning: --threads {} capped to {threads} ({} per core): more threads than that only slow a render down",
+            config.render.threads,
+            render::MAX_THREADS_PER_CORE
+        );
+        config.render.threads = threads;
     }
-    let cancel = interrupt_token();
+    check_render_outputs(&config, args.checkpoint.as_ref())?;
     let resume = match &args.resume {
         Some(path) => {
             let (_, film, state) = lodestar::checkpoint::read(path)?;
+            let (w, h) = (config.render.width, config.render.height);
+            if (film.width, film.height) != (w, h) {
+                return Err(format!(
+                    "the checkpoint {} holds a {}×{} film but the render is {w}×{h}: resume at the checkpoint's size (drop --width/--height); nothing was written",
+                    path.display(),
+                    film.width,
+                    film.height
+                ));
+            }
             Some((film, state))
         }
         None => None,
     };
+    lodestar::memory::check_film(config.render.width, config.render.height)?;
+    let prepared = render::prepare(&config)?;
+    for w in &prepared.scene.report.warnings {
+        eprintln!("warning: {w}");
+    }
+    if cancel.is_cancelled() {
+        return Err("interrupted while loading the scene; nothing was rendered or written".into());
+    }
     let result = render::render(
         &prepared,
         &config,
         RenderControl {
             progress: !args.common.quiet,
             resume,
-            checkpoint: args.checkpoint.clone().map(|p| (p, args.checkpoint_every)),
+            checkpoint: args.checkpoint.clone().map(|p| (p, every)),
             cancel,
             ..Default::default()
         },
     );
+    if result.film.min_spp() == 0 {
+        // Not one sample in every pixel: writing would put a black image over a good file.
+        return Err(result.error.unwrap_or_else(|| {
+            format!(
+                "{} before the first pass ({}×{} pixels, 1 spp) finished; nothing was written{}",
+                match result.stats.stop_reason {
+                    render::StopReason::Interrupted => "interrupted".to_string(),
+                    _ => format!("the time budget of {} s ended", config.render.time),
+                },
+                config.render.width,
+                config.render.height,
+                if result.stats.stop_reason == render::StopReason::Interrupted {
+                    ""
+                } else {
+                    ": give more --time, or fewer pixels"
+                }
+            )
+        }));
+    }
     let written = render::write_outputs(&result, &config);
     let s = &result.stats;
     eprintln!(
-        "{}×{} · {:.1} spp in {} passes · {:.2} s ({}) · {:.2} Msamples/s · rays: {} camera, {} extension, {} shadow · load {:.3} s, BVH {:.3} s, light sampler {}{} · peak memory {:.1} MiB",
+        "{}×{} · {:.1} spp{} in {} passes · {:.2} s ({}) · {:.2} Msamples/s{} · rays: {} camera, {} extension, {} shadow · load {:.3} s, BVH {:.3} s, light sampler {}{} · peak memory {:.1} MiB",
         s.width,
         s.height,
-        s.samples as f64 / (s.width as f64 * s.height as f64).max(1.0),
+        s.mean_spp,
+        if (s.mean_spp - s.spp as f64).abs() > 0.05 {
+            format!(" (at least {} in every pixel)", s.spp)
+        } else {
+            String::new()
+        },
         s.passes,
         s.render_seconds,
         s.stop_reason,
         s.samples_per_second / 1e6,
+        if args.resume.is_some() {
+            " (this run's samples)"
+        } else {
+            ""
+        },
         s.rays.camera,
         s.rays.extension,
         s.rays.shadow,
@@ -628,7 +753,15 @@ fn run_metrics(a: &MetricsArgs) -> Result<(), String> {
 fn interrupt_token() -> render::CancelToken {
     let token = render::CancelToken::new();
     let t = token.clone();
-    let _ = ctrlc::set_handler(move || t.cancel());
+    // The first signal stops the render at the next row (the work so far is written); a
+    // second one, if the first is not taking, ends the process at once.
+    let _ = ctrlc::set_handler(move || {
+        if t.is_cancelled() {
+            eprintln!("interrupted twice: exiting without writing");
+            std::process::exit(130);
+        }
+        t.cancel();
+    });
     token
 }
 

@@ -283,21 +283,37 @@ pub fn bars(
     if values.is_empty() {
         return Err(format!("nothing to plot in {}", svg.display()));
     }
-    let top = values
+    let (lo, hi) = bar_range(values);
+    on_both_backends!(svg, png, |root| plot_bars(
+        root,
+        values,
+        (lo, hi),
+        y_label,
+        title
+    ))
+}
+
+/// The log axis of a bar chart: from the power of ten below the smallest positive value to
+/// a third of a decade above the largest (room for the labels), so bars an order of
+/// magnitude apart are all visible; (0.1, 1) when no value is positive.
+pub fn bar_range(values: &[(String, f64)]) -> (f64, f64) {
+    let positive = values
         .iter()
         .map(|v| v.1)
-        .filter(|v| v.is_finite())
-        .fold(0.0f64, f64::max);
-    let top = if top > 0.0 { top * 1.18 } else { 1.0 };
-    on_both_backends!(svg, png, |root| plot_bars(
-        root, values, top, y_label, title
-    ))
+        .filter(|v| *v > 0.0 && v.is_finite());
+    let (min, max) = positive.fold((f64::INFINITY, 0.0f64), |(a, b), v| (a.min(v), b.max(v)));
+    if max <= 0.0 {
+        return (0.1, 1.0);
+    }
+    let lo = 10f64.powf(min.log10().floor());
+    let lo = if lo >= min { lo / 10.0 } else { lo };
+    (lo, max * 10f64.powf(1.0 / 3.0))
 }
 
 fn plot_bars<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
     values: &[(String, f64)],
-    top: f64,
+    (lo, hi): (f64, f64),
     y_label: &str,
     title: &str,
 ) -> DrawResult<DB> {
@@ -309,7 +325,7 @@ fn plot_bars<DB: DrawingBackend>(
         .x_label_area_size(44)
         .y_label_area_size(90)
         // An integer range's segments include its end: n bars take 0..n − 1.
-        .build_cartesian_2d((0..n.saturating_sub(1)).into_segmented(), 0.0..top)?;
+        .build_cartesian_2d((0..n.saturating_sub(1)).into_segmented(), log_axis(lo, hi))?;
     chart
         .configure_mesh()
         .disable_x_mesh()
@@ -324,12 +340,13 @@ fn plot_bars<DB: DrawingBackend>(
         .axis_desc_style(("sans-serif", 17))
         .light_line_style(RGBColor(235, 235, 235))
         .draw()?;
+    // Bars rise from the axis' bottom; a value ≤ 0 or not finite has none (its label says it).
+    let height = |v: f64| if v > lo && v.is_finite() { v } else { lo };
     for (i, (_, v)) in values.iter().enumerate() {
-        let v = if v.is_finite() { *v } else { 0.0 };
         let mut bar = Rectangle::new(
             [
-                (SegmentValue::Exact(i), 0.0),
-                (SegmentValue::Exact(i + 1), v),
+                (SegmentValue::Exact(i), lo),
+                (SegmentValue::Exact(i + 1), height(*v)),
             ],
             colour(i).filled(),
         );
@@ -339,10 +356,9 @@ fn plot_bars<DB: DrawingBackend>(
     let style =
         TextStyle::from(("sans-serif", 15).into_font()).pos(Pos::new(HPos::Center, VPos::Bottom));
     chart.draw_series(values.iter().enumerate().map(|(i, (_, v))| {
-        let y = if v.is_finite() { *v } else { 0.0 };
         Text::new(
             format_value(*v),
-            (SegmentValue::CenterOf(i), y),
+            (SegmentValue::CenterOf(i), height(*v)),
             style.clone(),
         )
     }))?;
@@ -406,6 +422,22 @@ pub fn false_colour_png(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The bar chart's log axis spans every positive value with room above: bars 100× apart
+    /// are both visible (a linear axis drew the small one as a line).
+    #[test]
+    fn bar_axis_is_logarithmic_over_all_values() {
+        let v = |x: &[f64]| x.iter().map(|&x| (String::new(), x)).collect::<Vec<_>>();
+        let (lo, hi) = bar_range(&v(&[0.0123, 1.5, 0.0]));
+        assert!((lo / 0.01 - 1.0).abs() < 1e-12, "{lo}");
+        assert!(hi > 1.5 && hi < 4.0, "{hi}");
+        let (lo, _) = bar_range(&v(&[0.01, 0.2]));
+        assert!(
+            lo < 0.01 * 0.99 && lo > 0.0009,
+            "the smallest bar has height: {lo}"
+        );
+        assert_eq!(bar_range(&v(&[0.0, f64::NAN])), (0.1, 1.0));
+    }
 
     #[test]
     fn colormap_ends_and_ticks() {

@@ -66,14 +66,61 @@ fn temp_beside(path: &Path) -> PathBuf {
     path.with_file_name(format!(".{name}.tmp{}", std::process::id()))
 }
 
+/// Where a write to `path` lands, decided deliberately before anything is written: a path
+/// that does not exist yet, or a regular file, is itself; a symlink is followed to the regular
+/// file (or the missing file in an existing folder) it names, so the link stays a link; a
+/// directory, a device, a FIFO or a socket (`/dev/null`, say) is refused — a temporary file
+/// renamed over it would replace it, so lodestar never writes there.
+pub fn output_target(path: &Path) -> Result<PathBuf, String> {
+    follow_output(path, 0)
+}
+
+/// [`output_target`] after `links` symlinks.
+fn follow_output(path: &Path, links: u32) -> Result<PathBuf, String> {
+    let shown = path.display();
+    let meta = match std::fs::symlink_metadata(path) {
+        Ok(m) => m,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(path.to_path_buf()),
+        Err(e) => return Err(format!("cannot write the output {shown}: {e}")),
+    };
+    if meta.file_type().is_symlink() {
+        let link = std::fs::read_link(path)
+            .map_err(|e| format!("cannot write the output {shown}: {e}"))?;
+        let resolved = match path.parent() {
+            Some(dir) if link.is_relative() => dir.join(link),
+            _ => link,
+        };
+        if links >= 32 {
+            return Err(format!(
+                "cannot write the output {shown}: too many levels of symlinks"
+            ));
+        }
+        return follow_output(&resolved, links + 1)
+            .map_err(|e| format!("{e} (the symlink {shown} names it)"));
+    }
+    if meta.is_dir() {
+        return Err(format!(
+            "cannot write the output {shown}: it is a directory (give a file name)"
+        ));
+    }
+    if !meta.is_file() {
+        return Err(format!(
+            "cannot write the output {shown}: it is not a regular file (a device, FIFO or socket); lodestar writes only regular files"
+        ));
+    }
+    Ok(path.to_path_buf())
+}
+
 /// Writes `path` whole or not at all: `write` fills a temporary file beside it (in the same
 /// folder, so the rename stays on one file system), which is flushed, synced to disk and renamed
-/// over `path`. On any error the temporary file is removed and `path` keeps what it held. The
-/// caller words the error (naming `path`).
+/// over `path` (over the file a symlink names, see [`output_target`]; never over a directory
+/// or a special file). On any error the temporary file is removed and `path` keeps what it
+/// held. The caller words the error (naming `path`).
 pub fn write_atomically(
     path: &Path,
     write: impl FnOnce(&mut BufWriter<File>) -> std::io::Result<()>,
 ) -> std::io::Result<()> {
+    let path = &output_target(path).map_err(std::io::Error::other)?;
     let tmp = temp_beside(path);
     let result = File::create(&tmp)
         .and_then(|f| {
@@ -89,13 +136,49 @@ pub fn write_atomically(
     result
 }
 
-/// Checks that `path` can be written, before hours of rendering are spent on it.
+/// Checks that `path` can be written — a regular file or a new one, in a folder that exists
+/// and takes files — before hours of rendering are spent on it.
 pub fn check_writable(path: &Path) -> Result<(), String> {
-    let tmp = temp_beside(path);
+    let target = output_target(path)?;
+    let tmp = temp_beside(&target);
     std::fs::write(&tmp, b"")
         .map_err(|e| format!("cannot write the output {}: {e}", path.display()))?;
     let _ = std::fs::remove_file(&tmp);
     Ok(())
+}
+
+/// Checks a render's output files before it starts: each one writable ([`check_writable`]),
+/// and no two of them the same file (the EXR, its PNG preview, the stats, the spp map, the
+/// checkpoint), which would silently overwrite each other. `outputs` are (what, path) pairs,
+/// `what` naming the flag or setting for the message.
+pub fn check_outputs(outputs: &[(&str, PathBuf)]) -> Result<(), String> {
+    let mut seen: Vec<(&str, PathBuf)> = Vec::new();
+    for (what, path) in outputs {
+        check_writable(path).map_err(|e| format!("{what}: {e}"))?;
+        let key = same_file_key(&output_target(path)?);
+        if let Some((other, _)) = seen.iter().find(|(_, k)| *k == key) {
+            return Err(format!(
+                "{what} and {other} are the same file ({}): one would overwrite the other; give them different paths",
+                path.display()
+            ));
+        }
+        seen.push((what, key));
+    }
+    Ok(())
+}
+
+/// A path that names the same file as every other spelling of it: the folder made absolute
+/// and canonical (it exists: [`check_writable`] wrote into it), the file name kept.
+fn same_file_key(path: &Path) -> PathBuf {
+    let name = path
+        .file_name()
+        .map(|n| n.to_os_string())
+        .unwrap_or_default();
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    std::fs::canonicalize(&dir).unwrap_or(dir).join(name)
 }
 
 /// Writes the film's mean radiance plus `aovs` to an EXR file.
@@ -187,6 +270,7 @@ pub fn write_png(film: &Film, exposure: f32, tonemap: Tonemap, path: &Path) -> R
 /// (width, height, row-major RGB).
 pub fn read_exr_rgb(path: &Path) -> Result<(usize, usize, Vec<Vec3>), String> {
     use exr::prelude::*;
+    check_exr_size(path)?;
     let image = read_first_flat_layer_from_file(path)
         .map_err(|e| format!("cannot read EXR {}: {e}", path.display()))?;
     let layer = &image.layer_data;
@@ -209,6 +293,31 @@ pub fn read_exr_rgb(path: &Path) -> Result<(usize, usize, Vec<Vec3>), String> {
     let bv: Vec<f32> = b.sample_data.values_as_f32().collect();
     let px = (0..w * h).map(|i| Vec3::new(rv[i], gv[i], bv[i])).collect();
     Ok((w, h, px))
+}
+
+/// The largest EXR read, in pixels: the largest image lodestar renders (32768²).
+pub const MAX_EXR_PIXELS: u64 = 32768 * 32768;
+
+/// Checks the size an EXR's header claims before its pixels are allocated: at most
+/// [`MAX_EXR_PIXELS`], and what decoding needs must fit in memory.
+pub fn check_exr_size(path: &Path) -> Result<(), String> {
+    let meta = exr::meta::MetaData::read_from_file(path, false)
+        .map_err(|e| format!("cannot read EXR {}: {e}", path.display()))?;
+    for h in &meta.headers {
+        let (w, hh) = (h.layer_size.width() as u64, h.layer_size.height() as u64);
+        let pixels = w.saturating_mul(hh);
+        let what = format!(
+            "{}: the EXR's header claims {w}×{hh} pixels",
+            path.display()
+        );
+        if pixels > MAX_EXR_PIXELS {
+            return Err(format!("{what}, above the limit of 32768×32768"));
+        }
+        // Each channel decoded as f32, then copied into RGB: about 3 × 4 bytes per value.
+        let channels = h.channels.list.len() as u64;
+        crate::memory::check_fits(pixels * channels.max(3) * 12, &what)?;
+    }
+    Ok(())
 }
 
 /// A false-colour PNG of the per-pixel sample counts (dark blue = fewest, yellow = most, on a

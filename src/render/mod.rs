@@ -20,6 +20,7 @@ pub mod learner;
 pub mod pass;
 pub mod plan;
 pub mod prepare;
+mod progress;
 
 pub use learner::{Learner, LearnerStats, NoLearner};
 pub use prepare::{Prepared, prepare, prepare_scene};
@@ -92,7 +93,12 @@ impl Serialize for StopReason {
 pub struct RenderStats {
     pub width: u32,
     pub height: u32,
+    /// Samples every pixel has at least (the fewest of any pixel; adaptive renders give
+    /// some pixels more).
     pub spp: u32,
+    /// Samples per pixel on average (`samples` / pixels): the figure the summary line prints.
+    pub mean_spp: f64,
+    /// Samples in the film, a resumed checkpoint's included.
     pub samples: u64,
     pub passes: u32,
     pub render_seconds: f64,
@@ -103,6 +109,7 @@ pub struct RenderStats {
     /// Build time and heap memory of the light hierarchy (0 unless `bvh` is in use).
     pub light_bvh_build_seconds: f64,
     pub light_bvh_bytes: usize,
+    /// Samples rendered by this run (a resumed checkpoint's excluded) per render second.
     pub samples_per_second: f64,
     pub rays: RayCounts,
     pub peak_memory_bytes: u64,
@@ -152,7 +159,7 @@ pub type PassObserver<'a> = dyn FnMut(&Film, f64, u32) + 'a;
 /// Options of a render that are not part of the scene's config.
 #[derive(Default)]
 pub struct RenderControl<'a> {
-    /// Show a progress bar (only when stderr is a terminal).
+    /// Show progress: a bar when stderr is a terminal, else a line per pass.
     pub progress: bool,
     /// Called after every completed pass with the film, the render time so far in seconds
     /// (time spent inside the observer excluded, and added to any time budget: it is
@@ -200,6 +207,9 @@ fn start<L: Learner>(
     learner: &mut L,
 ) -> Result<(Film, crate::checkpoint::DriverState, rayon::ThreadPool), RenderResult> {
     let (w, h) = (config.render.width, config.render.height);
+    if let Err(e) = crate::memory::check_film(w, h) {
+        return Err(failed(Film::new(0, 0), e));
+    }
     let resume = control.resume.take();
     let resumed = resume.as_ref().map(|r| r.1.clone()).unwrap_or_default();
     let film = match resume {
@@ -209,7 +219,7 @@ fn start<L: Learner>(
                 "the checkpoint's film is {}×{} but the render is {w}×{h}",
                 f.width, f.height
             );
-            return Err(failed(Film::new(w, h), e));
+            return Err(failed(Film::new(0, 0), e));
         }
         None => Film::new(w, h),
     };
@@ -219,11 +229,25 @@ fn start<L: Learner>(
         return Err(failed(film, format!("the checkpoint's learner state: {e}")));
     }
     match rayon::ThreadPoolBuilder::new()
-        .num_threads(config.render.threads)
+        .num_threads(worker_threads(config.render.threads))
         .build()
     {
         Ok(pool) => Ok((film, resumed, pool)),
         Err(e) => Err(failed(film, format!("cannot start worker threads: {e}"))),
+    }
+}
+
+/// Worker threads beyond this many per core only slow a render down (thousands of them made
+/// a machine unresponsive for minutes), so [`worker_threads`] caps a request there.
+pub const MAX_THREADS_PER_CORE: usize = 4;
+
+/// The worker threads a render uses for `requested` (`render.threads`): one per core for 0,
+/// at most [`MAX_THREADS_PER_CORE`] per core otherwise. Thread counts never change the image.
+pub fn worker_threads(requested: usize) -> usize {
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    match requested {
+        0 => cores,
+        n => n.min(MAX_THREADS_PER_CORE * cores),
     }
 }
 
@@ -247,11 +271,13 @@ pub fn render_with<L: Learner>(
         Ok(s) => s,
         Err(failure) => return failure,
     };
+    // Samples the checkpoint brought: not rendered now, so not in this run's samples/s.
+    let resumed_samples = film.total_samples();
     let mut planner = Planner::from_config(&film, config, control.max_pass_seconds, &resumed);
     let target = planner.target();
     let adaptive = planner.is_adaptive();
     let budget = (config.render.time > 0.0).then(|| Duration::from_secs_f64(config.render.time));
-    let bar = progress_bar(control.progress, target, budget);
+    let progress = progress::Progress::new(control.progress, target, budget);
     let mut clock = Clock {
         start: Instant::now(),
         deadline: None,
@@ -331,15 +357,21 @@ pub fn render_with<L: Learner>(
             observe(&film, clock.seconds_at(t0), planner.done);
             clock.exclude(t0); // the observer's time is measurement, not render time
         }
-        if let Some(b) = &bar {
-            update_bar(b, &film, &planner, &clock, passes, target, adaptive);
-        }
+        let samples = film.total_samples();
+        progress.update(&progress::Status {
+            passes,
+            spp: planner.done,
+            mean_spp: samples as f64 / (film.width as f64 * film.height as f64).max(1.0),
+            target,
+            seconds: clock.start.elapsed().as_secs_f64(),
+            new_samples: samples - resumed_samples.min(samples),
+            adaptive: (adaptive && planner.adaptive_passes > 0).then_some(planner.last_plan_info),
+        });
     };
-    if let Some(b) = &bar {
-        b.finish_and_clear();
-    }
+    progress.finish();
     let render_seconds = clock.start.elapsed().as_secs_f64();
-    if control.checkpoint.is_some() {
+    // A film without a sample holds nothing to resume: an existing checkpoint is kept.
+    if control.checkpoint.is_some() && film.total_samples() > 0 {
         let state = driver_state(&planner, &resumed, render_seconds, learner);
         if let Err(e) = write_checkpoint(&control, config, &film, &state) {
             checkpoint_error = Some(e);
@@ -357,6 +389,7 @@ pub fn render_with<L: Learner>(
             counts,
             render_seconds,
             learner,
+            resumed_samples,
         )
     };
     RenderResult { film, stats, error }
@@ -412,63 +445,6 @@ fn write_checkpoint(
     }
 }
 
-fn progress_bar(
-    progress: bool,
-    target: u32,
-    budget: Option<Duration>,
-) -> Option<indicatif::ProgressBar> {
-    if !progress || !std::io::IsTerminal::is_terminal(&std::io::stderr()) {
-        return None;
-    }
-    let len = if target != u32::MAX {
-        target as u64
-    } else {
-        budget.map(|b| b.as_millis() as u64).unwrap_or(0)
-    };
-    let b = indicatif::ProgressBar::new(len);
-    let template = if target != u32::MAX {
-        "{spinner} [{elapsed_precise}] {wide_bar} {pos}/{len} spp  {msg}  ETA {eta}"
-    } else {
-        "{spinner} [{elapsed_precise}] {wide_bar} {msg}"
-    };
-    if let Ok(style) = indicatif::ProgressStyle::with_template(template) {
-        b.set_style(style);
-    }
-    Some(b)
-}
-
-fn update_bar(
-    b: &indicatif::ProgressBar,
-    film: &Film,
-    planner: &Planner,
-    clock: &Clock,
-    passes: u32,
-    target: u32,
-    adaptive: bool,
-) {
-    let elapsed = clock.start.elapsed().as_secs_f64();
-    let rate = film.total_samples() as f64 / elapsed.max(1e-9);
-    let mut msg = format!("{:.2} Msamples/s, pass {passes}", rate / 1e6);
-    if adaptive {
-        msg += &format!(
-            ", {:.1}% converged, mean error {:.4}",
-            100.0 * planner.last_plan_info.0,
-            planner.last_plan_info.1
-        );
-    }
-    b.set_message(msg);
-    if target != u32::MAX {
-        let n_pixels = (film.width as u64 * film.height as u64).max(1);
-        b.set_position(if adaptive {
-            film.total_samples() / n_pixels
-        } else {
-            planner.done as u64
-        });
-    } else {
-        b.set_position(clock.start.elapsed().as_millis() as u64);
-    }
-}
-
 fn summary<L: Learner>(
     prepared: &Prepared,
     film: &Film,
@@ -477,8 +453,10 @@ fn summary<L: Learner>(
     counts: RayCounts,
     render_seconds: f64,
     learner: &L,
+    resumed_samples: u64,
 ) -> RenderStats {
     let samples = film.total_samples();
+    let n_pixels = (film.width as f64 * film.height as f64).max(1.0);
     let adaptive = planner.is_adaptive();
     RenderStats {
         converged_share: adaptive.then_some(planner.last_plan_info.0),
@@ -503,7 +481,9 @@ fn summary<L: Learner>(
             .bvh()
             .map_or(0.0, |b| b.build_time().as_secs_f64()),
         light_bvh_bytes: prepared.light_sampler.bvh().map_or(0, |b| b.memory_bytes()),
-        samples_per_second: samples as f64 / render_seconds.max(1e-9),
+        mean_spp: samples as f64 / n_pixels,
+        samples_per_second: (samples - resumed_samples.min(samples)) as f64
+            / render_seconds.max(1e-9),
         rays: counts,
         peak_memory_bytes: peak_memory_bytes(),
         invalid_samples: film.invalid_samples(),
@@ -562,7 +542,14 @@ pub fn trace_pixel_with<L: Learner, R: crate::integrator::PathRecorder>(
 }
 
 /// Writes the EXR, the PNG preview and the stats JSON that the config asks for.
+/// A film in which some pixel has no sample (no pass completed, or the render never started)
+/// is not written: it would put a black image over whatever the paths held.
 pub fn write_outputs(result: &RenderResult, config: &Config) -> Result<Vec<String>, String> {
+    if result.film.min_spp() == 0 {
+        return Err(result.error.clone().unwrap_or_else(|| {
+            "no pass completed, so no pixel has a sample; nothing was written".into()
+        }));
+    }
     let mut written = Vec::new();
     let exr = config.output_path();
     let mut aovs = config.output.aovs.clone();

@@ -52,6 +52,10 @@ pub struct Planner {
     pub adaptive_time: Duration,
     /// Was the current pass adaptive?
     adaptive_pass: bool,
+    /// The active pixels of the current adaptive plan: committed to `last_active` (and the
+    /// pass counted in `adaptive_passes`) only when the pass completes, so a dropped pass
+    /// (interrupted, or over its deadline) leaves the state a checkpoint saves untouched.
+    pending_active: usize,
 }
 
 impl Planner {
@@ -93,6 +97,7 @@ impl Planner {
             last_plan_info: (0.0, f32::INFINITY),
             adaptive_time: Duration::ZERO,
             adaptive_pass: false,
+            pending_active: 0,
         }
     }
 
@@ -138,9 +143,8 @@ impl Planner {
             budget = budget.min(((rem / sps).ceil() as u64).max(1));
         }
         let p = crate::film::adaptive::plan(film, &a, budget, self.adaptive_passes, self.seed);
-        self.adaptive_passes += 1;
         self.last_plan_info = (p.converged_share, p.mean_error);
-        self.last_active = p.active.max(1);
+        self.pending_active = p.active.max(1);
         self.adaptive_time += t_plan.elapsed();
         if p.active == 0 {
             return Err(StopReason::Converged);
@@ -209,6 +213,8 @@ impl Planner {
     pub fn completed(&mut self, film: &Film, total: u64, seconds: f64, learning: bool) {
         if self.adaptive_pass {
             self.done = film.min_spp();
+            self.adaptive_passes += 1;
+            self.last_active = self.pending_active;
         } else {
             self.done += self.pass_spp;
         }
@@ -233,5 +239,43 @@ impl Planner {
             let ideal = self.max_pass / (sps.max(1e-12) * a.step as f64 * self.last_active as f64);
             self.adaptive_scale = ideal.clamp(0.25, (self.adaptive_scale * 2.0).max(1.0));
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::film::adaptive::{Adaptive, ErrorEstimator};
+    use glam::Vec3;
+
+    /// A pass that is planned but dropped (Ctrl-C, deadline) leaves the adaptive state a
+    /// checkpoint stores as it was, so a resume plans the same pass again; before, the pass
+    /// count (the allocation's rounding hash) and the active set were advanced at planning and
+    /// a resumed render differed from an uninterrupted one (relMSE 5·10⁻⁶).
+    #[test]
+    fn a_dropped_adaptive_pass_leaves_the_saved_state_unchanged() {
+        let mut film = Film::new(8, 8);
+        for (i, p) in film.pixels.iter_mut().enumerate() {
+            for k in 0..4 {
+                let v = ((i * 7 + k * 13) % 10) as f32 * 0.1;
+                p.add(Vec3::splat(v), Vec3::ONE, Vec3::Z, 1.0);
+            }
+        }
+        let a = Adaptive {
+            threshold: 0.0,
+            min_spp: 4,
+            step: 4,
+            estimator: ErrorEstimator::Variance,
+        };
+        let fresh = crate::checkpoint::DriverState::default();
+        let mut planner = Planner::new(&film, 64, false, 0.5, 1, Some(a), &fresh);
+        let before = (planner.adaptive_passes, planner.last_active);
+        let (first, _) = planner.next(&film, None).unwrap();
+        assert_eq!((planner.adaptive_passes, planner.last_active), before);
+        // Planned again after the drop: the very same pass.
+        let (again, total) = planner.next(&film, None).unwrap();
+        assert_eq!(first, again);
+        planner.completed(&film, total, 0.01, false);
+        assert_eq!(planner.adaptive_passes, before.0 + 1);
     }
 }

@@ -104,6 +104,7 @@ pub fn prepare(config: &Config) -> Result<Prepared, String> {
     let start = Instant::now();
     let options = LoadOptions {
         lumens_per_watt: config.scene.lumens_per_watt,
+        allow_external_paths: config.scene.allow_external_paths,
     };
     let mut scene = crate::scene::gltf::load(Path::new(&config.scene.file), &options)?;
     scene.environment = load_environment(config)?;

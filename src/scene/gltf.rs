@@ -25,15 +25,21 @@ pub struct LoadOptions {
     /// Photometric-to-radiometric conversion for KHR_lights_punctual: lumens per watt.
     /// 683 lm/W is the luminous efficacy at 555 nm that defines the candela.
     pub lumens_per_watt: f32,
+    /// Buffer URIs may name files outside the glTF's folder (`scene.allow_external_paths`).
+    pub allow_external_paths: bool,
 }
 
 impl Default for LoadOptions {
     fn default() -> Self {
         Self {
             lumens_per_watt: 683.0,
+            allow_external_paths: false,
         }
     }
 }
+
+/// The largest emitted radiance accepted (per channel, after `emissiveStrength`).
+pub const MAX_EMISSION: f32 = 1e30;
 
 /// Loads a glTF scene. Errors are one-line messages naming `path` and the object at fault.
 pub fn load(path: &Path, options: &LoadOptions) -> Result<Scene, String> {
@@ -88,6 +94,120 @@ fn precheck(root: &gltf::json::Root) -> Result<(), String> {
     Ok(())
 }
 
+/// The glTF's buffers, read safely: an external URI must name a regular file (never a FIFO,
+/// which would block, or a device such as `/dev/zero`, which never ends) inside the asset's
+/// folder — no absolute paths, no `..` or symlink leading out — unless `allow_external` (as
+/// glTF viewers do), and at most `byteLength` bytes of it are read. Data URIs and the GLB
+/// chunk go through the gltf crate.
+fn read_buffers(
+    doc: &gltf::Document,
+    base: &Path,
+    mut blob: Option<Vec<u8>>,
+    allow_external: bool,
+) -> Result<Vec<gltf::buffer::Data>, String> {
+    let mut out = Vec::new();
+    for buffer in doc.buffers() {
+        let length = buffer.length();
+        let label = match buffer.source() {
+            gltf::buffer::Source::Uri(uri) if !uri.starts_with("data:") => {
+                format!("buffer {} ('{uri}')", buffer.index())
+            }
+            _ => format!("buffer {}", buffer.index()),
+        };
+        let data = match buffer.source() {
+            gltf::buffer::Source::Uri(uri) if !uri.starts_with("data:") => {
+                let path = external_file(base, uri, allow_external)
+                    .map_err(|e| format!("{label}: {e}"))?;
+                let mut bytes = read_at_most(&path, length).map_err(|e| format!("{label}: {e}"))?;
+                bytes.resize(bytes.len().next_multiple_of(4), 0);
+                gltf::buffer::Data(bytes)
+            }
+            source => gltf::buffer::Data::from_source_and_blob(source, Some(base), &mut blob)
+                .map_err(|e| format!("cannot load {label}: {e}"))?,
+        };
+        if data.len() < length {
+            return Err(format!(
+                "{label}: holds {} bytes but its byteLength is {length}",
+                data.len()
+            ));
+        }
+        out.push(data);
+    }
+    Ok(out)
+}
+
+/// The file an external glTF URI names, relative to the asset's folder `base`: `file:` URIs
+/// and percent-escapes are understood; other schemes are refused; outside `base` only if
+/// `allow_external`.
+fn external_file(
+    base: &Path,
+    uri: &str,
+    allow_external: bool,
+) -> Result<std::path::PathBuf, String> {
+    let rest = if let Some(r) = uri.strip_prefix("file://").or(uri.strip_prefix("file:")) {
+        r
+    } else if uri.contains(':') && !Path::new(uri).is_absolute() {
+        return Err("only relative file paths, file: and data: URIs are supported".into());
+    } else {
+        uri
+    };
+    let decoded = percent_decode(rest).ok_or("malformed percent-escape in the URI")?;
+    let path = base.join(&decoded);
+    let meta =
+        std::fs::metadata(&path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+    if !meta.is_file() {
+        return Err(format!(
+            "{} is not a regular file (a directory, device, FIFO or socket); buffers are read only from regular files",
+            path.display()
+        ));
+    }
+    if !allow_external {
+        let inside = match (std::fs::canonicalize(base), std::fs::canonicalize(&path)) {
+            (Ok(b), Ok(p)) => p.starts_with(b),
+            _ => false,
+        };
+        if !inside {
+            return Err(format!(
+                "{} is outside the glTF's folder {}; set scene.allow_external_paths = true to allow it",
+                path.display(),
+                base.display()
+            ));
+        }
+    }
+    Ok(path)
+}
+
+/// Decodes `%XX` escapes (a glTF URI is a URI reference); `None` if an escape is malformed or
+/// the result is not UTF-8.
+fn percent_decode(s: &str) -> Option<String> {
+    let b = s.as_bytes();
+    let mut out = Vec::with_capacity(b.len());
+    let mut i = 0;
+    while i < b.len() {
+        if b[i] == b'%' {
+            let hex = std::str::from_utf8(b.get(i + 1..i + 3)?).ok()?;
+            out.push(u8::from_str_radix(hex, 16).ok()?);
+            i += 3;
+        } else {
+            out.push(b[i]);
+            i += 1;
+        }
+    }
+    String::from_utf8(out).ok()
+}
+
+/// Reads at most `limit` bytes of the file at `path`.
+fn read_at_most(path: &Path, limit: usize) -> Result<Vec<u8>, String> {
+    use std::io::Read;
+    let shown = path.display();
+    let file = std::fs::File::open(path).map_err(|e| format!("cannot read {shown}: {e}"))?;
+    let mut bytes = Vec::new();
+    file.take(limit as u64)
+        .read_to_end(&mut bytes)
+        .map_err(|e| format!("cannot read {shown}: {e}"))?;
+    Ok(bytes)
+}
+
 fn load_inner(path: &Path, options: &LoadOptions) -> Result<Scene, String> {
     let bytes = std::fs::read(path).map_err(|e| format!("cannot read the file: {e}"))?;
     let invalid = |e: gltf::Error| format!("not a valid glTF 2.0 file: {e}");
@@ -109,8 +229,12 @@ fn load_inner(path: &Path, options: &LoadOptions) -> Result<Scene, String> {
         ));
     }
     let base = path.parent().unwrap_or(Path::new("."));
-    let buffers = gltf::import_buffers(&gltf.document, Some(base), gltf.blob.clone())
-        .map_err(|e| format!("cannot load buffers: {e}"))?;
+    let buffers = read_buffers(
+        &gltf.document,
+        base,
+        gltf.blob.clone(),
+        options.allow_external_paths,
+    )?;
     let doc = &gltf.document;
     let mut report = LoadReport::default();
 
@@ -601,8 +725,14 @@ fn load_material(
             "baseColorFactor",
             mat.base_color.is_finite() && mat.base_color.min_element() >= 0.0,
         ),
-        ("metallicFactor", mat.metallic.is_finite()),
-        ("roughnessFactor", mat.roughness.is_finite()),
+        (
+            "metallicFactor",
+            mat.metallic.is_finite() && mat.metallic >= 0.0,
+        ),
+        (
+            "roughnessFactor",
+            mat.roughness.is_finite() && mat.roughness >= 0.0,
+        ),
         (
             "emissiveFactor × emissiveStrength",
             mat.emissive.is_finite() && mat.emissive.min_element() >= 0.0,
@@ -611,7 +741,10 @@ fn load_material(
             "specularFactor",
             mat.specular_factor.is_finite() && mat.specular_factor >= 0.0,
         ),
-        ("transmissionFactor", mat.transmission.is_finite()),
+        (
+            "transmissionFactor",
+            mat.transmission.is_finite() && mat.transmission >= 0.0,
+        ),
         (
             "ior",
             mat.ior.is_finite() && (mat.ior >= 1.0 || mat.ior == 0.0),
@@ -619,7 +752,28 @@ fn load_material(
     ];
     for (field, ok) in checks {
         if !ok {
-            return Err(format!("material {label}: invalid {field}"));
+            return Err(format!(
+                "material {label}: invalid {field} (expected a finite number ≥ 0)"
+            ));
+        }
+    }
+    // Beyond this a light's power (radiance × area × π) leaves the f32 range and the light
+    // would silently vanish from light selection.
+    if mat.emissive.max_element() > MAX_EMISSION {
+        return Err(format!(
+            "material {label}: emissiveFactor × emissiveStrength {:e} is above {MAX_EMISSION:e} (radiance that large overflows the light's power)",
+            mat.emissive.max_element()
+        ));
+    }
+    for (field, v) in [
+        ("metallicFactor", mat.metallic),
+        ("roughnessFactor", mat.roughness),
+        ("transmissionFactor", mat.transmission),
+    ] {
+        if v > 1.0 {
+            report.warnings.push(format!(
+                "material {label}: {field} {v} is above 1; clamped to 1"
+            ));
         }
     }
     // KHR_materials_ior: ior 0 means an infinitely dense medium; treat as a very high IOR.
@@ -630,6 +784,32 @@ fn load_material(
     mat.roughness = mat.roughness.clamp(0.0, 1.0);
     mat.transmission = mat.transmission.clamp(0.0, 1.0);
     Ok(mat)
+}
+
+/// Checks that an accessor's elements lie inside its buffer view (the reader would otherwise
+/// just return nothing, reported as a missing attribute).
+fn accessor_fits(a: &gltf::Accessor) -> Result<(), String> {
+    let Some(view) = a.view() else {
+        return Ok(()); // sparse-only or zero-filled: nothing to read past
+    };
+    let size = a.size();
+    let stride = view.stride().unwrap_or(size).max(size);
+    let needed = (a.count() as u128)
+        .checked_sub(1)
+        .map_or(0, |c| c * stride as u128 + size as u128)
+        + a.offset() as u128;
+    if needed > view.length() as u128 {
+        return Err(format!(
+            "accessor {} has count {} ({} bytes each, offset {}), which needs {needed} bytes, but its buffer view {} holds {}",
+            a.index(),
+            a.count(),
+            stride,
+            a.offset(),
+            view.index(),
+            view.length()
+        ));
+    }
+    Ok(())
 }
 
 /// The accessors a primitive's vertices come from (POSITION, NORMAL, TEXCOORD_0, and TANGENT
@@ -697,6 +877,12 @@ fn load_primitive(
             .map(|a| a.index()),
         world.to_cols_array().map(f32::to_bits),
     );
+    for (semantic, accessor) in p.attributes() {
+        accessor_fits(&accessor).map_err(|e| format!("{label}: attribute {semantic:?}: {e}"))?;
+    }
+    if let Some(accessor) = p.indices() {
+        accessor_fits(&accessor).map_err(|e| format!("{label}: indices: {e}"))?;
+    }
     let (base, n, mut tri_flags) = match vertex_cache.get(&key) {
         Some(&cached) => cached,
         None => {

@@ -1,0 +1,636 @@
+//! What a hostile user tried (issue 17): special files and symlinks as outputs, resumes that
+//! fail, renders that complete no pass, colliding outputs, absurd thread counts and sizes,
+//! glTF buffers that point at devices, FIFOs or files outside the asset — each ends in a clear
+//! error or a deliberate result, never in destroyed files, a hang or an abort.
+
+mod common;
+use common::*;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// What a run of the CLI gave: its exit code (None: killed by a signal) and stderr.
+struct Run {
+    code: Option<i32>,
+    stderr: String,
+}
+
+impl Run {
+    fn ok(&self) -> bool {
+        self.code == Some(0)
+    }
+}
+
+/// Runs lodestar with `args`, killing it (and failing the test) after `timeout`.
+fn run_for(args: &[&str], timeout: Duration) -> Run {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_lodestar"))
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("run lodestar");
+    let start = Instant::now();
+    loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            let mut stderr = String::new();
+            use std::io::Read;
+            child
+                .stderr
+                .take()
+                .unwrap()
+                .read_to_string(&mut stderr)
+                .unwrap();
+            assert!(!stderr.contains("panicked"), "lodestar panicked: {stderr}");
+            return Run {
+                code: status.code(),
+                stderr,
+            };
+        }
+        if start.elapsed() > timeout {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("lodestar {args:?} still running after {timeout:?}");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn run(args: &[&str]) -> Run {
+    run_for(args, Duration::from_secs(120))
+}
+
+fn cornell() -> String {
+    repo().join("scenes/cornell.toml").display().to_string()
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// A small render of the Cornell box to `out` with `extra` flags.
+fn render_small(out: &Path, extra: &[&str]) -> Run {
+    let c = cornell();
+    let mut a = vec![
+        "render",
+        &c,
+        "--width",
+        "16",
+        "--height",
+        "16",
+        "--spp",
+        "2",
+        "--out",
+        s(out),
+    ];
+    a.extend_from_slice(extra);
+    run(&a)
+}
+
+fn mkfifo(path: &Path) {
+    let st = Command::new("mkfifo").arg(path).status().unwrap();
+    assert!(st.success(), "mkfifo failed");
+}
+
+/// Item 1: an `--out` that is a FIFO (a special file, like /dev/null) is refused before
+/// rendering and stays a FIFO; an `--out` that is a symlink is followed: the file it names
+/// gets the image and the link stays a link.
+#[test]
+fn special_files_and_symlinks_as_outputs() {
+    let d = tempfile::tempdir().unwrap();
+    let fifo = d.path().join("pipe.exr");
+    mkfifo(&fifo);
+    let r = render_small(&fifo, &["-q"]);
+    assert_eq!(r.code, Some(1), "{}", r.stderr);
+    assert!(r.stderr.contains("pipe.exr") && r.stderr.contains("not a regular file"));
+    use std::os::unix::fs::FileTypeExt;
+    let ft = std::fs::symlink_metadata(&fifo).unwrap().file_type();
+    assert!(ft.is_fifo(), "the FIFO was replaced");
+    assert!(!d.path().join("pipe.png").exists());
+
+    let real = d.path().join("real.exr");
+    std::fs::write(&real, b"old").unwrap();
+    let link = d.path().join("link.exr");
+    std::os::unix::fs::symlink("real.exr", &link).unwrap();
+    let r = render_small(&link, &["-q", "--set", "output.png=false"]);
+    assert!(r.ok(), "{}", r.stderr);
+    assert!(
+        std::fs::symlink_metadata(&link)
+            .unwrap()
+            .file_type()
+            .is_symlink()
+    );
+    assert!(
+        std::fs::read(&real).unwrap().len() > 100,
+        "the link's target got the EXR"
+    );
+    assert_eq!(exr_bits(&link).len(), 16 * 16 * 3);
+}
+
+/// Item 2: a resume that fails its size check leaves the existing output alone and writes
+/// nothing.
+#[test]
+fn a_failed_resume_keeps_the_existing_output() {
+    let d = tempfile::tempdir().unwrap();
+    let ck = d.path().join("c.ckpt");
+    let keep = d.path().join("keep.exr");
+    let r = render_small(&keep, &["-q", "--checkpoint", s(&ck)]);
+    assert!(r.ok(), "{}", r.stderr);
+    let before = std::fs::read(&keep).unwrap();
+    let png_before = std::fs::read(keep.with_extension("png")).unwrap();
+    let r = run(&[
+        "render",
+        "--resume",
+        s(&ck),
+        "--width",
+        "32",
+        "--spp",
+        "4",
+        "--out",
+        s(&keep),
+        "-q",
+    ]);
+    assert_eq!(r.code, Some(1), "{}", r.stderr);
+    assert!(r.stderr.contains("16×16") && r.stderr.contains("nothing was written"));
+    assert_eq!(
+        std::fs::read(&keep).unwrap(),
+        before,
+        "keep.exr was overwritten"
+    );
+    assert_eq!(
+        std::fs::read(keep.with_extension("png")).unwrap(),
+        png_before
+    );
+}
+
+/// Item 3: a time budget that ends before the first pass does is an error (exit 1) that
+/// writes nothing — not a black 0-spp image over a good file with exit 0 — and keeps an
+/// existing checkpoint.
+#[test]
+fn a_render_that_completes_no_pass_writes_nothing() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("good.exr");
+    let ck = d.path().join("good.ckpt");
+    std::fs::write(&out, b"a good image").unwrap();
+    std::fs::write(&ck, b"a good checkpoint").unwrap();
+    let c = cornell();
+    // A 1024² pass takes seconds; the budget and its slack (0.1 s) end long before.
+    let r = run(&[
+        "render",
+        &c,
+        "--width",
+        "1024",
+        "--height",
+        "1024",
+        "--time",
+        "0.001",
+        "--out",
+        s(&out),
+        "--checkpoint",
+        s(&ck),
+        "-q",
+    ]);
+    assert_eq!(r.code, Some(1), "{}", r.stderr);
+    assert!(
+        r.stderr.contains("before the first pass") && r.stderr.contains("nothing was written"),
+        "{}",
+        r.stderr
+    );
+    assert_eq!(std::fs::read(&out).unwrap(), b"a good image");
+    assert_eq!(std::fs::read(&ck).unwrap(), b"a good checkpoint");
+    assert!(!d.path().join("good.png").exists());
+}
+
+/// Item 4: outputs that name the same file are refused before rendering: `--out x.png` (the
+/// preview would overwrite the EXR), `--stats` or `--checkpoint` equal to `--out`, even
+/// spelled differently.
+#[test]
+fn colliding_outputs_are_refused() {
+    let d = tempfile::tempdir().unwrap();
+    let png = d.path().join("x.png");
+    let r = render_small(&png, &["-q"]);
+    assert_eq!(r.code, Some(1), "{}", r.stderr);
+    assert!(r.stderr.contains("same file"), "{}", r.stderr);
+    assert!(!png.exists());
+    let exr = d.path().join("x.exr");
+    let other_spelling = d.path().join(".").join("x.exr");
+    for flag in ["--stats", "--checkpoint", "--spp-map"] {
+        let r = render_small(&exr, &["-q", flag, s(&other_spelling)]);
+        assert_eq!(r.code, Some(1), "{flag}: {}", r.stderr);
+        assert!(
+            r.stderr.contains("same file") && r.stderr.contains(flag),
+            "{flag}: {}",
+            r.stderr
+        );
+        assert!(!exr.exists());
+    }
+    let r = render_small(
+        &exr,
+        &[
+            "-q",
+            "--stats",
+            s(&d.path().join("s.json")),
+            "--checkpoint",
+            s(&d.path().join("s.json")),
+        ],
+    );
+    assert_eq!(r.code, Some(1), "{}", r.stderr);
+}
+
+/// Item 5: an absurd thread count is capped with a warning (it spawned over 5000 threads and
+/// ignored SIGINT for 13 minutes), and SIGINT stops the render promptly, writing what was done.
+#[test]
+fn huge_thread_counts_are_capped_and_interruptible() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("t.exr");
+    let c = cornell();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_lodestar"))
+        .args([
+            "render",
+            &c,
+            "--threads",
+            "100000",
+            "--width",
+            "64",
+            "--height",
+            "64",
+            "--spp",
+            "1000000",
+            "--out",
+            s(&out),
+        ])
+        .stderr(Stdio::piped())
+        .stdout(Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(1500));
+    let kill = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(kill.success());
+    let start = Instant::now();
+    let status = loop {
+        if let Some(st) = child.try_wait().unwrap() {
+            break st;
+        }
+        if start.elapsed() > Duration::from_secs(30) {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("still running 30 s after SIGINT");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let mut stderr = String::new();
+    use std::io::Read;
+    child
+        .stderr
+        .take()
+        .unwrap()
+        .read_to_string(&mut stderr)
+        .unwrap();
+    assert!(stderr.contains("capped to"), "{stderr}");
+    assert_eq!(status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("interrupted"), "{stderr}");
+    assert!(out.exists(), "the passes done before SIGINT were written");
+}
+
+/// Overwrites the data window of a small EXR's header so that it claims `size`² pixels.
+fn exr_claiming(dir: &Path, size: i32) -> PathBuf {
+    let path = dir.join(format!("claims_{size}.exr"));
+    let mut film = lodestar::film::Film::new(4, 4);
+    for p in &mut film.pixels {
+        p.add(glam::Vec3::ONE, glam::Vec3::ONE, glam::Vec3::Z, 1.0);
+    }
+    lodestar::film::output::write_exr(
+        &film,
+        &[],
+        lodestar::film::adaptive::ErrorEstimator::Variance,
+        &path,
+    )
+    .unwrap();
+    let mut bytes = std::fs::read(&path).unwrap();
+    for name in [&b"dataWindow\0box2i\0"[..], &b"displayWindow\0box2i\0"[..]] {
+        let at = bytes
+            .windows(name.len())
+            .position(|w| w == name)
+            .expect("window attribute")
+            + name.len()
+            + 4;
+        bytes[at + 8..at + 12].copy_from_slice(&(size - 1).to_le_bytes());
+        bytes[at + 12..at + 16].copy_from_slice(&(size - 1).to_le_bytes());
+    }
+    std::fs::write(&path, bytes).unwrap();
+    path
+}
+
+/// Item 6: sizes that do not fit in memory are errors, not allocation aborts (exit 134): a
+/// 32768² render (137 GB of film), and `metrics` inputs or an environment map whose EXR
+/// header claims 200000² pixels (checked from the header before decoding).
+#[test]
+fn absurd_sizes_are_errors_not_aborts() {
+    let d = tempfile::tempdir().unwrap();
+    let c = cornell();
+    let out = d.path().join("big.exr");
+    let r = run(&[
+        "render",
+        &c,
+        "--width",
+        "32768",
+        "--height",
+        "32768",
+        "--out",
+        s(&out),
+        "-q",
+    ]);
+    assert_eq!(r.code, Some(1), "{}", r.stderr);
+    assert!(r.stderr.contains("GB of memory"), "{}", r.stderr);
+    let huge = exr_claiming(d.path(), 200_000);
+    let small = exr_claiming(d.path(), 4);
+    let r = run(&["metrics", s(&huge), s(&small)]);
+    assert_eq!(r.code, Some(1), "{}", r.stderr);
+    assert!(
+        r.stderr.contains("claims_200000.exr") && r.stderr.contains("200000×200000"),
+        "{}",
+        r.stderr
+    );
+    let r = run(&[
+        "render",
+        &c,
+        "--width",
+        "8",
+        "--height",
+        "8",
+        "--spp",
+        "1",
+        "--set",
+        &format!("environment.map={:?}", huge.display().to_string()),
+        "--out",
+        s(&out),
+        "-q",
+    ]);
+    assert_eq!(r.code, Some(1), "{}", r.stderr);
+    assert!(r.stderr.contains("200000×200000"), "{}", r.stderr);
+}
+
+/// A one-triangle glTF whose buffer is the URI `uri` (36 bytes of positions).
+fn gltf_with_buffer(uri: &str) -> String {
+    format!(
+        r#"{{"asset": {{"version": "2.0"}}, "scene": 0, "scenes": [{{"nodes": [0]}}],
+  "nodes": [{{"mesh": 0}}],
+  "meshes": [{{"primitives": [{{"attributes": {{"POSITION": 0}}}}]}}],
+  "buffers": [{{"byteLength": 36, "uri": {uri:?}}}],
+  "bufferViews": [{{"buffer": 0, "byteLength": 36}}],
+  "accessors": [{{"bufferView": 0, "componentType": 5126, "count": 3, "type": "VEC3", "min": [0,0,0], "max": [1,1,0]}}]}}"#
+    )
+}
+
+fn triangle_bytes() -> Vec<u8> {
+    [0f32, 0., 0., 1., 0., 0., 0., 1., 0.]
+        .iter()
+        .flat_map(|f| f.to_le_bytes())
+        .collect()
+}
+
+/// Item 7: buffer URIs are read only from regular files inside the asset's folder and never
+/// past their byteLength: a FIFO does not hang, `/dev/zero` does not eat memory, absolute
+/// paths, `..` and a symlink out of the folder are refused unless
+/// `scene.allow_external_paths`; a buffer file longer than byteLength is read only to it.
+#[test]
+fn buffer_uris_are_bounded_and_stay_in_the_folder() {
+    let outside = tempfile::tempdir().unwrap();
+    let secret = outside.path().join("secret.bin");
+    std::fs::write(&secret, triangle_bytes()).unwrap();
+    let d = tempfile::tempdir().unwrap();
+    let asset = d.path().join("asset");
+    std::fs::create_dir(&asset).unwrap();
+    mkfifo(&asset.join("pipe.bin"));
+    std::os::unix::fs::symlink(&secret, asset.join("link.bin")).unwrap();
+    let mut long = triangle_bytes();
+    long.resize(1 << 20, 7);
+    std::fs::write(asset.join("long.bin"), &long).unwrap();
+    let out = d.path().join("o.exr");
+    let render = |uri: &str, extra: &[&str]| {
+        let g = asset.join("t.gltf");
+        std::fs::write(&g, gltf_with_buffer(uri)).unwrap();
+        let mut a = vec![
+            "render",
+            s(&g),
+            "--width",
+            "4",
+            "--height",
+            "4",
+            "--spp",
+            "1",
+            "--out",
+            s(&out),
+            "-q",
+        ];
+        a.extend_from_slice(extra);
+        run_for(&a, Duration::from_secs(60))
+    };
+    for (uri, says) in [
+        ("pipe.bin", "not a regular file"),
+        ("/dev/zero", "not a regular file"),
+        (secret.to_str().unwrap(), "outside the glTF's folder"),
+        ("../../secret.bin", "No such file"),
+        ("link.bin", "outside the glTF's folder"),
+    ] {
+        let r = render(uri, &[]);
+        assert_eq!(r.code, Some(1), "{uri}: {}", r.stderr);
+        assert!(r.stderr.contains(says), "{uri}: {}", r.stderr);
+    }
+    let rel = format!(
+        "../{}/secret.bin",
+        outside.path().file_name().unwrap().to_str().unwrap()
+    );
+    std::fs::rename(&secret, d.path().join("secret.bin")).unwrap();
+    let r = render("../secret.bin", &[]);
+    assert!(
+        r.stderr.contains("outside the glTF's folder"),
+        "{}",
+        r.stderr
+    );
+    let _ = rel;
+    let r = render(
+        "../secret.bin",
+        &["--set", "scene.allow_external_paths=true"],
+    );
+    assert!(r.ok(), "{}", r.stderr);
+    let r = render("long.bin", &[]);
+    assert!(r.ok(), "{}", r.stderr);
+}
+
+/// Item 8: output paths are checked before rendering: `--out` naming a directory,
+/// `--stats`/`--spp-map`/`--checkpoint` into a missing folder, a duplicate AOV — each fails
+/// at once, before any pass (the summary line never appears).
+#[test]
+fn every_output_is_checked_before_rendering() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("o.exr");
+    let dir = d.path().join("adir");
+    std::fs::create_dir(&dir).unwrap();
+    let r = render_small(&dir, &["-q"]);
+    assert_eq!(r.code, Some(1), "{}", r.stderr);
+    assert!(r.stderr.contains("is a directory"), "{}", r.stderr);
+    let missing = d.path().join("missing/x");
+    for flag in ["--stats", "--spp-map", "--checkpoint"] {
+        let r = render_small(&out, &["-q", flag, s(&missing)]);
+        assert_eq!(r.code, Some(1), "{flag}: {}", r.stderr);
+        assert!(
+            r.stderr.contains(flag) && r.stderr.contains("missing/x"),
+            "{flag}: {}",
+            r.stderr
+        );
+        assert!(
+            !r.stderr.contains("Msamples/s") && !out.exists(),
+            "{flag}: rendered first"
+        );
+    }
+    let r = render_small(
+        &out,
+        &["-q", "--set", r#"output.aovs=["spp","depth","spp"]"#],
+    );
+    assert_eq!(r.code, Some(1), "{}", r.stderr);
+    assert!(r.stderr.contains("\"spp\" twice"), "{}", r.stderr);
+    assert!(!out.exists());
+}
+
+/// Item 11: `render OTHER --resume CK` with OTHER a different scene is refused; the
+/// checkpoint's own scene is accepted.
+#[test]
+fn a_resume_refuses_another_scene() {
+    let d = tempfile::tempdir().unwrap();
+    let ck = d.path().join("c.ckpt");
+    let r = render_small(&d.path().join("a.exr"), &["-q", "--checkpoint", s(&ck)]);
+    assert!(r.ok(), "{}", r.stderr);
+    let other = repo().join("scenes/materials.toml");
+    let out = d.path().join("b.exr");
+    let r = run(&[
+        "render",
+        s(&other),
+        "--resume",
+        s(&ck),
+        "--spp",
+        "4",
+        "--out",
+        s(&out),
+        "-q",
+    ]);
+    assert_eq!(r.code, Some(1), "{}", r.stderr);
+    assert!(
+        r.stderr.contains("materials.gltf") && r.stderr.contains("cornell.gltf"),
+        "{}",
+        r.stderr
+    );
+    assert!(!out.exists());
+    let c = cornell();
+    let r = run(&[
+        "render",
+        &c,
+        "--resume",
+        s(&ck),
+        "--spp",
+        "4",
+        "--out",
+        s(&out),
+        "-q",
+    ]);
+    assert!(r.ok(), "{}", r.stderr);
+}
+
+/// A one-triangle glTF (embedded buffer) with `material` JSON and `accessor_count`.
+fn gltf_material(material: &str, accessor_count: u64) -> String {
+    let b64 = {
+        const T: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+        let bytes = triangle_bytes();
+        let mut out = String::new();
+        for c in bytes.chunks(3) {
+            let n = (c[0] as u32) << 16
+                | (*c.get(1).unwrap_or(&0) as u32) << 8
+                | *c.get(2).unwrap_or(&0) as u32;
+            for i in 0..4 {
+                out.push(if i <= c.len() {
+                    T[(n >> (18 - 6 * i) & 63) as usize] as char
+                } else {
+                    '='
+                });
+            }
+        }
+        out
+    };
+    format!(
+        r#"{{"asset": {{"version": "2.0"}}, "scene": 0, "scenes": [{{"nodes": [0]}}],
+  "nodes": [{{"mesh": 0}}],
+  "meshes": [{{"primitives": [{{"attributes": {{"POSITION": 0}}, "material": 0}}]}}],
+  "materials": [{material}],
+  "buffers": [{{"byteLength": 36, "uri": "data:application/octet-stream;base64,{b64}"}}],
+  "bufferViews": [{{"buffer": 0, "byteLength": 36}}],
+  "accessors": [{{"bufferView": 0, "componentType": 5126, "count": {accessor_count}, "type": "VEC3", "min": [0,0,0], "max": [1,1,0]}}]}}"#
+    )
+}
+
+/// Item 12: negative roughness or metallic factors are errors naming the material and
+/// field (they were clamped silently); an emissive factor so large the light's power
+/// overflows is an error (the light vanished: "0 emissive triangles"); an accessor whose count
+/// runs past its buffer view says so (it was reported as "no POSITION attribute").
+#[test]
+fn bad_material_factors_and_accessor_counts_are_named() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("o.exr");
+    let load = |material: &str, count: u64| {
+        let g = d.path().join("m.gltf");
+        std::fs::write(&g, gltf_material(material, count)).unwrap();
+        run(&["info", s(&g)])
+    };
+    let _ = &out;
+    for (m, field) in [
+        (
+            r#"{"name": "rough", "pbrMetallicRoughness": {"roughnessFactor": -0.5}}"#,
+            "roughnessFactor",
+        ),
+        (
+            r#"{"name": "metal", "pbrMetallicRoughness": {"metallicFactor": -1}}"#,
+            "metallicFactor",
+        ),
+        (
+            r#"{"name": "hot", "emissiveFactor": [1e38, 1e38, 1e38]}"#,
+            "emissiveFactor",
+        ),
+    ] {
+        let r = load(m, 3);
+        assert_eq!(r.code, Some(1), "{m}: {}", r.stderr);
+        assert!(r.stderr.contains(field), "{m}: {}", r.stderr);
+    }
+    let r = load(r#"{"name": "ok", "emissiveFactor": [1e6, 1e6, 1e6]}"#, 3);
+    assert!(r.ok(), "{}", r.stderr);
+    let r = load(r#"{"name": "ok"}"#, 1 << 40);
+    assert_eq!(r.code, Some(1), "{}", r.stderr);
+    assert!(
+        r.stderr.contains("count 1099511627776") && !r.stderr.contains("no POSITION"),
+        "{}",
+        r.stderr
+    );
+}
+
+/// Item 13: `--checkpoint-every` must be a finite number ≥ 0, and needs `--checkpoint`.
+#[test]
+fn checkpoint_every_is_checked() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("o.exr");
+    let ck = d.path().join("c.ckpt");
+    for v in ["-1", "nan", "inf"] {
+        let every = format!("--checkpoint-every={v}");
+        let r = render_small(&out, &["-q", "--checkpoint", s(&ck), &every]);
+        assert_eq!(r.code, Some(1), "{v}: {}", r.stderr);
+        assert!(r.stderr.contains("--checkpoint-every"), "{v}: {}", r.stderr);
+    }
+    let r = render_small(&out, &["-q", "--checkpoint-every", "5"]);
+    assert_eq!(r.code, Some(1), "{}", r.stderr);
+    assert!(r.stderr.contains("needs --checkpoint"), "{}", r.stderr);
+    assert!(!out.exists());
+    let r = render_small(
+        &out,
+        &["-q", "--checkpoint", s(&ck), "--checkpoint-every", "5"],
+    );
+    assert!(r.ok(), "{}", r.stderr);
+}
