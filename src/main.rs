@@ -204,7 +204,40 @@ struct CompareArgs {
     #[arg(long, default_value_t = lodestar::compare::metrics::DEFAULT_DISCARD)]
     discard: f64,
     #[command(flatten)]
-    common: CommonArgs,
+    common: CompareCommonArgs,
+}
+
+/// [`CommonArgs`] without `--width`/`--height`: every variant renders at the reference's
+/// resolution, so those flags could only fail.
+#[derive(clap::Args, Clone, Default)]
+struct CompareCommonArgs {
+    /// An extra TOML layer applied over the scene's settings.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Worker threads (0 = one per core; at most 4 per core).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Random seed, 0–9223372036854775807 (render.seed).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(0..=i64::MAX as u64))]
+    seed: Option<u64>,
+    /// Any config key: --set section.key=value (repeatable).
+    #[arg(long = "set", value_name = "SECTION.KEY=VALUE")]
+    set: Vec<String>,
+    /// No progress output.
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+impl CompareCommonArgs {
+    fn sets(&self) -> Vec<String> {
+        CommonArgs {
+            threads: self.threads,
+            seed: self.seed,
+            set: self.set.clone(),
+            ..Default::default()
+        }
+        .sets()
+    }
 }
 
 /// Builds the layered config for SCENE plus the command-line overrides.
@@ -839,6 +872,9 @@ fn run_compare(a: &CompareArgs) -> Result<(), String> {
         discard: a.discard,
         quiet: a.common.quiet,
     })?;
+    for w in outcome.verdicts.iter().filter_map(|v| v.bias_warning()) {
+        eprintln!("warning: {w}");
+    }
     if !a.common.quiet {
         for v in outcome.verdicts.iter().skip(1) {
             eprintln!(

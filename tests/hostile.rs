@@ -634,3 +634,151 @@ fn checkpoint_every_is_checked() {
     );
     assert!(r.ok(), "{}", r.stderr);
 }
+
+/// Newcomer friction: with stderr not a terminal, progress is a line per pass (there was no
+/// output at all); `-q` silences it.
+#[test]
+fn progress_is_logged_per_pass_off_a_terminal() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("p.exr");
+    let r = render_small(&out, &[]);
+    assert!(r.ok(), "{}", r.stderr);
+    let lines: Vec<&str> = r
+        .stderr
+        .lines()
+        .filter(|l| l.starts_with("pass "))
+        .collect();
+    assert!(!lines.is_empty(), "{}", r.stderr);
+    assert!(lines.last().unwrap().contains("2 spp of 2"), "{}", r.stderr);
+    let r = render_small(&out, &["-q"]);
+    assert!(!r.stderr.contains("pass 1:"), "{}", r.stderr);
+}
+
+/// Newcomer friction: the largest seed TOML can hold is accepted; a larger one is a usage
+/// error naming the range (exit 2); errors of ordinary flags name the flag, not `--set`.
+#[test]
+fn flags_report_their_own_errors() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("s.exr");
+    let r = render_small(&out, &["-q", "--seed", "9223372036854775807"]);
+    assert!(r.ok(), "{}", r.stderr);
+    let r = render_small(&out, &["-q", "--seed", "18446744073709551615"]);
+    assert_eq!(r.code, Some(2), "{}", r.stderr);
+    assert!(
+        r.stderr.contains("9223372036854775807") && !r.stderr.contains("--set"),
+        "{}",
+        r.stderr
+    );
+    let r = render_small(&out, &["-q", "--integrator", "fast"]);
+    assert_eq!(r.code, Some(1), "{}", r.stderr);
+    assert!(
+        r.stderr.contains("--integrator fast") && !r.stderr.contains("--set"),
+        "{}",
+        r.stderr
+    );
+}
+
+fn stats_of(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+/// Newcomer friction: the stats JSON's `mean_spp` is the summary line's spp (an adaptive
+/// render's `spp` is the fewest any pixel has, and the summary says so); after `--resume`
+/// samples/s counts this run's samples only (it was inflated up to 7079 M/s).
+#[test]
+fn stats_agree_with_the_summary_and_resume_rates_are_honest() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("a.exr");
+    let stats = d.path().join("a.json");
+    let c = cornell();
+    let r = run(&[
+        "render",
+        &c,
+        "--width",
+        "24",
+        "--height",
+        "24",
+        "--spp",
+        "64",
+        "--adaptive",
+        "on",
+        "--threshold",
+        "0.05",
+        "--set",
+        "adaptive.min_spp=16",
+        "--out",
+        s(&out),
+        "--stats",
+        s(&stats),
+        "-q",
+    ]);
+    assert!(r.ok(), "{}", r.stderr);
+    let j = stats_of(&stats);
+    let mean = j["mean_spp"].as_f64().unwrap();
+    assert!((mean * 576.0 - j["samples"].as_f64().unwrap()).abs() < 1e-6);
+    assert!(r.stderr.contains(&format!("{mean:.1} spp")), "{}", r.stderr);
+    let min = j["spp"].as_u64().unwrap();
+    if (mean - min as f64).abs() > 0.05 {
+        assert!(
+            r.stderr.contains(&format!("at least {min} in every pixel")),
+            "{}",
+            r.stderr
+        );
+    }
+
+    let ck = d.path().join("c.ckpt");
+    let r = render_small(&out, &["-q", "--checkpoint", s(&ck)]);
+    assert!(r.ok(), "{}", r.stderr);
+    let r = run(&[
+        "render",
+        "--resume",
+        s(&ck),
+        "--spp",
+        "6",
+        "--out",
+        s(&out),
+        "--stats",
+        s(&stats),
+        "-q",
+    ]);
+    assert!(r.ok(), "{}", r.stderr);
+    let j = stats_of(&stats);
+    let new = j["samples"].as_f64().unwrap() - 2.0 * 256.0;
+    let rate = j["samples_per_second"].as_f64().unwrap() * j["render_seconds"].as_f64().unwrap();
+    assert!(
+        (rate / new - 1.0).abs() < 1e-6,
+        "samples/s × seconds = {rate}, this run's samples {new}"
+    );
+}
+
+/// Newcomer friction: `compare --help` offers no `--width`/`--height` (renders take the
+/// reference's resolution, so they always failed), and `render --help` explains them.
+#[test]
+fn help_offers_only_flags_that_work() {
+    let out = Command::new(env!("CARGO_BIN_EXE_lodestar"))
+        .args(["compare", "--help"])
+        .output()
+        .unwrap();
+    let help = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        help.contains("--reference") && !help.contains("--width") && !help.contains("--height")
+    );
+    let out = Command::new(env!("CARGO_BIN_EXE_lodestar"))
+        .args(["render", "--help"])
+        .output()
+        .unwrap();
+    let help = String::from_utf8_lossy(&out.stdout);
+    for flag in ["--width <WIDTH>", "--height <HEIGHT>", "--seed <SEED>"] {
+        let line = help.lines().find(|l| l.contains(flag)).unwrap_or_default();
+        let next = help
+            .lines()
+            .skip_while(|l| !l.contains(flag))
+            .nth(1)
+            .unwrap_or_default();
+        assert!(
+            line.trim().len() > flag.len()
+                || next.trim().len() > 3 && !next.trim().starts_with('-'),
+            "{flag} has no help text:\n{help}"
+        );
+    }
+}

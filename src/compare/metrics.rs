@@ -62,6 +62,41 @@ fn check_sizes(image: &[Vec3], reference: &[Vec3]) -> Result<(), String> {
 
 /// relMSE of one pixel: mean over its channels of (v − r)² / (r² + ε).
 #[inline]
+/// How far an image's mean is from the reference's, in units of its own noise: for each
+/// channel, (mean of the film − mean of the reference) / the standard error of the film's
+/// mean (the pixels' variances of their means, summed, over pixels²); the channel with the
+/// largest |z|. Returns (relative offset of that channel's mean, z). An unbiased estimator
+/// stays within a few units; a biased one (a depth limit, clamping) grows with the samples.
+/// The reference's own noise is not counted, so a noisy reference flags sooner.
+pub fn mean_offset(film: &crate::film::Film, reference: &[Vec3]) -> (f64, f64) {
+    let n = film.pixels.len().max(1) as f64;
+    let mut worst = (0.0, 0.0);
+    for c in 0..3 {
+        let (mut m, mut r, mut var) = (0.0f64, 0.0f64, 0.0f64);
+        for (p, q) in film.pixels.iter().zip(reference) {
+            m += p.mean()[c] as f64;
+            r += q[c] as f64;
+            var += p.variance_of_mean()[c] as f64;
+        }
+        let (m, r, se) = (m / n, r / n, var.max(0.0).sqrt() / n);
+        let z = if se > 0.0 {
+            (m - r) / se
+        } else if m == r {
+            0.0
+        } else {
+            f64::INFINITY.copysign(m - r)
+        };
+        if z.abs() > f64::abs(worst.1) || c == 0 {
+            worst = ((m - r) / r.abs().max(1e-12), z);
+        }
+    }
+    worst
+}
+
+/// |z| of [`mean_offset`] beyond which `compare` calls a variant biased: far past the noise
+/// of any unbiased estimator (a 5σ event has odds of 1 in 1.7 million per channel).
+pub const BIAS_Z: f64 = 5.0;
+
 pub fn pixel_rel_mse(v: Vec3, r: Vec3) -> f64 {
     let mut s = 0.0;
     for c in 0..3 {

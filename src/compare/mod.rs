@@ -255,7 +255,10 @@ pub fn run(opts: &CompareOptions) -> Result<Outcome, String> {
     files.push(csv);
 
     let metric = opts.metric;
-    let verdicts = report::verdicts(&all, metric);
+    let mut verdicts = report::verdicts(&all, metric);
+    for (v, r) in verdicts.iter_mut().zip(&all) {
+        v.mean_offset = metrics::mean_offset(&r.film, &reference);
+    }
     let series: Vec<plot::Series> = all
         .iter()
         .map(|r| plot::Series {

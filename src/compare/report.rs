@@ -123,6 +123,30 @@ pub struct Verdict {
     pub speedup: Option<f64>,
     /// (error·time) of the baseline over that of the variant.
     pub efficiency_ratio: f64,
+    /// The final image's mean against the reference's: (relative offset, z in units of its
+    /// own noise; see [`crate::compare::metrics::mean_offset`]). 0 until set.
+    pub mean_offset: (f64, f64),
+}
+
+impl Verdict {
+    /// Is the final image's mean off the reference beyond its noise? Then it converges to
+    /// another image, and its speed-up is no like-for-like comparison.
+    pub fn biased(&self) -> bool {
+        self.mean_offset.1.abs() > crate::compare::metrics::BIAS_Z
+    }
+
+    /// A warning for a biased variant, else `None`.
+    pub fn bias_warning(&self) -> Option<String> {
+        self.biased().then(|| {
+            format!(
+                "{}'s mean is {:+.2}% off the reference, {:.0}× its own noise (z = {:.1}): it converges to a different image (a depth limit, clamping, a bias) — its error and speed-up are not like for like",
+                self.name,
+                100.0 * self.mean_offset.0,
+                self.mean_offset.1.abs(),
+                self.mean_offset.1
+            )
+        })
+    }
 }
 
 /// The curve of `run` in `metric`: (seconds, error) per snapshot.
@@ -157,17 +181,19 @@ pub fn verdicts(runs: &[Run], metric: Metric) -> Vec<Verdict> {
                 reach,
                 speedup: reach.time().map(|t| base_t / t.max(1e-12)),
                 efficiency_ratio: (level * base_t) / (e * fin.seconds),
+                mean_offset: (0.0, 0.0),
             }
         })
         .collect()
 }
 
-/// The variant (not the baseline) with the largest speed-up, if any reached the level.
+/// The variant (not the baseline) with the largest speed-up, if any reached the level; a
+/// biased variant is never named fastest.
 pub fn fastest(verdicts: &[Verdict]) -> Option<&Verdict> {
     verdicts
         .iter()
         .skip(1)
-        .filter(|v| v.speedup.is_some())
+        .filter(|v| v.speedup.is_some() && !v.biased())
         .max_by(|a, b| {
             a.speedup
                 .unwrap_or(0.0)
@@ -339,6 +365,13 @@ pub fn markdown(r: &ReportInput) -> String {
             );
         }
     }
+    for v in r.verdicts.iter().filter(|v| v.biased()) {
+        let _ = writeln!(
+            s,
+            "**Warning**: {}.\n",
+            v.bias_warning().unwrap_or_default()
+        );
+    }
     let _ = writeln!(
         s,
         "| variant | overrides | time (s) | spp | Msamples/s | relMSE | trimmed relMSE | MSE | MAPE | mean ratio | bias | time to {base}'s final {label} | speed-up | efficiency ratio |"
@@ -419,6 +452,49 @@ pub fn markdown(r: &ReportInput) -> String {
 
 #[cfg(test)]
 mod tests {
+
+    /// A biased variant — mean 0.95 of the reference, as `max_depth 4` gave — is flagged
+    /// and never named fastest, however fast; an unbiased one of the same noise is neither.
+    #[test]
+    fn biased_variants_are_flagged_not_fastest() {
+        use crate::film::Film;
+        use glam::Vec3;
+        let reference = vec![Vec3::splat(0.5); 32 * 32];
+        let noisy = |scale: f32| {
+            let mut f = Film::new(32, 32);
+            for (i, p) in f.pixels.iter_mut().enumerate() {
+                for k in 0..16u32 {
+                    let u = ((i as u32).wrapping_mul(2654435761) ^ k.wrapping_mul(40503)) % 1000;
+                    let u = u as f32 / 1000.0;
+                    p.add(Vec3::splat(scale * u), Vec3::ONE, Vec3::Z, 1.0);
+                }
+            }
+            f
+        };
+        // Means of 16 hashed uniforms times 1.0 average ≈ 0.5: the reference.
+        let (off, z) = crate::compare::metrics::mean_offset(&noisy(1.0), &reference);
+        assert!(z.abs() < 5.0 && off.abs() < 0.01, "unbiased: {off} {z}");
+        let (off, z) = crate::compare::metrics::mean_offset(&noisy(0.95), &reference);
+        assert!(z < -5.0 && (off + 0.05).abs() < 0.01, "biased: {off} {z}");
+        let v = |name: &str, speedup: f64, z: f64| Verdict {
+            name: name.into(),
+            final_error: 0.1,
+            seconds: 1.0,
+            reach: Reach::At(1.0 / speedup),
+            speedup: Some(speedup),
+            efficiency_ratio: speedup,
+            mean_offset: (-0.05, z),
+        };
+        let vs = [
+            v("bsdf", 1.0, 0.0),
+            v("shallow", 9.0, -40.0),
+            v("mis", 3.0, 0.7),
+        ];
+        assert!(vs[1].biased() && !vs[2].biased());
+        assert_eq!(fastest(&vs).unwrap().name, "mis");
+        assert!(vs[1].bias_warning().unwrap().contains("-5.00%"));
+    }
+
     use super::*;
 
     #[test]

@@ -321,21 +321,47 @@ pub fn check_exr_size(path: &Path) -> Result<(), String> {
 }
 
 /// A false-colour PNG of the per-pixel sample counts (dark blue = fewest, yellow = most, on a
-/// linear scale from 0 to the maximum count).
-pub fn write_spp_map(film: &Film, path: &Path) -> Result<(), String> {
-    let max = film
-        .pixels
-        .iter()
-        .map(|p| p.count)
-        .max()
-        .unwrap_or(0)
-        .max(1) as f32;
-    let mut bytes = Vec::with_capacity(film.pixels.len() * 3);
+/// linear scale from 0 to the maximum count), with a legend strip below the image: the ramp
+/// from 0 (left) to the maximum (right) with ticks at every quarter. Returns the maximum count,
+/// the legend's right end, for the caller to print.
+pub fn write_spp_map(film: &Film, path: &Path) -> Result<u32, String> {
+    let max_count = film.pixels.iter().map(|p| p.count).max().unwrap_or(0);
+    let max = max_count.max(1) as f32;
+    let (w, h) = (film.width, film.height);
+    let strip = legend_height(h);
+    let mut bytes = Vec::with_capacity((w * (h + strip)) as usize * 3);
     for p in &film.pixels {
         let c = false_colour(p.count as f32 / max);
         bytes.extend_from_slice(&c);
     }
-    save_rgb_png(film.width, film.height, bytes, path)
+    bytes.extend(legend_strip(w, strip));
+    save_rgb_png(w, h + strip, bytes, path)?;
+    Ok(max_count)
+}
+
+/// Rows of the spp map's legend strip for an image `h` rows high (0 for tiny images).
+fn legend_height(h: u32) -> u32 {
+    if h < 16 { 0 } else { (h / 16).clamp(6, 32) }
+}
+
+/// The legend: a white separator row, then the ramp left to right with dark ticks at 0, ¼,
+/// ½, ¾ and 1 of the maximum in its lower half.
+fn legend_strip(w: u32, rows: u32) -> Vec<u8> {
+    let mut out = Vec::with_capacity((w * rows) as usize * 3);
+    let ticks: Vec<u32> = (0..=4).map(|k| (k * (w - 1)) / 4).collect();
+    for y in 0..rows {
+        for x in 0..w {
+            let c = if y == 0 {
+                [255, 255, 255]
+            } else if y >= rows / 2 && ticks.contains(&x) {
+                [0, 0, 0]
+            } else {
+                false_colour(x as f32 / (w - 1).max(1) as f32)
+            };
+            out.extend_from_slice(&c);
+        }
+    }
+    out
 }
 
 /// A perceptually ordered colour ramp (piecewise-linear through viridis-like key colours).
@@ -364,6 +390,33 @@ pub fn false_colour(t: f32) -> [u8; 3] {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The spp map carries its legend: below the image, the ramp from the colour of 0 samples
+    /// to that of the maximum, with ticks; the maximum comes back for the caller to print.
+    #[test]
+    fn spp_map_has_a_legend() {
+        let mut film = Film::new(64, 32);
+        for (i, p) in film.pixels.iter_mut().enumerate() {
+            for _ in 0..(i % 5) {
+                p.add(Vec3::ONE, Vec3::ONE, Vec3::Z, 1.0);
+            }
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("spp.png");
+        assert_eq!(write_spp_map(&film, &path).unwrap(), 4);
+        let img = image::open(&path).unwrap().to_rgb8();
+        let strip = legend_height(32);
+        assert_eq!((img.width(), img.height()), (64, 32 + strip));
+        let y = 32 + 1;
+        assert_eq!(img.get_pixel(1, y).0, false_colour(1.0 / 63.0));
+        assert_eq!(img.get_pixel(62, y).0, false_colour(62.0 / 63.0));
+        assert_eq!(img.get_pixel(0, 32 + strip - 1).0, [0, 0, 0], "a tick at 0");
+        assert_eq!(
+            img.get_pixel(63, 32 + strip - 1).0,
+            [0, 0, 0],
+            "a tick at the maximum"
+        );
+    }
 
     /// A write that succeeds replaces the file; one that fails leaves the old one — and no
     /// temporary file either way.

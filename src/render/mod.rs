@@ -389,8 +389,13 @@ pub fn render_with<L: Learner>(
             counts,
             render_seconds,
             learner,
-            resumed_samples,
         )
+    };
+    // This run's samples only: a resumed checkpoint's were rendered before the clock started.
+    let stats = RenderStats {
+        samples_per_second: (stats.samples - resumed_samples.min(stats.samples)) as f64
+            / render_seconds.max(1e-9),
+        ..stats
     };
     RenderResult { film, stats, error }
 }
@@ -453,7 +458,6 @@ fn summary<L: Learner>(
     counts: RayCounts,
     render_seconds: f64,
     learner: &L,
-    resumed_samples: u64,
 ) -> RenderStats {
     let samples = film.total_samples();
     let n_pixels = (film.width as f64 * film.height as f64).max(1.0);
@@ -482,8 +486,7 @@ fn summary<L: Learner>(
             .map_or(0.0, |b| b.build_time().as_secs_f64()),
         light_bvh_bytes: prepared.light_sampler.bvh().map_or(0, |b| b.memory_bytes()),
         mean_spp: samples as f64 / n_pixels,
-        samples_per_second: (samples - resumed_samples.min(samples)) as f64
-            / render_seconds.max(1e-9),
+        samples_per_second: samples as f64 / render_seconds.max(1e-9),
         rays: counts,
         peak_memory_bytes: peak_memory_bytes(),
         invalid_samples: film.invalid_samples(),
@@ -580,8 +583,11 @@ pub fn write_outputs(result: &RenderResult, config: &Config) -> Result<Vec<Strin
     }
     if !config.output.spp_map.is_empty() {
         let path = Path::new(&config.output.spp_map);
-        crate::film::output::write_spp_map(&result.film, path)?;
-        written.push(path.display().to_string());
+        let max = crate::film::output::write_spp_map(&result.film, path)?;
+        written.push(format!(
+            "{} (legend below the image: 0 to {max} spp, linear)",
+            path.display()
+        ));
     }
     if !config.output.stats.is_empty() {
         let path = Path::new(&config.output.stats);
