@@ -1,27 +1,36 @@
 //! Checkpoints: the full render state — film sums, squared sums, sample counts, the adaptive
 //! sampler's state, the seed and every setting — in one file, written atomically (to a
 //! temporary file in the same folder, then renamed), so a crash never leaves a truncated
-//! checkpoint. Resuming continues exactly where the render stopped: because each pixel adds
-//! its samples in sample-index order, a resumed render with a sample budget is bit-identical
-//! to an uninterrupted one.
+//! checkpoint. Resuming continues exactly where the render stopped: each pixel's samples are
+//! a function of the seed and their sample indices and its sums are order-independent, so a
+//! resumed render with a sample budget is bit-identical to an uninterrupted one. A render
+//! shard (`render.shard`) is written in this format too, and `lodestar merge` reads it.
 //!
 //! The format: a magic line, a length-prefixed JSON header (read with serde: a format
-//! version, the image size, the driver state, any learner's state, and the config as TOML
-//! text), then the pixel records as little-endian numbers — the film is tens to hundreds of
-//! megabytes of plain numbers, which a text format would bloat tenfold. A checkpoint of another
-//! format version, or from another program, is refused with a clear error.
+//! version, the image size, the driver state, any learner's state, the scene's fingerprint, a
+//! CRC-32 of the pixel records, and the config as TOML text), then the pixel records as
+//! little-endian numbers — the film is tens to hundreds of megabytes of plain numbers, which a
+//! text format would bloat tenfold. A checkpoint of another format version, or from another
+//! program, is refused with a clear error; so is one whose records do not match their CRC.
 
 use crate::config::Config;
+use crate::film::exact::ExactSum;
 use crate::film::{Film, Pixel};
-use glam::{DVec3, Vec3};
+use glam::DVec3;
 use std::io::{Read, Write};
 use std::path::Path;
 
 const MAGIC: &[u8; 16] = b"LODESTAR-CKPT-1\n";
-const PIXEL_BYTES: usize = 12 * 8 + 2 * 4 + 7 * 4;
+/// One pixel record: seven order-independent sums (radiance, squares, depth: an `i32` top bin
+/// and three `i64` bins each), the adaptive state (three + two `f64`), two `u32` counts and six
+/// `i64` fixed-point AOV sums.
+const EXACT_BYTES: usize = 4 + 3 * 8;
+const PIXEL_BYTES: usize = 7 * EXACT_BYTES + 5 * 8 + 2 * 4 + 6 * 8;
 
 /// The header's format version; bumped whenever the header or the pixel records change.
-pub const FORMAT_VERSION: u32 = 2;
+/// 3: order-independent sums in the records, a CRC-32 of the body, the scene's fingerprint and
+/// the stop reason in the header.
+pub const FORMAT_VERSION: u32 = 3;
 
 /// Driver state that a resumed render needs besides the film.
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -39,6 +48,10 @@ pub struct DriverState {
     /// The learner's state (path guiding's field, …), if the render had one.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub learner: Option<serde_json::Value>,
+    /// Why the render stopped, in a checkpoint written at its end (`render::StopReason`'s
+    /// text); empty in one written while it ran.
+    #[serde(default)]
+    pub stop_reason: String,
 }
 
 /// The JSON header.
@@ -49,56 +62,88 @@ struct Header {
     width: u32,
     height: u32,
     driver: DriverState,
+    /// [`crate::scene::Scene::fingerprint`] of the scene rendered.
+    scene: String,
+    /// CRC-32 of the pixel records (8 hex digits).
+    body_crc32: String,
     /// The render's settings as TOML text.
     config: String,
 }
 
-/// Writes a checkpoint atomically.
-pub fn write(path: &Path, config: &Config, film: &Film, state: &DriverState) -> Result<(), String> {
+/// Everything a checkpoint holds.
+pub struct Checkpoint {
+    pub config: Config,
+    pub film: Film,
+    pub state: DriverState,
+    /// The scene's fingerprint.
+    pub scene: String,
+}
+
+fn put_exact(bytes: &mut Vec<u8>, s: &ExactSum) {
+    let (top, bins) = s.to_parts();
+    bytes.extend_from_slice(&top.to_le_bytes());
+    for b in bins {
+        bytes.extend_from_slice(&b.to_le_bytes());
+    }
+}
+
+/// Writes a checkpoint of `film` (of the scene with fingerprint `scene`) atomically.
+pub fn write(
+    path: &Path,
+    config: &Config,
+    film: &Film,
+    state: &DriverState,
+    scene: &str,
+) -> Result<(), String> {
+    let mut body = Vec::with_capacity(film.pixels.len() * PIXEL_BYTES);
+    for p in &film.pixels {
+        for s in p.sum.iter().chain(&p.sum_sq).chain([&p.depth]) {
+            put_exact(&mut body, s);
+        }
+        for c in p.sum_even.to_array() {
+            body.extend_from_slice(&c.to_le_bytes());
+        }
+        body.extend_from_slice(&p.lum_mean.to_le_bytes());
+        body.extend_from_slice(&p.lum_m2.to_le_bytes());
+        body.extend_from_slice(&p.count.to_le_bytes());
+        body.extend_from_slice(&p.invalid.to_le_bytes());
+        for v in p.albedo.iter().chain(&p.normal) {
+            body.extend_from_slice(&v.to_le_bytes());
+        }
+    }
     let header = Header {
         version: FORMAT_VERSION,
         width: film.width,
         height: film.height,
         driver: state.clone(),
+        scene: scene.to_string(),
+        body_crc32: format!("{:08x}", crc32fast::hash(&body)),
         config: config.to_toml_string()?,
     };
     let header = serde_json::to_string(&header)
         .map_err(|e| format!("cannot write the checkpoint {}: {e}", path.display()))?;
-    let mut bytes = Vec::with_capacity(64 + header.len() + film.pixels.len() * PIXEL_BYTES);
-    bytes.extend_from_slice(MAGIC);
-    bytes.extend_from_slice(&(header.len() as u64).to_le_bytes());
-    bytes.extend_from_slice(header.as_bytes());
-    for p in &film.pixels {
-        for v in [p.sum, p.sum_sq, p.sum_even] {
-            for c in v.to_array() {
-                bytes.extend_from_slice(&c.to_le_bytes());
-            }
-        }
-        bytes.extend_from_slice(&p.lum_mean.to_le_bytes());
-        bytes.extend_from_slice(&p.lum_m2.to_le_bytes());
-        // Two f64 slots reserved (keeps records 8-byte multiples for later fields).
-        bytes.extend_from_slice(&0f64.to_le_bytes());
-        bytes.extend_from_slice(&p.count.to_le_bytes());
-        bytes.extend_from_slice(&p.invalid.to_le_bytes());
-        for v in [p.albedo, p.normal] {
-            for c in v.to_array() {
-                bytes.extend_from_slice(&c.to_le_bytes());
-            }
-        }
-        bytes.extend_from_slice(&p.depth.to_le_bytes());
-    }
-    crate::film::output::write_atomically(path, |w| w.write_all(&bytes))
-        .map_err(|e| format!("cannot write the checkpoint {}: {e}", path.display()))
+    crate::film::output::write_atomically(path, |w| {
+        w.write_all(MAGIC)?;
+        w.write_all(&(header.len() as u64).to_le_bytes())?;
+        w.write_all(header.as_bytes())?;
+        w.write_all(&body)
+    })
+    .map_err(|e| format!("cannot write the checkpoint {}: {e}", path.display()))
 }
 
 /// The settings stored in a checkpoint, as TOML text (a config layer).
 pub fn read_config_text(path: &Path) -> Result<String, String> {
-    let (config, _, _) = read(path)?;
-    config.to_toml_string()
+    read_checkpoint(path)?.config.to_toml_string()
 }
 
 /// Reads a checkpoint: (config, film, driver state).
 pub fn read(path: &Path) -> Result<(Config, Film, DriverState), String> {
+    let c = read_checkpoint(path)?;
+    Ok((c.config, c.film, c.state))
+}
+
+/// Reads a checkpoint, checking its format version, its size and its body's CRC-32.
+pub fn read_checkpoint(path: &Path) -> Result<Checkpoint, String> {
     let shown = path.display();
     let mut bytes = Vec::new();
     std::fs::File::open(path)
@@ -111,7 +156,7 @@ pub fn read(path: &Path) -> Result<(Config, Film, DriverState), String> {
     let hlen =
         u64::from_le_bytes(bytes[16..24].try_into().map_err(|_| bad("header length"))?) as usize;
     let header = bytes
-        .get(24..24 + hlen)
+        .get(24..24usize.saturating_add(hlen))
         .ok_or_else(|| bad("truncated header"))?;
     let header = std::str::from_utf8(header).map_err(|_| bad("header is not UTF-8"))?;
     // The version first, so an old or newer checkpoint says so rather than "bad header".
@@ -126,45 +171,83 @@ pub fn read(path: &Path) -> Result<(Config, Film, DriverState), String> {
         ));
     }
     let header: Header = serde_json::from_str(header).map_err(|e| bad(&format!("header: {e}")))?;
-    let state = header.driver;
     let (w, h) = (header.width, header.height);
-    let config_text = &header.config;
-    let config = Config::from_toml_str(config_text, &shown.to_string())?;
     let n = w as usize * h as usize;
     let body = &bytes[24 + hlen..];
-    if body.len() != n * PIXEL_BYTES {
-        return Err(bad("pixel data has the wrong length — a truncated file?"));
+    if body.len() != n.saturating_mul(PIXEL_BYTES) {
+        return Err(bad(&format!(
+            "pixel data of {} bytes where a {w}×{h} film has {} — a truncated file?",
+            body.len(),
+            n.saturating_mul(PIXEL_BYTES)
+        )));
     }
+    let crc = format!("{:08x}", crc32fast::hash(body));
+    if crc != header.body_crc32 {
+        return Err(bad(&format!(
+            "the pixel data's CRC-32 is {crc} but the header says {}: the file is corrupt",
+            header.body_crc32
+        )));
+    }
+    let config = Config::from_toml_str(&header.config, &shown.to_string())?;
     let mut film = Film::new(w, h);
     for (i, p) in film.pixels.iter_mut().enumerate() {
-        let r = &body[i * PIXEL_BYTES..(i + 1) * PIXEL_BYTES];
-        let f64_at =
-            |k: usize| f64::from_le_bytes(r[8 * k..8 * k + 8].try_into().unwrap_or([0; 8]));
-        let tail = &r[12 * 8..];
-        let u32_at =
-            |k: usize| u32::from_le_bytes(tail[4 * k..4 * k + 4].try_into().unwrap_or([0; 4]));
-        let f32_at = |k: usize| {
-            f32::from_le_bytes(tail[8 + 4 * k..8 + 4 * k + 4].try_into().unwrap_or([0; 4]))
-        };
-        *p = Pixel {
-            sum: DVec3::new(f64_at(0), f64_at(1), f64_at(2)),
-            sum_sq: DVec3::new(f64_at(3), f64_at(4), f64_at(5)),
-            sum_even: DVec3::new(f64_at(6), f64_at(7), f64_at(8)),
-            lum_mean: f64_at(9),
-            lum_m2: f64_at(10),
-            count: u32_at(0),
-            invalid: u32_at(1),
-            albedo: Vec3::new(f32_at(0), f32_at(1), f32_at(2)),
-            normal: Vec3::new(f32_at(3), f32_at(4), f32_at(5)),
-            depth: f32_at(6),
-        };
+        *p = read_pixel(&body[i * PIXEL_BYTES..(i + 1) * PIXEL_BYTES])
+            .ok_or_else(|| bad(&format!("pixel {i} holds an impossible sum")))?;
     }
-    Ok((config, film, state))
+    Ok(Checkpoint {
+        config,
+        film,
+        state: header.driver,
+        scene: header.scene,
+    })
+}
+
+/// One pixel record (`None` if a sum's top bin is out of range).
+fn read_pixel(r: &[u8]) -> Option<Pixel> {
+    let mut at = 0usize;
+    let mut take = |n: usize| {
+        let s = &r[at..at + n];
+        at += n;
+        s
+    };
+    let mut exact = [ExactSum::default(); 7];
+    for e in &mut exact {
+        let top = i32::from_le_bytes(take(4).try_into().ok()?);
+        let mut bins = [0i64; 3];
+        for b in &mut bins {
+            *b = i64::from_le_bytes(take(8).try_into().ok()?);
+        }
+        *e = ExactSum::from_parts(top, bins)?;
+    }
+    let mut f64s = [0f64; 5];
+    for v in &mut f64s {
+        *v = f64::from_le_bytes(take(8).try_into().ok()?);
+    }
+    let count = u32::from_le_bytes(take(4).try_into().ok()?);
+    let invalid = u32::from_le_bytes(take(4).try_into().ok()?);
+    let mut aov = [0i64; 6];
+    for v in &mut aov {
+        *v = i64::from_le_bytes(take(8).try_into().ok()?);
+    }
+    Some(Pixel {
+        sum: [exact[0], exact[1], exact[2]],
+        sum_sq: [exact[3], exact[4], exact[5]],
+        depth: exact[6],
+        sum_even: DVec3::new(f64s[0], f64s[1], f64s[2]),
+        lum_mean: f64s[3],
+        lum_m2: f64s[4],
+        count,
+        invalid,
+        albedo: [aov[0], aov[1], aov[2]],
+        normal: [aov[3], aov[4], aov[5]],
+    })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    use glam::Vec3;
 
     fn film() -> Film {
         let mut f = Film::new(3, 2);
@@ -183,12 +266,45 @@ mod tests {
             seconds: 1.5,
             pass_spp: 16,
             learner: Some(serde_json::json!({"field": [1, 2, 3]})),
+            stop_reason: "sample budget reached".into(),
         };
-        write(&path, &Config::default(), &film(), &state).unwrap();
-        let (_, f, s) = read(&path).unwrap();
-        assert_eq!(s, state);
-        assert_eq!(f.pixels[4].sum, film().pixels[4].sum);
-        assert_eq!(f.pixels[4].count, 1);
+        write(&path, &Config::default(), &film(), &state, "0123abcd").unwrap();
+        let c = read_checkpoint(&path).unwrap();
+        assert_eq!(c.state, state);
+        assert_eq!(c.scene, "0123abcd");
+        let (a, b) = (&c.film.pixels[4], &film().pixels[4]);
+        assert_eq!((a.sum, a.sum_sq, a.depth), (b.sum, b.sum_sq, b.depth));
+        assert_eq!((a.albedo, a.normal, a.count), (b.albedo, b.normal, 1));
+    }
+
+    /// Issue 17 item 9: a checkpoint whose pixel body was changed (one byte flipped anywhere
+    /// in it) is refused by its CRC-32, with an error naming the file; so is one cut short.
+    #[test]
+    fn corrupt_or_truncated_bodies_are_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("c.ckpt");
+        write(
+            &path,
+            &Config::default(),
+            &film(),
+            &DriverState::default(),
+            "",
+        )
+        .unwrap();
+        let good = std::fs::read(&path).unwrap();
+        let body_start = good.len() - 6 * PIXEL_BYTES;
+        for offset in [body_start, body_start + 4 * PIXEL_BYTES + 9, good.len() - 1] {
+            let mut bad = good.clone();
+            bad[offset] ^= 0x10;
+            std::fs::write(&path, &bad).unwrap();
+            let e = read(&path).expect_err("a corrupt body must be refused");
+            assert!(e.contains("c.ckpt") && e.contains("corrupt"), "{e}");
+        }
+        std::fs::write(&path, &good[..good.len() - 100]).unwrap();
+        let e = read(&path).expect_err("a truncated body must be refused");
+        assert!(e.contains("truncated"), "{e}");
+        std::fs::write(&path, &good).unwrap();
+        assert!(read(&path).is_ok());
     }
 
     /// A checkpoint of the unversioned first format, or of a future version, or with a header
@@ -213,8 +329,15 @@ mod tests {
         std::fs::write(&path, header(r#"{"version":99}"#)).unwrap();
         let e = read(&path).unwrap_err();
         assert!(e.contains("format version 99"), "{e}");
+        // A checkpoint of the previous format (version 2, no body hash) is refused by version.
+        std::fs::write(&path, header(r#"{"version":2,"width":1,"height":1}"#)).unwrap();
+        let e = read(&path).unwrap_err();
+        assert!(
+            e.contains("format version 2") && e.contains("reads version 3"),
+            "{e}"
+        );
         let odd = format!(
-            r#"{{"version":{FORMAT_VERSION},"width":1,"height":1,"config":"","driver":{{"passes":0,"last_active":0,"seconds":0,"colour":1}}}}"#
+            r#"{{"version":{FORMAT_VERSION},"width":1,"height":1,"config":"","scene":"","body_crc32":"","driver":{{"passes":0,"last_active":0,"seconds":0,"colour":1}}}}"#
         );
         std::fs::write(&path, header(&odd)).unwrap();
         let e = read(&path).unwrap_err();

@@ -130,6 +130,9 @@ pub struct RenderConfig {
     pub seed: u64,
     /// Worker threads; 0 = one per core.
     pub threads: usize,
+    /// `"I/N"`: render only the I-th of N disjoint sets of sample indices (a shard, written in
+    /// the checkpoint format for `lodestar merge`); empty = the whole render.
+    pub shard: String,
 }
 
 #[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
@@ -199,6 +202,7 @@ impl Default for RenderConfig {
             time: 0.0,
             seed: 0,
             threads: 0,
+            shard: String::new(),
         }
     }
 }
@@ -397,6 +401,13 @@ impl Config {
                 r.time
             ));
         }
+        if r.spp >= 1 << 31 {
+            return Err(format!(
+                "render.spp must be below 2³¹ (got {}): the film's exact sums hold up to 2³¹ samples a pixel",
+                r.spp
+            ));
+        }
+        crate::shard::Shard::parse(&r.shard).map_err(|e| format!("render.shard: {e}"))?;
         if r.spp == 0 && r.time == 0.0 {
             return Err(
                 "render.spp = 0 (no sample limit) needs a time budget: set render.time or --time"
@@ -474,6 +485,37 @@ impl Config {
     /// The whole config as TOML (for checkpoints).
     pub fn to_toml_string(&self) -> Result<String, String> {
         toml::to_string(self).map_err(|e| format!("cannot serialise the config: {e}"))
+    }
+
+    /// The settings that differ from `other`, as `key = a vs b` lines (dotted keys).
+    pub fn differences(&self, other: &Config) -> Result<Vec<String>, String> {
+        let table = |c: &Config| {
+            toml::Table::try_from(c).map_err(|e| format!("cannot serialise the config: {e}"))
+        };
+        fn walk(prefix: &str, a: &toml::Table, b: &toml::Table, out: &mut Vec<String>) {
+            let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
+            for k in keys {
+                let key = if prefix.is_empty() {
+                    k.clone()
+                } else {
+                    format!("{prefix}.{k}")
+                };
+                match (a.get(k), b.get(k)) {
+                    (Some(toml::Value::Table(x)), Some(toml::Value::Table(y))) => {
+                        walk(&key, x, y, out)
+                    }
+                    (x, y) if x != y => {
+                        let show =
+                            |v: Option<&toml::Value>| v.map_or("unset".into(), |v| v.to_string());
+                        out.push(format!("{key} = {} vs {}", show(x), show(y)));
+                    }
+                    _ => {}
+                }
+            }
+        }
+        let mut out = Vec::new();
+        walk("", &table(self)?, &table(other)?, &mut out);
+        Ok(out)
     }
 
     /// Parses a whole config written by [`Self::to_toml_string`].

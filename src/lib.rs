@@ -20,8 +20,10 @@
 //! | [`light`] | area, punctual and environment lights; light selection |
 //! | [`guiding`] | path guiding: vMF mixtures fitted by on-line EM in an adaptive spatial tree (knows no BSDF) |
 //! | [`integrator`] | the path tracer (`bsdf`, `nee`, `mis`), termination policies, path recording |
-//! | [`film`] | per-pixel statistics and AOVs; EXR/PNG output |
+//! | [`film`] | per-pixel statistics (order-independent sums) and AOVs; EXR/PNG output |
 //! | [`render`] | the driver: passes, budgets, threads, progress, interruption, stats |
+//! | [`checkpoint`] | the saved render state (checkpoints and shards), with a CRC-32 of its body |
+//! | [`shard`] | render farms: shards of a render's sample indices, and their exact merge |
 //! | [`compare`] | error metrics, reference renders, equal-time comparisons, plots, reports |
 
 // `!(x > 0.0)` is deliberate throughout: unlike `x <= 0.0` it also rejects NaN, which is how
@@ -42,3 +44,4 @@ pub mod light;
 pub mod render;
 pub mod sampling;
 pub mod scene;
+pub mod shard;

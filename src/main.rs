@@ -65,7 +65,53 @@ struct RenderArgs {
     #[arg(long, value_name = "X,Y")]
     debug_pixel: Option<String>,
     #[command(flatten)]
+    shard: ShardArgs,
+    #[command(flatten)]
     common: CommonArgs,
+}
+
+/// Render farms (docs/farm.md): render one shard of the sample indices.
+#[derive(clap::Args, Clone, Default)]
+struct ShardArgs {
+    /// Render only shard I of N (I from 0): the sample indices ≡ I mod N, written in the
+    /// checkpoint format (to --checkpoint, or NAME.shard-I-of-N.ckpt beside --out) instead of
+    /// an image, for `lodestar merge`.
+    #[arg(long, value_name = "I/N", conflicts_with = "shard_index_env")]
+    shard: Option<String>,
+    /// Read the shard index I from this environment variable (SLURM_ARRAY_TASK_ID,
+    /// JOB_COMPLETION_INDEX, …); N from --shard-count.
+    #[arg(long, value_name = "VAR", requires = "shard_count")]
+    shard_index_env: Option<String>,
+    /// The number of shards N, with --shard-index-env.
+    #[arg(long, value_name = "N", requires = "shard_index_env")]
+    shard_count: Option<u32>,
+}
+
+impl ShardArgs {
+    /// The `render.shard` override the flags give, if any.
+    fn set(&self) -> Result<Option<String>, String> {
+        let shard = match (&self.shard, &self.shard_index_env, self.shard_count) {
+            (Some(s), _, _) => {
+                lodestar::shard::Shard::parse(s).map_err(|e| format!("--shard: {e}"))?
+            }
+            (None, Some(var), Some(n)) => lodestar::shard::Shard::from_env(var, n)?,
+            _ => return Ok(None),
+        };
+        Ok(Some(format!("render.shard=\"{shard}\"")))
+    }
+}
+
+#[derive(clap::Args)]
+struct MergeArgs {
+    /// The shard files (`render --shard I/N` writes them).
+    #[arg(required = true)]
+    shards: Vec<PathBuf>,
+    /// Output EXR path (the PNG preview goes beside it).
+    #[arg(long)]
+    out: PathBuf,
+    /// Merge even if shards are missing or unfinished, and say how many samples there are.
+    #[arg(long)]
+    allow_partial: bool,
 }
 
 #[derive(Subcommand)]
@@ -89,6 +135,8 @@ enum Command {
     Reference(ReferenceArgs),
     /// Render variants with equal time (or spp) and compare their error against a reference.
     Compare(CompareArgs),
+    /// Merge render shards into the image (EXR, PNG, AOVs) one render would have made.
+    Merge(MergeArgs),
 }
 
 #[derive(clap::Args)]
@@ -252,6 +300,9 @@ fn build_config(args: &RenderArgs) -> Result<Config, String> {
     if let Some(v) = &args.spp_map {
         b.set(&format!("output.spp_map={}", q(&v.to_string_lossy())))?;
     }
+    if let Some(s) = args.shard.set()? {
+        b.set(&s)?;
+    }
     for s in &args.common.set {
         b.set(s)?;
     }
@@ -402,7 +453,10 @@ fn run_render(args: &RenderArgs) -> Result<(), String> {
     }
     let config = build_config(args)?;
     let out = config.output_path();
-    lodestar::film::output::check_writable(&out)?;
+    let shard_file = shard_file(&config, args)?;
+    if shard_file.is_none() {
+        lodestar::film::output::check_writable(&out)?;
+    }
     let prepared = render::prepare(&config)?;
     for w in &prepared.scene.report.warnings {
         eprintln!("warning: {w}");
@@ -421,12 +475,18 @@ fn run_render(args: &RenderArgs) -> Result<(), String> {
         RenderControl {
             progress: !args.common.quiet,
             resume,
-            checkpoint: args.checkpoint.clone().map(|p| (p, args.checkpoint_every)),
+            checkpoint: shard_file
+                .clone()
+                .or(args.checkpoint.clone())
+                .map(|p| (p, args.checkpoint_every)),
             cancel,
             ..Default::default()
         },
     );
-    let written = render::write_outputs(&result, &config);
+    let written = match &shard_file {
+        Some(path) => write_shard_outputs(&result, &config, path),
+        None => render::write_outputs(&result, &config),
+    };
     let s = &result.stats;
     eprintln!(
         "{}×{} · {:.1} spp in {} passes · {:.2} s ({}) · {:.2} Msamples/s · rays: {} camera, {} extension, {} shadow · load {:.3} s, BVH {:.3} s, light sampler {}{} · peak memory {:.1} MiB",
@@ -488,6 +548,91 @@ fn run_render(args: &RenderArgs) -> Result<(), String> {
             s.spp
         ));
     }
+    Ok(())
+}
+
+/// A shard render's file (`--checkpoint`, else the resumed shard file, else beside the image),
+/// checked writable; `None` for a whole render.
+fn shard_file(config: &Config, args: &RenderArgs) -> Result<Option<PathBuf>, String> {
+    let shard = lodestar::shard::Shard::parse(&config.render.shard)?;
+    if shard.is_whole() {
+        return Ok(None);
+    }
+    let path = args
+        .checkpoint
+        .clone()
+        .or(args.resume.clone())
+        .unwrap_or_else(|| shard.default_path(&config.output_path()));
+    lodestar::film::output::check_writable(&path)?;
+    Ok(Some(path))
+}
+
+/// A shard writes no image: its file (written by the render) and the stats JSON if asked.
+fn write_shard_outputs(
+    result: &render::RenderResult,
+    config: &Config,
+    path: &Path,
+) -> Result<Vec<String>, String> {
+    let mut written = vec![format!(
+        "{} (shard {} of {} samples)",
+        path.display(),
+        config.render.shard,
+        result.film.total_samples()
+    )];
+    if !config.output.stats.is_empty() {
+        let stats = Path::new(&config.output.stats);
+        let json = serde_json::to_string_pretty(&result.stats).map_err(|e| e.to_string())?;
+        std::fs::write(stats, json)
+            .map_err(|e| format!("cannot write the stats {}: {e}", stats.display()))?;
+        written.push(stats.display().to_string());
+    }
+    Ok(written)
+}
+
+/// `lodestar merge`: every check first, then the image, as `render` writes it.
+fn run_merge(args: &MergeArgs) -> Result<(), String> {
+    let t0 = std::time::Instant::now();
+    lodestar::film::output::check_writable(&args.out)?;
+    let merged = lodestar::shard::merge(&args.shards, args.allow_partial)?;
+    let mut config = merged.config;
+    config.output.file = args.out.to_string_lossy().to_string();
+    config.output.stats.clear();
+    config.output.spp_map.clear();
+    let film = merged.film;
+    let samples = film.total_samples();
+    let n_pixels = (film.width as f64 * film.height as f64).max(1.0);
+    let result = render::RenderResult {
+        stats: render::RenderStats {
+            width: film.width,
+            height: film.height,
+            spp: film.min_spp(),
+            samples,
+            invalid_samples: film.invalid_samples(),
+            mean_radiance: film.mean().to_array(),
+            ..Default::default()
+        },
+        film,
+        error: None,
+    };
+    let written = render::write_outputs(&result, &config)?;
+    for p in &merged.partial {
+        eprintln!("warning: partial merge: {p}");
+    }
+    eprintln!(
+        "merged {} of {} shards: {}×{}, {:.1} spp ({samples} samples{}) in {:.3} s; wrote {}",
+        merged.shards,
+        merged.of,
+        result.stats.width,
+        result.stats.height,
+        samples as f64 / n_pixels,
+        if config.render.spp > 0 && config.render.time == 0.0 {
+            format!(" of the {} spp configured", config.render.spp)
+        } else {
+            String::new()
+        },
+        t0.elapsed().as_secs_f64(),
+        written.join(", ")
+    );
     Ok(())
 }
 
@@ -740,6 +885,7 @@ fn main() -> ExitCode {
         Command::Metrics(a) => run_metrics(a),
         Command::Reference(a) => run_reference(a),
         Command::Compare(a) => run_compare(a),
+        Command::Merge(a) => run_merge(a),
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,

@@ -156,8 +156,8 @@ fn adaptive_render_is_deterministic_across_threads() {
     for (p, q) in fa.pixels.iter().zip(&fb.pixels) {
         assert_eq!(p.count, q.count);
         assert_eq!(
-            p.sum.to_array().map(f64::to_bits),
-            q.sum.to_array().map(f64::to_bits)
+            p.sum().to_array().map(f64::to_bits),
+            q.sum().to_array().map(f64::to_bits)
         );
     }
 }

@@ -176,8 +176,8 @@ fn same_seed_same_image_on_1_and_2_threads() {
     let b = render_config(&config_for(&gltf, &two));
     for (p, q) in a.pixels.iter().zip(&b.pixels) {
         assert_eq!(
-            p.sum.to_array().map(f64::to_bits),
-            q.sum.to_array().map(f64::to_bits)
+            p.sum().to_array().map(f64::to_bits),
+            q.sum().to_array().map(f64::to_bits)
         );
         assert_eq!(p.count, q.count);
     }

@@ -402,12 +402,16 @@ fn debug_pixel_retraces_the_render() {
     let film =
         lodestar::render::render(&prepared, &c, lodestar::render::RenderControl::quiet()).film;
     let (x, y) = (20u32, 30u32);
-    let mut sum = glam::DVec3::ZERO;
+    let mut traced = lodestar::film::Pixel::default();
     let mut rec = Count(0);
     for s in 0..6 {
-        sum += lodestar::render::trace_pixel(&prepared, &c, x, y, s, &mut rec).as_dvec3();
+        let r = lodestar::render::trace_pixel(&prepared, &c, x, y, s, &mut rec);
+        traced.add(r, glam::Vec3::ZERO, glam::Vec3::ZERO, 0.0);
     }
-    assert_eq!(sum, film.pixels[(y * c.render.width + x) as usize].sum);
+    assert_eq!(
+        traced.sum,
+        film.pixels[(y * c.render.width + x) as usize].sum
+    );
     assert!(rec.0 >= 6, "vertices were recorded");
     let o = Command::new(env!("CARGO_BIN_EXE_lodestar"))
         .args([

@@ -62,12 +62,12 @@ pub struct Outcome {
 pub fn film_from_rgb(width: u32, height: u32, rgb: &[Vec3]) -> Film {
     let mut f = Film::new(width, height);
     for (p, c) in f.pixels.iter_mut().zip(rgb) {
-        *p = Pixel {
-            sum: c.as_dvec3(),
-            sum_sq: (*c * *c).as_dvec3(),
-            count: 1,
-            ..Pixel::default()
-        };
+        *p = Pixel::default();
+        for k in 0..3 {
+            p.sum[k].add(c[k] as f64);
+            p.sum_sq[k].add(c[k] as f64 * c[k] as f64);
+        }
+        p.count = 1;
     }
     f
 }

@@ -75,7 +75,7 @@ pub fn pixel_error(p: &Pixel, estimator: ErrorEstimator) -> f32 {
             (var / n / (p.lum_mean * p.lum_mean + VARIANCE_EPSILON)).sqrt()
         }
         ErrorEstimator::TwoBuffer => {
-            let i = p.sum / n;
+            let i = p.sum() / n;
             let n_even = p.count.div_ceil(2) as f64;
             let a = p.sum_even / n_even;
             let d = (i - a).abs();

@@ -1,20 +1,34 @@
 //! The film: per-pixel sums, sums of squares and sample counts (the statistics adaptive
 //! sampling and adjoint-driven roulette need), plus first-hit AOVs.
 //!
-//! Samples are added to a pixel strictly in sample-index order, so the sums — and the image —
-//! are bit-identical whatever the thread count and however the render was split into passes.
+//! Everything an image is made of — the radiance sums and sums of squares, the counts and the
+//! first-hit AOVs — is summed order-independently ([`exact::ExactSum`], fixed point for the
+//! AOVs), so the image is bit-identical whatever the thread count, however the render was split
+//! into passes, and when shards of its samples rendered apart are merged (`lodestar merge`).
+//! Samples are still added in sample-index order (the adaptive estimators' running state,
+//! which no image shows except adaptive renders' `error` AOV, depends on it).
 
 pub mod adaptive;
+pub mod exact;
 pub mod output;
 
+use exact::ExactSum;
 use glam::{DVec3, Vec3};
+
+/// Fixed-point scale of the first-hit AOV sums (albedo, normal): 2⁻²⁴ steps.
+const AOV_SCALE: f64 = 16_777_216.0;
+/// Per-sample bound of an albedo or normal component in the AOV sums (2³¹ samples of it fit
+/// an `i64`).
+const AOV_LIMIT: f64 = 255.0;
 
 /// Statistics of one pixel.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct Pixel {
-    pub sum: DVec3,
-    pub sum_sq: DVec3,
-    /// Sum of the samples with even index (the "A" buffer of the two-buffer error estimate).
+    /// Sums of the radiance samples and of their squares, per channel, order-independent.
+    pub sum: [ExactSum; 3],
+    pub sum_sq: [ExactSum; 3],
+    /// Sum of the samples with even index (the "A" buffer of the two-buffer error estimate;
+    /// adaptive state, in sample order).
     pub sum_even: DVec3,
     /// Welford running mean and M2 of the samples' luminance (adaptive sampling's variance
     /// estimate; numerically stable whatever the sample count).
@@ -23,9 +37,17 @@ pub struct Pixel {
     pub count: u32,
     /// Samples rejected as NaN, infinite or negative (counted, never added).
     pub invalid: u32,
-    pub albedo: Vec3,
-    pub normal: Vec3,
-    pub depth: f32,
+    /// First-hit albedo and normal sums in fixed point ([`AOV_SCALE`]), depth order-independent.
+    pub albedo: [i64; 3],
+    pub normal: [i64; 3],
+    pub depth: ExactSum,
+}
+
+/// A first-hit AOV component in fixed point (NaN counts as 0).
+#[inline]
+fn fixed(v: f32) -> i64 {
+    let v = if v.is_nan() { 0.0 } else { v as f64 };
+    (v.clamp(-AOV_LIMIT, AOV_LIMIT) * AOV_SCALE).round() as i64
 }
 
 impl Pixel {
@@ -47,16 +69,86 @@ impl Pixel {
         if self.count.is_multiple_of(2) {
             self.sum_even += r;
         }
-        self.sum += r;
-        self.sum_sq += r * r;
+        for c in 0..3 {
+            // An f32 and its square are exact in f64: the sums see the sample's exact value.
+            self.sum[c].add(r[c]);
+            self.sum_sq[c].add(r[c] * r[c]);
+        }
         self.count += 1;
         let l = crate::color::luminance_f64(r);
         let delta = l - self.lum_mean;
         self.lum_mean += delta / self.count as f64;
         self.lum_m2 += delta * (l - self.lum_mean);
-        self.albedo += albedo;
-        self.normal += normal;
-        self.depth += depth;
+        for c in 0..3 {
+            self.albedo[c] += fixed(albedo[c]);
+            self.normal[c] += fixed(normal[c]);
+        }
+        if depth.is_finite() {
+            self.depth.add(depth as f64);
+        }
+    }
+
+    /// Merges another pixel's statistics of other samples (a shard of the same pixel): exact
+    /// for everything an image shows; the adaptive running state is combined by Chan et al.'s
+    /// pairwise update (not bit-identical to one sequential run).
+    pub fn merge(&mut self, o: &Pixel) -> Result<(), String> {
+        let count = self
+            .count
+            .checked_add(o.count)
+            .filter(|&c| c < 1 << 31)
+            .ok_or("more than 2³¹ samples in a pixel")?;
+        for c in 0..3 {
+            self.sum[c].merge(&o.sum[c]);
+            self.sum_sq[c].merge(&o.sum_sq[c]);
+            self.albedo[c] += o.albedo[c];
+            self.normal[c] += o.normal[c];
+        }
+        self.depth.merge(&o.depth);
+        self.sum_even += o.sum_even;
+        let (na, nb) = (self.count as f64, o.count as f64);
+        if count > 0 {
+            let delta = o.lum_mean - self.lum_mean;
+            let n = na + nb;
+            self.lum_m2 += o.lum_m2 + delta * delta * na * nb / n;
+            self.lum_mean += delta * nb / n;
+        }
+        self.count = count;
+        self.invalid += o.invalid;
+        Ok(())
+    }
+
+    /// The radiance sum per channel.
+    #[inline]
+    pub fn sum(&self) -> DVec3 {
+        DVec3::new(
+            self.sum[0].value(),
+            self.sum[1].value(),
+            self.sum[2].value(),
+        )
+    }
+
+    /// The sum of squared radiance per channel.
+    #[inline]
+    pub fn sum_sq(&self) -> DVec3 {
+        DVec3::new(
+            self.sum_sq[0].value(),
+            self.sum_sq[1].value(),
+            self.sum_sq[2].value(),
+        )
+    }
+
+    /// Mean first-hit albedo, normal and depth (the AOVs).
+    pub fn first_hit(&self) -> (Vec3, Vec3, f32) {
+        if self.count == 0 {
+            return (Vec3::ZERO, Vec3::ZERO, 0.0);
+        }
+        let n = self.count as f64;
+        let avg = |v: [i64; 3]| DVec3::new(v[0] as f64, v[1] as f64, v[2] as f64) / (AOV_SCALE * n);
+        (
+            avg(self.albedo).as_vec3(),
+            avg(self.normal).as_vec3(),
+            (self.depth.value() / n) as f32,
+        )
     }
 
     /// The pixel's estimate (mean of its samples).
@@ -65,7 +157,7 @@ impl Pixel {
         if self.count == 0 {
             Vec3::ZERO
         } else {
-            (self.sum / self.count as f64).as_vec3()
+            (self.sum() / self.count as f64).as_vec3()
         }
     }
 
@@ -76,8 +168,8 @@ impl Pixel {
             return Vec3::ZERO;
         }
         let n = self.count as f64;
-        let mean = self.sum / n;
-        let var = ((self.sum_sq / n - mean * mean) * (n / (n - 1.0))).max(DVec3::ZERO);
+        let mean = self.sum() / n;
+        let var = ((self.sum_sq() / n - mean * mean) * (n / (n - 1.0))).max(DVec3::ZERO);
         (var / n).as_vec3()
     }
 }

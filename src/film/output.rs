@@ -115,13 +115,6 @@ pub fn write_exr(
     push("R", &|p| p.mean().x);
     push("G", &|p| p.mean().y);
     push("B", &|p| p.mean().z);
-    let avg = |v: f32, p: &super::Pixel| {
-        if p.count == 0 {
-            0.0
-        } else {
-            v / p.count as f32
-        }
-    };
     for aov in aovs {
         match aov {
             Aov::Spp => push("spp", &|p| p.count as f32),
@@ -133,16 +126,16 @@ pub fn write_exr(
                 push("variance.B", &|p| p.variance_of_mean().z);
             }
             Aov::Albedo => {
-                push("albedo.R", &|p| avg(p.albedo.x, p));
-                push("albedo.G", &|p| avg(p.albedo.y, p));
-                push("albedo.B", &|p| avg(p.albedo.z, p));
+                push("albedo.R", &|p| p.first_hit().0.x);
+                push("albedo.G", &|p| p.first_hit().0.y);
+                push("albedo.B", &|p| p.first_hit().0.z);
             }
             Aov::Normal => {
-                push("normal.X", &|p| avg(p.normal.x, p));
-                push("normal.Y", &|p| avg(p.normal.y, p));
-                push("normal.Z", &|p| avg(p.normal.z, p));
+                push("normal.X", &|p| p.first_hit().1.x);
+                push("normal.Y", &|p| p.first_hit().1.y);
+                push("normal.Z", &|p| p.first_hit().1.z);
             }
-            Aov::Depth => push("depth.Z", &|p| avg(p.depth, p)),
+            Aov::Depth => push("depth.Z", &|p| p.first_hit().2),
         }
     }
     let layer = Layer::new(

@@ -27,6 +27,7 @@ pub use prepare::{Prepared, prepare, prepare_scene};
 use crate::config::Config;
 use crate::film::Film;
 use crate::integrator::{PathContext, RayCounts};
+use crate::shard::Shard;
 use pass::{PassFailure, PassInput};
 use plan::Planner;
 use serde::Serialize;
@@ -263,6 +264,13 @@ pub fn render_with<L: Learner>(
     let mut checkpoint_error: Option<String> = None;
     let mut last_checkpoint = Instant::now();
     let base = prepared.tracer(config);
+    let shard = crate::shard::Shard::parse(&config.render.shard).unwrap_or(Shard::WHOLE);
+    // Checkpoints say which scene they are of (shards of others are refused by the merge).
+    let scene = if control.checkpoint.is_some() {
+        prepared.scene.fingerprint()
+    } else {
+        String::new()
+    };
     let stop_reason = loop {
         if control.cancel.is_cancelled() {
             break StopReason::Interrupted;
@@ -291,6 +299,7 @@ pub fn render_with<L: Learner>(
             camera: &prepared.camera,
             seed: config.render.seed,
             pass: passes,
+            shard,
         };
         let out = match pass::run_pass(&pool, &film, &plan, &input, &*learner, &abort) {
             Ok(out) => out,
@@ -320,7 +329,7 @@ pub fn render_with<L: Learner>(
         {
             let t0 = Instant::now();
             let state = driver_state(&planner, &resumed, clock.seconds_at(t0), learner);
-            if let Err(e) = write_checkpoint(&control, config, &film, &state) {
+            if let Err(e) = write_checkpoint(&control, config, &film, &state, &scene) {
                 checkpoint_error = Some(e);
             }
             last_checkpoint = Instant::now();
@@ -340,8 +349,11 @@ pub fn render_with<L: Learner>(
     }
     let render_seconds = clock.start.elapsed().as_secs_f64();
     if control.checkpoint.is_some() {
-        let state = driver_state(&planner, &resumed, render_seconds, learner);
-        if let Err(e) = write_checkpoint(&control, config, &film, &state) {
+        let state = crate::checkpoint::DriverState {
+            stop_reason: stop_reason.as_str().to_string(),
+            ..driver_state(&planner, &resumed, render_seconds, learner)
+        };
+        if let Err(e) = write_checkpoint(&control, config, &film, &state, &scene) {
             checkpoint_error = Some(e);
         }
     }
@@ -397,6 +409,7 @@ fn driver_state<L: Learner>(
         seconds: resumed.seconds + seconds,
         pass_spp: planner.pass_spp(),
         learner: learner.state(),
+        stop_reason: String::new(),
     }
 }
 
@@ -405,9 +418,10 @@ fn write_checkpoint(
     config: &Config,
     film: &Film,
     state: &crate::checkpoint::DriverState,
+    scene: &str,
 ) -> Result<(), String> {
     match &control.checkpoint {
-        Some((path, _)) => crate::checkpoint::write(path, config, film, state),
+        Some((path, _)) => crate::checkpoint::write(path, config, film, state, scene),
         None => Ok(()),
     }
 }
@@ -550,6 +564,7 @@ pub fn trace_pixel_with<L: Learner, R: crate::integrator::PathRecorder>(
         camera: &prepared.camera,
         seed: config.render.seed,
         pass: 0,
+        shard: Shard::WHOLE,
     };
     let pixel = y * size.0 + x;
     let ctx = PathContext {

@@ -34,6 +34,8 @@ pub struct PassInput<'a> {
     pub camera: &'a Camera,
     pub seed: u64,
     pub pass: u32,
+    /// The render's shard: a pixel's k-th sample here is sample `shard.sample_index(k)`.
+    pub shard: crate::shard::Shard,
 }
 
 /// Renders one pass of `plan` over `film` on `pool`; `abort` is polled per row.
@@ -66,7 +68,7 @@ pub fn run_pass<L: Learner>(
                             pixel_estimate: learner.pixel_estimate(pixel),
                         };
                         for _ in 0..plan.samples_of(start + x) {
-                            let index = px.next_index();
+                            let index = input.shard.sample_index(px.next_index());
                             let r = trace_sample(
                                 input,
                                 (w, h),
@@ -107,7 +109,7 @@ pub fn run_pass<L: Learner>(
     Ok(out)
 }
 
-/// Traces sample `index` of pixel (x, y): the camera jitter and every later dimension come from
+/// Traces (global) sample `index` of pixel (x, y): the camera jitter and every later dimension come from
 /// the sample's own stream, so the render and `--debug-pixel` trace the very same path.
 #[inline]
 pub fn trace_sample<R: PathRecorder>(

@@ -7,6 +7,7 @@
 use super::StopReason;
 use crate::film::Film;
 use crate::film::adaptive::Adaptive;
+use crate::shard::Shard;
 use std::time::{Duration, Instant};
 
 /// The samples of one pass.
@@ -168,10 +169,12 @@ impl Planner {
         max_pass_seconds: f64,
         resumed: &crate::checkpoint::DriverState,
     ) -> Self {
+        // A shard renders its share of the sample indices.
+        let shard = crate::shard::Shard::parse(&config.render.shard).unwrap_or(Shard::WHOLE);
         let target = if config.render.spp == 0 {
             u32::MAX
         } else {
-            config.render.spp
+            shard.share(config.render.spp)
         };
         let max_pass = if max_pass_seconds > 0.0 {
             max_pass_seconds

@@ -58,6 +58,45 @@ pub struct Scene {
 }
 
 impl Scene {
+    /// A fingerprint of what was loaded — geometry, materials, texels, cameras and punctual
+    /// lights (CRC-32 as 8 hex digits) — so that shards of different scenes are told apart
+    /// whatever path each machine loaded the scene from. The environment map's texels are not
+    /// in it (the settings name the map).
+    pub fn fingerprint(&self) -> String {
+        let mut h = crc32fast::Hasher::new();
+        fn floats<const N: usize>(h: &mut crc32fast::Hasher, v: impl Iterator<Item = [f32; N]>) {
+            for a in v {
+                for x in a {
+                    h.update(&x.to_bits().to_le_bytes());
+                }
+            }
+        }
+        let m = &self.mesh;
+        floats(&mut h, m.positions.iter().map(|v| v.to_array()));
+        floats(&mut h, m.normals.iter().map(|v| v.to_array()));
+        floats(&mut h, m.uvs.iter().map(|v| v.to_array()));
+        floats(&mut h, m.tangents.iter().map(|v| v.to_array()));
+        for t in &m.triangles {
+            for x in [t.v[0], t.v[1], t.v[2], t.material, t.flags] {
+                h.update(&x.to_le_bytes());
+            }
+        }
+        for t in &self.textures {
+            let head = format!(
+                "{}:{}x{}:{:?}:{:?}",
+                t.name, t.width, t.height, t.wrap_s, t.wrap_t
+            );
+            h.update(head.as_bytes());
+            floats(&mut h, t.texels.iter().map(|v| v.to_array()));
+        }
+        let rest = format!(
+            "{:?}{:?}{:?}",
+            self.materials, self.cameras, self.punctual_lights
+        );
+        h.update(rest.as_bytes());
+        format!("{:08x}", h.finalize())
+    }
+
     /// Indices of the triangles whose material emits.
     pub fn emissive_triangles(&self) -> Vec<usize> {
         (0..self.mesh.triangles.len())
