@@ -464,7 +464,16 @@ fn run_render(args: &RenderArgs) -> Result<(), String> {
     let cancel = interrupt_token();
     let resume = match &args.resume {
         Some(path) => {
-            let (_, film, state) = lodestar::checkpoint::read(path)?;
+            let (saved, film, state) = lodestar::checkpoint::read(path)?;
+            if saved.render.shard != config.render.shard {
+                // Its samples sit at the indices of the shard it was rendered as.
+                return Err(format!(
+                    "{} was rendered as shard \"{}\"; a resume cannot make it shard \"{}\"",
+                    path.display(),
+                    saved.render.shard,
+                    config.render.shard
+                ));
+            }
             Some((film, state))
         }
         None => None,

@@ -383,6 +383,27 @@ fn scheduler_index_variables_are_honoured() {
         std::fs::read(merged.with_extension("png")).unwrap()
             == std::fs::read(whole.with_extension("png")).unwrap()
     );
+
+    // A shard file resumes into itself (no image); it cannot be resumed as another shard.
+    let file = |i: u32| dir.path().join(format!("room.shard-{i}-of-3.ckpt"));
+    let resume = |extra: &[&str]| {
+        Command::new(bin)
+            .args(["render", "--resume", file(1).to_str().unwrap(), "-q"])
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let o = resume(&["--shard", "2/3"]);
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && e.contains("cannot make it shard \"2/3\""),
+        "{e}"
+    );
+    let o = resume(&["--spp", "9"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (c, film, _) = checkpoint::read(&file(1)).unwrap();
+    assert_eq!((c.render.spp, film.pixels[0].next_index()), (9, 3)); // indices 1, 4, 7
+    assert!(!out.exists());
 }
 
 /// Time-budgeted and adaptive shards merge (not bit-identical: documented); the merged

@@ -42,24 +42,6 @@ fn decompose(x: f64) -> (u64, i32, bool) {
     (m, e - BASE, bits >> 63 == 1)
 }
 
-/// The 32 bits of `m · 2^q` that fall in bin `j`.
-#[inline]
-fn slice(m: u64, q: i32, j: i32) -> i64 {
-    let s = q - 32 * j;
-    let v = if s >= 0 {
-        if s >= 32 {
-            0
-        } else {
-            ((m as u128) << s) as u32
-        }
-    } else if -s >= 64 {
-        0
-    } else {
-        (m >> -s) as u32
-    };
-    v as i64
-}
-
 /// `v · 2^k` for any `k` (in steps that stay in range; deterministic).
 fn scale(mut v: f64, mut k: i32) -> f64 {
     let pow2 = |k: i32| f64::from_bits(((k + 1023) as u64) << 52);
@@ -95,11 +77,21 @@ impl ExactSum {
             return;
         }
         let (m, q, negative) = decompose(x);
-        let highest_bit = q + 63 - m.leading_zeros() as i32;
-        self.raise(highest_bit / 32);
+        let highest_bit = q + 63 - m.leading_zeros() as i32; // ≥ 14
+        self.raise(highest_bit >> 5);
+        // The summand's bits from the lowest kept bin's lowest bit up: below 2⁹⁶, since its
+        // highest bit is in the top bin.
+        let s = q - 32 * (self.top - (BINS as i32 - 1));
+        let wide = if s >= 0 {
+            (m as u128) << s
+        } else if s > -64 {
+            (m >> -s) as u128
+        } else {
+            0
+        };
         for i in 0..BINS {
-            let s = slice(m, q, self.top - i as i32);
-            self.bins[i] += if negative { -s } else { s };
+            let slice = (wide >> (32 * (BINS - 1 - i))) as u32 as i64;
+            self.bins[i] += if negative { -slice } else { slice };
         }
     }
 

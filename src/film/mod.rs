@@ -47,7 +47,9 @@ pub struct Pixel {
 #[inline]
 fn fixed(v: f32) -> i64 {
     let v = if v.is_nan() { 0.0 } else { v as f64 };
-    (v.clamp(-AOV_LIMIT, AOV_LIMIT) * AOV_SCALE).round() as i64
+    let y = v.clamp(-AOV_LIMIT, AOV_LIMIT) * AOV_SCALE;
+    // Rounded half away from zero (`as` truncates; `f64::round` is a libm call on baseline x86-64).
+    (y + if y >= 0.0 { 0.5 } else { -0.5 }) as i64
 }
 
 impl Pixel {
