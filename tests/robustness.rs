@@ -444,8 +444,10 @@ fn debug_pixel_retraces_the_render() {
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("outside"));
 }
 
-/// Interrupting a render (here: a time budget far shorter than one pass) still writes an image
-/// and a checkpoint, and a worker panic would be an error, not an abort (see render.rs).
+/// Interrupting a render (here: a time budget far shorter than its sample budget) still writes
+/// an image and a checkpoint, and a worker panic would be an error, not an abort (see
+/// render.rs). At 128² the first pass fits the budget even on a loaded machine (at 512² a
+/// 1-spp pass took 0.26–0.31 s there, and one that overruns the budget's slack is dropped).
 #[test]
 fn a_render_stopped_early_still_writes_its_outputs() {
     let d = tempfile::tempdir().unwrap();
@@ -455,6 +457,12 @@ fn a_render_stopped_early_still_writes_its_outputs() {
         .args([
             "render",
             repo().join("scenes/cornell.toml").to_str().unwrap(),
+            "--width",
+            "128",
+            "--height",
+            "128",
+            "--spp",
+            "100000",
             "--time",
             "0.3",
             "--out",

@@ -224,6 +224,41 @@ mod tests {
         assert_eq!(sum_of(&[1.0, 2f64.powi(-40)]).value(), 1.0 + 2f64.powi(-40));
     }
 
+    /// The state is the one the definition gives: the top bin is the highest bin of any
+    /// summand, and each kept bin holds the signed sum of the summands' 32 bits in it (computed
+    /// here bin by bin, straight from each value's binary expansion).
+    #[test]
+    fn state_matches_the_definition() {
+        let bits_in_bin = |x: f64, j: i32| -> i64 {
+            let (m, q, neg) = decompose(x);
+            let s = q - 32 * j;
+            let v = if s >= 32 || s <= -64 {
+                0
+            } else if s >= 0 {
+                ((m as u128) << s) as u32
+            } else {
+                (m >> -s) as u32
+            } as i64;
+            if neg { -v } else { v }
+        };
+        let top_bin = |x: f64| {
+            let (m, q, _) = decompose(x);
+            (q + 63 - m.leading_zeros() as i32) / 32
+        };
+        let cases = [
+            values(3000, 11, false),
+            values(3000, 12, true),
+            vec![3e300, 1.0, 2e290, -5e295, 1e-310],
+        ];
+        for mut v in cases {
+            v.extend([1e-310, -2.5e-20, 7.0]);
+            let top = v.iter().map(|&x| top_bin(x)).max().unwrap();
+            let bins: [i64; 3] =
+                std::array::from_fn(|i| v.iter().map(|&x| bits_in_bin(x, top - i as i32)).sum());
+            assert_eq!(sum_of(&v).to_parts(), (top, bins));
+        }
+    }
+
     #[test]
     fn parts_round_trip_and_are_checked() {
         let s = sum_of(&values(100, 4, true));

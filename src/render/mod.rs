@@ -252,6 +252,14 @@ pub fn render_with<L: Learner>(
     let target = planner.target();
     let adaptive = planner.is_adaptive();
     let budget = (config.render.time > 0.0).then(|| Duration::from_secs_f64(config.render.time));
+    let shard = crate::shard::Shard::parse(&config.render.shard).unwrap_or(Shard::WHOLE);
+    // Checkpoints say which scene they are of (shards of others are refused by the merge);
+    // computed before the render clock starts.
+    let scene = if control.checkpoint.is_some() {
+        prepared.scene.fingerprint()
+    } else {
+        String::new()
+    };
     let bar = progress_bar(control.progress, target, budget);
     let mut clock = Clock {
         start: Instant::now(),
@@ -264,13 +272,6 @@ pub fn render_with<L: Learner>(
     let mut checkpoint_error: Option<String> = None;
     let mut last_checkpoint = Instant::now();
     let base = prepared.tracer(config);
-    let shard = crate::shard::Shard::parse(&config.render.shard).unwrap_or(Shard::WHOLE);
-    // Checkpoints say which scene they are of (shards of others are refused by the merge).
-    let scene = if control.checkpoint.is_some() {
-        prepared.scene.fingerprint()
-    } else {
-        String::new()
-    };
     let stop_reason = loop {
         if control.cancel.is_cancelled() {
             break StopReason::Interrupted;
