@@ -380,8 +380,11 @@ pub fn render_with<L: Learner>(
     };
     progress.finish();
     let render_seconds = clock.start.elapsed().as_secs_f64();
-    // A film without a sample holds nothing to resume: an existing checkpoint is kept.
-    if control.checkpoint.is_some() && film.total_samples() > 0 {
+    // A film without a sample holds nothing to resume: an existing checkpoint is kept. A
+    // shard still leaves its file where there is none (the merge then names it unfinished).
+    let keep_existing = film.total_samples() == 0
+        && (shard.is_whole() || control.checkpoint.as_ref().is_some_and(|(p, _)| p.exists()));
+    if control.checkpoint.is_some() && !keep_existing {
         let state = crate::checkpoint::DriverState {
             stop_reason: stop_reason.as_str().to_string(),
             ..driver_state(&planner, &resumed, render_seconds, learner)
