@@ -70,7 +70,7 @@ struct RenderArgs {
     common: CommonArgs,
 }
 
-/// Render farms (docs/farm.md): render one shard of the sample indices.
+/// Render farms (README, "Render farms"): render one shard of the sample indices.
 #[derive(clap::Args, Clone, Default)]
 struct ShardArgs {
     /// Render only shard I of N (I from 0): the sample indices ≡ I mod N, written in the
