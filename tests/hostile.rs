@@ -782,3 +782,44 @@ fn help_offers_only_flags_that_work() {
         );
     }
 }
+
+/// Beside item 7: an image URI that names a FIFO or a device is an error at once (the
+/// decoder blocked on a FIFO forever).
+#[test]
+fn image_uris_must_be_regular_files() {
+    let d = tempfile::tempdir().unwrap();
+    mkfifo(&d.path().join("pipe.png"));
+    let out = d.path().join("o.exr");
+    for uri in ["pipe.png", "/dev/zero"] {
+        let g = d.path().join("t.gltf");
+        let text = gltf_material(
+            r#"{"name": "tex", "pbrMetallicRoughness": {"baseColorTexture": {"index": 0}}}"#,
+            3,
+        );
+        let text = text.trim_end().trim_end_matches('}').to_string()
+            + &format!(r#", "textures": [{{"source": 0}}], "images": [{{"uri": {uri:?}}}]}}"#);
+        std::fs::write(&g, text).unwrap();
+        let r = run_for(
+            &[
+                "render",
+                s(&g),
+                "--width",
+                "4",
+                "--height",
+                "4",
+                "--spp",
+                "1",
+                "--out",
+                s(&out),
+                "-q",
+            ],
+            Duration::from_secs(60),
+        );
+        assert_eq!(r.code, Some(1), "{uri}: {}", r.stderr);
+        assert!(
+            r.stderr.contains("not a regular file") && r.stderr.contains("base colour"),
+            "{uri}: {}",
+            r.stderr
+        );
+    }
+}

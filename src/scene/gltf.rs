@@ -473,6 +473,14 @@ fn load_texture(
             ));
         }
     }
+    // An image file must be a regular file: a FIFO would block the loader forever and a
+    // device such as /dev/zero never end (buffers also get the folder rule, see read_buffers).
+    if let gltf::image::Source::Uri { uri, .. } = image.source()
+        && !uri.starts_with("data:")
+    {
+        external_file(base, uri, true)
+            .map_err(|e| format!("{label} ({what} of material {material}): {e}"))?;
+    }
     // Read the header before decoding: a huge image would otherwise be decoded (and expanded
     // to linear RGBA floats, 16 bytes a texel) before any check could refuse it.
     if let Some((w, h)) = encoded_dimensions(&image, base, buffers)
