@@ -823,3 +823,75 @@ fn image_uris_must_be_regular_files() {
         );
     }
 }
+
+/// Item 10, end to end: an adaptive render stopped by SIGINT (after its warm-up, while an
+/// adaptive pass runs) and resumed to the same spp is bit-identical to an uninterrupted one.
+/// (Where the signal lands depends on the machine; the planner's unit test pins the cause.)
+#[test]
+fn adaptive_resume_after_sigint_is_bit_identical() {
+    let d = tempfile::tempdir().unwrap();
+    let c = cornell();
+    let (full, part, resumed) = (
+        d.path().join("full.exr"),
+        d.path().join("part.exr"),
+        d.path().join("resumed.exr"),
+    );
+    let ck = d.path().join("a.ckpt");
+    let args = |out: &Path| {
+        vec![
+            "render".to_string(),
+            c.clone(),
+            "--width".into(),
+            "40".into(),
+            "--height".into(),
+            "30".into(),
+            "--spp".into(),
+            "3000".into(),
+            "--adaptive".into(),
+            "on".into(),
+            "--threshold".into(),
+            "0".into(),
+            "--set".into(),
+            "adaptive.min_spp=4".into(),
+            "--out".into(),
+            out.display().to_string(),
+            "-q".into(),
+        ]
+    };
+    let bin = env!("CARGO_BIN_EXE_lodestar");
+    let mut a = args(&part);
+    a.extend(["--checkpoint".into(), ck.display().to_string()]);
+    let mut child = Command::new(bin)
+        .args(&a)
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(800));
+    let _ = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status();
+    let st = child.wait().unwrap();
+    if st.success() {
+        eprintln!("the render finished before SIGINT; nothing to resume on this machine");
+        return;
+    }
+    let r = run(&[
+        "render",
+        "--resume",
+        s(&ck),
+        "--spp",
+        "3000",
+        "--out",
+        s(&resumed),
+        "-q",
+    ]);
+    assert!(r.ok(), "{}", r.stderr);
+    let r = run(&args(&full).iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(r.ok(), "{}", r.stderr);
+    let (f, g) = (exr_bits(&full), exr_bits(&resumed));
+    let differing = f.iter().zip(&g).filter(|(a, b)| a != b).count();
+    assert_eq!(
+        differing, 0,
+        "{differing} values of the resumed render differ"
+    );
+}
