@@ -147,7 +147,10 @@ impl Accel {
     /// `ray` in unit space, started [`OBVHS_T_SHIFT`] back along its line.
     #[inline(always)]
     fn unit_ray(&self, ray: &Ray) -> obvhs::ray::Ray {
-        let d = Vec3A::from(ray.direction);
+        // Adding +0 turns −0 components into +0: obvhs 0.4 takes the sign of a zero component
+        // for its inverse (−1/ε) but not for its traversal order, so a ray along an axis
+        // with a −0 component (an orthographic camera's (−0, −0, −1)) missed everything.
+        let d = Vec3A::from(ray.direction) + Vec3A::ZERO;
         obvhs::ray::Ray::new(
             Vec3A::from(ray.origin) * self.to_unit - OBVHS_T_SHIFT * d,
             d,
@@ -315,6 +318,7 @@ mod tests {
             positions: p.iter().map(|&v| v * scale + offset).collect(),
             normals: vec![Vec3::Y; 4],
             uvs: vec![Vec2::ZERO; 4],
+            uvs1: Vec::new(),
             tangents: vec![glam::Vec4::ZERO; 4],
             triangles: vec![
                 Triangle {
@@ -344,6 +348,30 @@ mod tests {
         let (b1, b2) = (hit.barycentrics.x, hit.barycentrics.y);
         let p = a * (1.0 - b1 - b2) + b * b1 + c * b2;
         assert!((p - Vec3::new(0.3, 0.0, -0.45)).length() < 1e-5, "{p}");
+    }
+
+    /// Axis-aligned rays hit whatever the sign of their zero components (an orthographic
+    /// camera's rays are (−0, −0, −1) or the like; obvhs 0.4 missed them).
+    #[test]
+    fn axis_aligned_rays_with_negative_zeros_hit() {
+        let mut mesh = quad_mesh(1.0, Vec3::ZERO);
+        let accel = Accel::build(&mut mesh);
+        for d in [
+            Vec3::new(-0.0, -1.0, -0.0),
+            Vec3::new(0.0, -1.0, -0.0),
+            Vec3::NEG_Y,
+        ] {
+            let ray = Ray::new(Vec3::new(0.3, 2.0, -0.45), d, f32::INFINITY);
+            let hit = accel.intersect(&ray, false, |_, _| true);
+            assert!(
+                hit.is_some_and(|h| (h.t - 2.0).abs() < 1e-5),
+                "{d}: {hit:?}"
+            );
+            assert!(
+                accel.occluded(&Ray { t_max: 3.0, ..ray }, false, |_, _| true),
+                "{d}"
+            );
+        }
     }
 
     #[test]

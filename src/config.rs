@@ -17,6 +17,7 @@ use std::path::{Path, PathBuf};
 #[serde(deny_unknown_fields, default)]
 pub struct Config {
     pub scene: SceneConfig,
+    pub camera: CameraConfig,
     pub render: RenderConfig,
     pub integrator: IntegratorConfig,
     pub environment: EnvironmentConfig,
@@ -116,6 +117,133 @@ pub struct SceneConfig {
     pub camera: String,
     /// KHR_lights_punctual photometric → radiometric conversion (lm/W).
     pub lumens_per_watt: f32,
+}
+
+/// A camera of the user's own, overriding the file's cameras (and `scene.camera`) when
+/// `position` is set. Coordinates are the glTF file's world space.
+#[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CameraConfig {
+    /// Eye position [x, y, z]; empty = no user camera.
+    pub position: Vec<f32>,
+    /// Point looked at [x, y, z]; empty = the centre of the scene's bounds (unless `rotation`).
+    pub target: Vec<f32>,
+    /// Orientation as a glTF node rotation, a unit quaternion [x, y, z, w] turning the
+    /// camera's −Z view direction and +Y up; instead of `target`.
+    pub rotation: Vec<f32>,
+    /// Up direction for `target` [x, y, z].
+    pub up: [f32; 3],
+    /// Vertical field of view in degrees.
+    pub yfov: f32,
+}
+
+impl Default for CameraConfig {
+    fn default() -> Self {
+        Self {
+            position: Vec::new(),
+            target: Vec::new(),
+            rotation: Vec::new(),
+            up: [0.0, 1.0, 0.0],
+            yfov: 45.0,
+        }
+    }
+}
+
+/// How the user camera looks, once checked (see [`CameraConfig`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum UserView {
+    /// At a point, or at the scene's centre when `None`, with an up direction.
+    Target(Option<[f32; 3]>, [f32; 3]),
+    /// A unit quaternion [x, y, z, w].
+    Rotation([f32; 4]),
+}
+
+/// The user camera: position, view, vertical field of view in radians.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct UserCamera {
+    pub position: [f32; 3],
+    pub view: UserView,
+    pub yfov: f32,
+}
+
+impl CameraConfig {
+    /// The user camera, or `None` when `position` is unset. Assumes [`Config::validate`] passed.
+    pub fn resolve(&self) -> Option<UserCamera> {
+        let v3 = |v: &[f32]| [v[0], v[1], v[2]];
+        if self.position.len() != 3 {
+            return None;
+        }
+        let view = if self.rotation.len() == 4 {
+            let q = &self.rotation;
+            UserView::Rotation([q[0], q[1], q[2], q[3]])
+        } else {
+            UserView::Target((self.target.len() == 3).then(|| v3(&self.target)), self.up)
+        };
+        Some(UserCamera {
+            position: v3(&self.position),
+            view,
+            yfov: self.yfov.to_radians(),
+        })
+    }
+
+    fn validate(&self) -> Result<(), String> {
+        let finite = |v: &[f32]| v.iter().all(|x| x.is_finite());
+        for (key, v, n) in [
+            ("position", &self.position, 3),
+            ("target", &self.target, 3),
+            ("rotation", &self.rotation, 4),
+        ] {
+            if !(v.is_empty() || (v.len() == n && finite(v))) {
+                return Err(format!(
+                    "camera.{key} must be {n} finite numbers, or [] for none (got {v:?})"
+                ));
+            }
+        }
+        let set = !self.position.is_empty();
+        if !set && (!self.target.is_empty() || !self.rotation.is_empty()) {
+            return Err("camera.target and camera.rotation need camera.position".into());
+        }
+        if !self.target.is_empty() && !self.rotation.is_empty() {
+            return Err("camera.target and camera.rotation both set: give one of them".into());
+        }
+        let len = |v: &[f32]| v.iter().map(|x| x * x).sum::<f32>().sqrt();
+        if !self.rotation.is_empty() && (len(&self.rotation) - 1.0).abs() > 1e-3 {
+            return Err(format!(
+                "camera.rotation must be a unit quaternion [x, y, z, w] (got {:?}, length {})",
+                self.rotation,
+                len(&self.rotation)
+            ));
+        }
+        if !(finite(&self.up) && len(&self.up) > 0.0) {
+            return Err(format!(
+                "camera.up must be a non-zero direction (got {:?})",
+                self.up
+            ));
+        }
+        if set && self.target == self.position {
+            return Err("camera.target equals camera.position: no view direction".into());
+        }
+        if self.rotation.is_empty() && set && self.target.len() == 3 {
+            let d: Vec<f32> = (0..3).map(|i| self.target[i] - self.position[i]).collect();
+            let cross = [
+                d[1] * self.up[2] - d[2] * self.up[1],
+                d[2] * self.up[0] - d[0] * self.up[2],
+                d[0] * self.up[1] - d[1] * self.up[0],
+            ];
+            if len(&cross) <= 1e-6 * len(&d) * len(&self.up) {
+                return Err(
+                    "camera.up is parallel to the view direction (target − position)".into(),
+                );
+            }
+        }
+        if !(self.yfov > 0.0 && self.yfov < 180.0) {
+            return Err(format!(
+                "camera.yfov must be in (0, 180) degrees (got {})",
+                self.yfov
+            ));
+        }
+        Ok(())
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
@@ -416,6 +544,7 @@ impl Config {
         if !(e.intensity.is_finite() && e.intensity >= 0.0 && e.rotation.is_finite()) {
             return Err("environment.intensity must be ≥ 0 and environment.rotation finite".into());
         }
+        self.camera.validate()?;
         if !(self.scene.lumens_per_watt > 0.0 && self.scene.lumens_per_watt.is_finite()) {
             return Err("scene.lumens_per_watt must be positive".into());
         }
@@ -519,6 +648,55 @@ mod tests {
                     "config/default.toml lacks {section}.{key}"
                 );
             }
+        }
+    }
+
+    #[test]
+    fn user_camera_from_set_and_its_errors() {
+        let build = |sets: &[&str]| {
+            let mut b = ConfigBuilder::new();
+            for s in sets {
+                b.set(s)?;
+            }
+            b.build()
+        };
+        let c = build(&[
+            "camera.position=[1, 2, 3]",
+            "camera.target=[0, 0, 0]",
+            "camera.yfov=30",
+        ])
+        .unwrap();
+        let u = c.camera.resolve().unwrap();
+        assert_eq!(u.position, [1.0, 2.0, 3.0]);
+        assert_eq!(u.view, UserView::Target(Some([0.0; 3]), [0.0, 1.0, 0.0]));
+        assert!((u.yfov - 30f32.to_radians()).abs() < 1e-6);
+        assert_eq!(build(&[]).unwrap().camera.resolve(), None);
+        for (sets, needle) in [
+            (&["camera.position=[1, 2]"][..], "camera.position must be 3"),
+            (&["camera.target=[1, 2, 3]"][..], "need camera.position"),
+            (
+                &["camera.position=[0,0,1]", "camera.rotation=[0, 0, 0, 2]"][..],
+                "unit quaternion",
+            ),
+            (
+                &[
+                    "camera.position=[0,0,1]",
+                    "camera.target=[0,0,0]",
+                    "camera.rotation=[0,0,0,1]",
+                ][..],
+                "give one",
+            ),
+            (
+                &["camera.position=[0,1,0]", "camera.target=[0,0,0]"][..],
+                "parallel",
+            ),
+            (
+                &["camera.position=[0,0,1]", "camera.yfov=180"][..],
+                "camera.yfov",
+            ),
+        ] {
+            let e = build(sets).unwrap_err();
+            assert!(e.contains(needle), "{sets:?}: {e}");
         }
     }
 

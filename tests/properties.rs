@@ -51,6 +51,7 @@ fn material() -> impl Strategy<Value = MaterialSample> {
                 specular_color: Vec3::ONE,
                 transmission: 0.0,
                 ior,
+                thin_walled: false,
             },
         )
 }
@@ -170,6 +171,7 @@ proptest! {
             specular_color: Vec3::ONE,
             transmission: 0.0,
             ior: 1.5,
+            thin_walled: false,
         };
         let b = Bsdf::new(&m, Frame::from_normal(Vec3::Z), Vec3::Z, wo);
         let mass = integrate_sphere(|wi| b.pdf(wo, wi), 128, 256);
@@ -245,6 +247,7 @@ proptest! {
             positions: v.to_vec(),
             normals: vec![Vec3::ZERO; 3],
             uvs: vec![Vec2::ZERO; 3],
+            uvs1: Vec::new(),
             tangents: vec![glam::Vec4::ZERO; 3],
             triangles: vec![lodestar::scene::Triangle { v: [0, 1, 2], material: 0, flags: 0 }],
         };

@@ -614,7 +614,7 @@ fn normal_mapped_sphere(m: Material) -> Scene {
 
 fn normal_mapped(m: Material) -> Material {
     Material {
-        normal_texture: Some(lodestar::scene::TextureRef(0)),
+        normal_texture: Some(lodestar::scene::TextureRef::new(0)),
         // Scale 3 pushes most mapped normals past 70° and many beyond the horizon.
         normal_scale: 3.0,
         double_sided: true,

@@ -11,9 +11,16 @@
 //! with the GGX specular lobe `D · G2 / (4 |n·l| |n·v|)` (height-correlated Smith), Schlick
 //! Fresnel with KHR_materials_specular's F0/F90, and — for KHR_materials_transmission — a rough
 //! or smooth dielectric interface (Walter et al. 2007, "Microfacet Models for Refraction through
-//! Rough Surfaces") with exact Fresnel, refracting as a solid object does (as Blender Cycles
-//! renders transmission) rather than the extension's thin-walled default, tinted by the base
-//! colour.
+//! Rough Surfaces") with exact Fresnel, tinted by the base colour at every crossing (as the
+//! extension's BTDF reads; Blender's importer instead tints by √base per crossing, so a closed
+//! object is tinted by base once). The interface is one of two kinds:
+//!
+//! - thin-walled (the extension's default, when KHR_materials_volume is absent or its
+//!   thickness is 0): a sheet whose two refractions cancel, so light passes once, unbent, with
+//!   no 1/η² radiance scaling: smooth, straight through with weight (1 − F)·base; rough, the
+//!   GGX reflection lobe mirrored through the sheet, weighted (1 − F)·base;
+//! - solid (KHR_materials_volume with thickness > 0): a refracting boundary of a medium, with
+//!   the 1/η² scaling of radiance entering it; the medium's attenuation is the integrator's.
 //!
 //! Sampling picks a lobe in proportion to its estimated albedo at the outgoing direction and
 //! evaluates the one-sample mixture pdf over all non-delta lobes, so weights stay low-variance.
@@ -48,6 +55,11 @@ pub struct Bsdf {
     glass: f32,
     eta: f32,
     tint: Vec3,
+    /// Thin-walled transmission (no refraction) rather than a solid interface.
+    thin: bool,
+    /// The diffuse lobe's own shading normal (world space) when it differs from the frame's:
+    /// the frame's normal is bent for the specular lobes only (see `with_diffuse_normal`).
+    diffuse_normal: Option<Vec3>,
     /// Lobe selection probabilities: diffuse, specular, glass.
     p: [f32; 3],
     /// Energy-conserving layering of the diffuse base under the specular layer (only when
@@ -83,6 +95,8 @@ impl Bsdf {
             glass: (1.0 - metallic) * t,
             eta: m.ior,
             tint: m.base_color,
+            thin: m.thin_walled,
+            diffuse_normal: None,
             p: [0.0; 3],
             layer: None,
         };
@@ -107,6 +121,19 @@ impl Bsdf {
             b.p = [w_diffuse / sum, w_spec / sum, w_glass / sum];
         }
         b
+    }
+
+    /// Gives the diffuse lobe its own shading normal `n` (unit, world space, on `wo`'s side),
+    /// where the frame's normal was bent so that the view's mirror reflection leaves the
+    /// surface: the bend is for the specular lobes, whose reflection it keeps valid, while the
+    /// diffuse lobe keeps the normal the mesh or normal map gives it (as Cycles' Principled
+    /// BSDF does). Without this, strongly normal-mapped rims of glossy materials came out
+    /// 20–29% brighter than Cycles renders them.
+    pub fn with_diffuse_normal(mut self, n: Vec3) -> Self {
+        if n != self.frame.n {
+            self.diffuse_normal = Some(n);
+        }
+        self
     }
 
     /// Is every lobe a delta (no point in light sampling)?
@@ -162,11 +189,24 @@ impl Bsdf {
         }
     }
 
-    /// Opaque part (diffuse + specular reflection) with both directions on the +Z side.
+    /// Opaque part (diffuse + specular reflection) with `wo` on the +Z side; the specular lobe
+    /// needs `wi` there too, the diffuse lobe a positive `cos_d`, the cosine of `wi` to its own
+    /// normal (`None`: the frame's, `wi.z`).
     #[inline]
-    fn eval_opaque(&self, wo: Vec3, wi: Vec3) -> (Vec3, f32, f32) {
-        if wo.z <= 0.0 || wi.z <= 0.0 {
+    fn eval_opaque(&self, wo: Vec3, wi: Vec3, cos_d: Option<f32>) -> (Vec3, f32, f32) {
+        let cd = cos_d.unwrap_or(wi.z);
+        if wo.z <= 0.0 || (wi.z <= 0.0 && cd <= 0.0) {
             return (Vec3::ZERO, 0.0, 0.0);
+        }
+        if wi.z <= 0.0 {
+            // Only the diffuse lobe sees this direction.
+            let layer = match &self.layer {
+                Some((_, inv_avg)) => {
+                    self.diffuse_transmittance(wo.z) * self.diffuse_transmittance(cd) * *inv_avg
+                }
+                None => Vec3::ONE,
+            };
+            return (self.diffuse * layer * (FRAC_1_PI * cd), cd * FRAC_1_PI, 0.0);
         }
         let h = (wo + wi).normalize_or_zero();
         if h == Vec3::ZERO {
@@ -177,14 +217,15 @@ impl Bsdf {
         // The diffuse base under the specular layer, energy-conserving and reciprocal:
         // ρ (1 − E(μo)) (1 − E(μi)) / (1 − E_avg) / π, instead of the spec's ρ (1 − F(v·h)) / π,
         // which gains energy at grazing angles (up to 60% at μo = 1e-4).
+        let cd = cd.max(0.0);
         let layer = match &self.layer {
             Some((_, inv_avg)) => {
-                self.diffuse_transmittance(wo.z) * self.diffuse_transmittance(wi.z) * *inv_avg
+                self.diffuse_transmittance(wo.z) * self.diffuse_transmittance(cd) * *inv_avg
             }
             None => Vec3::ONE,
         };
-        let mut value = self.diffuse * layer * (FRAC_1_PI * wi.z);
-        let pdf_d = wi.z * FRAC_1_PI;
+        let mut value = self.diffuse * layer * (FRAC_1_PI * cd);
+        let pdf_d = cd * FRAC_1_PI;
         let mut pdf_s = 0.0;
         if !self.ggx.is_delta() && self.p[1] > 0.0 {
             let fm = schlick(self.metal_f0, Vec3::ONE, voh);
@@ -206,6 +247,28 @@ impl Bsdf {
             return (Vec3::ZERO, 0.0);
         }
         let reflect = cos_o * cos_i > 0.0;
+        if self.thin {
+            // The reflection lobe, for transmission evaluated at wi mirrored back through the
+            // sheet: f_t(wo, wi) = (1 − F) D G2 / (4 |cos θo| |cos θi|) · base.
+            let (o, i) = if cos_o < 0.0 {
+                (mirror_z(wo), mirror_z(wi))
+            } else {
+                (wo, wi)
+            };
+            let i = if reflect { i } else { mirror_z(i) };
+            let wm = (o + i).normalize_or_zero();
+            if wm.z <= 0.0 || wm.dot(o) <= 0.0 {
+                return (Vec3::ZERO, 0.0);
+            }
+            let f = fresnel_dielectric(o.dot(wm), self.eta);
+            let d = self.ggx.d(wm);
+            let g = self.ggx.g2(o, i);
+            let vis = self.ggx.g1(o) * d / (4.0 * o.z);
+            let share = if reflect { f } else { 1.0 - f };
+            let value = d * g * share / (4.0 * o.z);
+            let tint = if reflect { Vec3::ONE } else { self.tint };
+            return (tint * value, vis * share);
+        }
         let etap = if reflect {
             1.0
         } else if cos_o > 0.0 {
@@ -264,7 +327,12 @@ impl Bsdf {
         let wo = self.frame.to_local(wo_world);
         let wi = self.frame.to_local(wi_world);
         let shading_reflect = wo.z * wi.z > 0.0;
-        if geo_reflect != shading_reflect {
+        // The diffuse lobe's cosines to its own normal, when it has one.
+        let diffuse_cos = self
+            .diffuse_normal
+            .map(|n| (wo_world.dot(n), wi_world.dot(n)));
+        let diffuse_reflect = diffuse_cos.map_or(shading_reflect, |(o, i)| o * i > 0.0);
+        if geo_reflect != shading_reflect && !(geo_reflect && diffuse_reflect) {
             return (Vec3::ZERO, 0.0);
         }
         let mut value = Vec3::ZERO;
@@ -275,11 +343,12 @@ impl Bsdf {
             } else {
                 (wo, wi)
             };
-            let (v, pd, ps) = self.eval_opaque(o, i);
+            let cos_d = diffuse_cos.map(|(_, i)| if diffuse_reflect { i.abs() } else { 0.0 });
+            let (v, pd, ps) = self.eval_opaque(o, i, cos_d);
             value += v;
             pdf += self.p[0] * pd + self.p[1] * ps;
         }
-        if self.p[2] > 0.0 {
+        if self.p[2] > 0.0 && geo_reflect == shading_reflect {
             let (v, pg) = self.eval_glass(wo, wi);
             value += self.glass * v;
             pdf += self.p[2] * pg;
@@ -298,7 +367,16 @@ impl Bsdf {
         let [pd, ps, _] = self.p;
         let (wi, delta) = if u_lobe < pd {
             let wi = square_to_cosine_hemisphere(u);
-            (if flip { mirror_z(wi) } else { wi }, None)
+            match self.diffuse_normal {
+                None => (if flip { mirror_z(wi) } else { wi }, None),
+                Some(n) => {
+                    let mut w = Frame::from_normal(n).to_world(wi);
+                    if wo_world.dot(n) < 0.0 {
+                        w -= 2.0 * w.dot(n) * n;
+                    }
+                    (self.frame.to_local(w), None)
+                }
+            }
         } else if u_lobe < pd + ps {
             if self.ggx.is_delta() {
                 let wi = mirror_z(-wo); // (−x, −y, z)
@@ -321,6 +399,34 @@ impl Bsdf {
             let share = self.glass / pg;
             if (self.eta - 1.0).abs() < 1e-3 {
                 (-wo, Some((self.tint * share, pg, Lobe::PassThrough)))
+            } else if self.thin && self.ggx.is_delta() {
+                // A smooth sheet: mirror reflection or straight through, no 1/η².
+                let f = fresnel_dielectric(wo.z.abs(), self.eta);
+                if uc < f {
+                    (
+                        mirror_z(-wo),
+                        Some((Vec3::splat(share), pg * f, Lobe::SpecularReflection)),
+                    )
+                } else {
+                    (
+                        -wo,
+                        Some((
+                            self.tint * share,
+                            pg * (1.0 - f),
+                            Lobe::SpecularTransmission,
+                        )),
+                    )
+                }
+            } else if self.thin {
+                let wo_out = if flip { -wo } else { wo };
+                let m = self.ggx.sample_visible_normal(wo_out, u);
+                let wm = if flip { -m } else { m };
+                let f = fresnel_dielectric(wo.dot(wm).abs(), self.eta);
+                let wi = reflect(wo, wm);
+                if wi.z * wo.z <= 0.0 {
+                    return None;
+                }
+                (if uc < f { wi } else { mirror_z(wi) }, None)
             } else if self.ggx.is_delta() {
                 let f = fresnel_dielectric(wo.z, self.eta);
                 if uc < f {
@@ -386,10 +492,10 @@ impl Bsdf {
         if !(pdf > 0.0) || !value.is_finite() {
             return None;
         }
-        let lobe = if wo.z * wi.z < 0.0 {
-            Lobe::GlossyTransmission
-        } else if u_lobe < pd {
+        let lobe = if u_lobe < pd {
             Lobe::Diffuse
+        } else if wo.z * wi.z < 0.0 {
+            Lobe::GlossyTransmission
         } else {
             Lobe::GlossyReflection
         };
@@ -424,6 +530,14 @@ mod tests {
             specular_color: Vec3::ONE,
             transmission,
             ior,
+            thin_walled: false,
+        }
+    }
+
+    fn thin(m: MaterialSample) -> MaterialSample {
+        MaterialSample {
+            thin_walled: true,
+            ..m
         }
     }
 
@@ -453,6 +567,14 @@ mod tests {
             (
                 "rough glass half",
                 material(Vec3::splat(0.9), 0.0, 0.6, 1.0, 0.5, 1.33),
+            ),
+            (
+                "rough thin sheet",
+                thin(material(Vec3::new(0.9, 0.7, 0.5), 0.0, 0.4, 1.0, 1.0, 1.5)),
+            ),
+            (
+                "rough thin sheet half",
+                thin(material(Vec3::splat(0.8), 0.0, 0.7, 1.0, 0.5, 1.33)),
             ),
         ]
     }
@@ -516,6 +638,40 @@ mod tests {
                 k += 1;
             }
         }
+    }
+
+    /// A diffuse lobe with its own (unbent) normal, tilted from the specular frame's: its
+    /// sampling still matches the mixture pdf, and it sees directions below the specular
+    /// normal but above its own (issue 16).
+    #[test]
+    fn chi2_with_a_separate_diffuse_normal() {
+        let frame = Frame::from_normal(Vec3::Z);
+        let n_d = Vec3::new(0.6, 0.0, 0.8);
+        let cases = [
+            material(Vec3::new(0.8, 0.3, 0.2), 0.0, 0.3, 1.0, 0.0, 1.5),
+            material(Vec3::splat(0.7), 0.0, 0.9, 1.0, 0.0, 1.5),
+            material(Vec3::splat(0.5), 0.4, 0.6, 1.0, 0.0, 1.5),
+        ];
+        let wos = [Vec3::new(0.0, 0.0, 1.0), Vec3::new(-0.5, 0.3, 0.7)];
+        let n_tests = cases.len() * wos.len();
+        let mut k = 0;
+        for m in &cases {
+            for wo in wos {
+                let wo = wo.normalize();
+                let b = Bsdf::new(m, frame, Vec3::Z, wo).with_diffuse_normal(n_d);
+                let r = bsdf_chi2(&b, wo, 700 + k, 800 + k, n_tests);
+                assert!(r.passed, "{m:?}, wo = {wo}: {}", r.message);
+                k += 1;
+            }
+        }
+        // Below the specular normal, above the diffuse one (and above the geometry): diffuse
+        // light only, ρ (1 − E(μo)) (1 − E(μi)) / (1 − E_avg) cos_d / π > 0.
+        let b =
+            Bsdf::new(&cases[0], frame, Vec3::new(0.6, 0.0, 0.8), Vec3::Z).with_diffuse_normal(n_d);
+        let wi = Vec3::new(0.9, 0.0, -0.1).normalize();
+        assert!(b.eval(Vec3::Z, wi).x > 0.0 && b.pdf(Vec3::Z, wi) > 0.0);
+        let same = Bsdf::new(&cases[0], frame, Vec3::Z, Vec3::Z).with_diffuse_normal(Vec3::Z);
+        assert_eq!(same.diffuse_normal, None);
     }
 
     /// Issue 3's microfacet extremes, where sampling is not delta: roughness 1, the lowest
@@ -625,6 +781,60 @@ mod tests {
                     assert!(
                         (albedo - Vec3::splat(0.8)).abs().max_element() < 1e-3,
                         "{albedo}"
+                    );
+                }
+            }
+        }
+    }
+
+    /// A thin-walled sheet (no KHR_materials_volume) lets light straight through, unbent, with
+    /// weight (1 − F)·base and no 1/η² (issue 16); a solid interface bends it and scales by
+    /// 1/η².
+    #[test]
+    fn thin_sheet_transmits_one_minus_fresnel_unbent() {
+        let frame = Frame::from_normal(Vec3::Z);
+        for cos in [1.0f32, 0.5, -0.8] {
+            let wo = Vec3::new((1.0 - cos * cos).sqrt(), 0.0, cos);
+            let f = fresnel_dielectric(cos.abs(), 1.5);
+            for thin_walled in [true, false] {
+                let m = MaterialSample {
+                    thin_walled,
+                    ..material(Vec3::new(1.0, 0.5, 0.25), 0.0, 0.0, 1.0, 1.0, 1.5)
+                };
+                let b = Bsdf::new(&m, frame, Vec3::Z, wo);
+                let n = 20_000;
+                let (mut t, mut r) = (Vec3::ZERO, Vec3::ZERO);
+                for i in 0..n {
+                    let mut s = SampleStream::new(3, i, 0);
+                    let smp = b.sample(wo, s.next_1d(), s.next_2d()).unwrap();
+                    if smp.lobe == Lobe::SpecularTransmission {
+                        if thin_walled {
+                            assert!((smp.wi + wo).length() < 1e-6, "bent: {}", smp.wi);
+                        } else if cos.abs() < 1.0 {
+                            assert!((smp.wi + wo).length() > 1e-2, "not bent");
+                        }
+                        t += smp.weight;
+                    } else {
+                        r += smp.weight;
+                    }
+                }
+                let (t, r) = (t / n as f32, r / n as f32);
+                let eta2 = if !thin_walled && cos > 0.0 {
+                    1.5 * 1.5
+                } else if !thin_walled {
+                    1.0 / (1.5 * 1.5)
+                } else {
+                    1.0
+                };
+                let expect = Vec3::new(1.0, 0.5, 0.25) * (1.0 - f) / eta2;
+                if thin_walled || cos > 0.0 {
+                    assert!(
+                        (t - expect).abs().max_element() < 0.02 * expect.x.max(0.1),
+                        "thin {thin_walled} cos {cos}: {t} vs {expect}"
+                    );
+                    assert!(
+                        (r.x - f).abs() < 0.01,
+                        "thin {thin_walled} cos {cos}: R {r}"
                     );
                 }
             }

@@ -14,7 +14,7 @@ use super::termination::{Decision, Termination, TerminationContext};
 use super::{NeeRecord, PathContext, PathRecorder, PathVertex, RayCounts, VertexId};
 use crate::accel::{Accel, Ray};
 use crate::bsdf::Bsdf;
-use crate::light::{LightSampler, LightSet, interpolate_uv};
+use crate::light::{LightSampler, LightSet};
 use crate::sampling::SampleStream;
 use crate::sampling::warp::Frame;
 use crate::scene::mesh::flags;
@@ -75,7 +75,8 @@ struct Shading {
     /// Geometric normal, front face (winding) orientation.
     ng: Vec3,
     ns: Vec3,
-    uv: Vec2,
+    /// TEXCOORD_0 and TEXCOORD_1.
+    uv: [Vec2; 2],
     material: u32,
     front: bool,
 }
@@ -161,31 +162,45 @@ impl<'a> PathTracer<'a> {
         }
     }
 
-    /// Alpha test for cut-out materials (only called when the scene has any).
+    /// Alpha test (only called when the scene has masked or blended materials): a masked
+    /// surface is there where its alpha reaches the cutoff; a blended one is met with
+    /// probability α, decided by a hash of the ray and the triangle (as pbrt-v4's stochastic
+    /// alpha does), so the decision is a uniform variate fixed by the path's own random
+    /// numbers: deterministic for a seed, whatever the thread count. The expected image is
+    /// α × surface + (1 − α) × what lies behind, for camera, bounce and shadow rays alike.
     #[inline]
-    fn alpha_accepts(&self, tri: usize, b: Vec2) -> bool {
+    fn alpha_accepts(&self, ray: &Ray, tri: usize, b: Vec2) -> bool {
         let t = &self.scene.mesh.triangles[tri];
         if t.flags & flags::MASKED == 0 {
             return true;
         }
         let m = &self.scene.materials[t.material as usize];
-        let AlphaMode::Mask(cutoff) = m.alpha_mode else {
-            return true;
-        };
-        let uv = interpolate_uv(self.scene, t.v, b);
-        m.alpha(uv, &self.scene.textures) >= cutoff
+        let uv = self.scene.mesh.uvs_at(tri, b);
+        match m.alpha_mode {
+            AlphaMode::Opaque => true,
+            AlphaMode::Mask(cutoff) => m.alpha(&uv, &self.scene.textures) >= cutoff,
+            AlphaMode::Blend => {
+                let alpha = m.alpha(&uv, &self.scene.textures);
+                let (o, d) = (ray.origin, ray.direction);
+                let words = [o.x, o.y, o.z, d.x, d.y, d.z].map(f32::to_bits);
+                let words = [
+                    words[0], words[1], words[2], words[3], words[4], words[5], tri as u32,
+                ];
+                alpha >= 1.0 || crate::sampling::rng::hash_to_unit(&words) < alpha
+            }
+        }
     }
 
     #[inline]
     pub fn intersect(&self, ray: &Ray) -> Option<crate::accel::Hit> {
         self.accel
-            .intersect(ray, self.test_alpha, |t, b| self.alpha_accepts(t, b))
+            .intersect(ray, self.test_alpha, |t, b| self.alpha_accepts(ray, t, b))
     }
 
     #[inline]
     pub fn occluded(&self, ray: &Ray) -> bool {
         self.accel
-            .occluded(ray, self.test_alpha, |t, b| self.alpha_accepts(t, b))
+            .occluded(ray, self.test_alpha, |t, b| self.alpha_accepts(ray, t, b))
     }
 
     /// Reconstructs the surface at a hit: position from barycentrics (more accurate than
@@ -208,11 +223,20 @@ impl<'a> PathTracer<'a> {
                 ns = if n.dot(ng) < 0.0 { -n } else { n };
             }
         }
-        let mut uv = Vec2::ZERO;
+        let mut uv = [Vec2::ZERO; 2];
         let m = &self.scene.materials[t.material as usize];
-        if t.flags & flags::UVS != 0 && m.uses_textures() {
-            uv = mesh.uvs[i0] * b0 + mesh.uvs[i1] * b1 + mesh.uvs[i2] * b2;
-            if let Some(nt) = m.normal_texture {
+        if t.flags & (flags::UVS | flags::UVS1) != 0 && m.uses_textures() {
+            uv = mesh.uvs_at(hit.triangle as usize, hit.barycentrics);
+            let nt_set = m.normal_texture.map_or(flags::UVS, |nt| {
+                if nt.uv.set == 1 {
+                    flags::UVS1
+                } else {
+                    flags::UVS
+                }
+            });
+            if let Some(nt) = m.normal_texture
+                && t.flags & nt_set != 0
+            {
                 let (tangent, sign) = if t.flags & flags::TANGENTS != 0 {
                     let tv =
                         mesh.tangents[i0] * b0 + mesh.tangents[i1] * b1 + mesh.tangents[i2] * b2;
@@ -221,9 +245,16 @@ impl<'a> PathTracer<'a> {
                         if mesh.tangents[i0].w < 0.0 { -1.0 } else { 1.0 },
                     )
                 } else {
-                    // No TANGENT attribute: derive the frame from the UV parameterisation
-                    // (dp/du and the handedness of dp/dv), per triangle.
-                    let (uv0, uv1, uv2) = (mesh.uvs[i0], mesh.uvs[i1], mesh.uvs[i2]);
+                    // No TANGENT attribute: derive the frame from the parameterisation the
+                    // normal map is read with (dp/du and the handedness of dp/dv, after its
+                    // texture transform), per triangle.
+                    let set = if nt.uv.set == 1 {
+                        &mesh.uvs1
+                    } else {
+                        &mesh.uvs
+                    };
+                    let map = |i: usize| nt.uv.apply(&[set[i], set[i]]);
+                    let (uv0, uv1, uv2) = (map(i0), map(i1), map(i2));
                     let (d1, d2) = (uv1 - uv0, uv2 - uv0);
                     let det = d1.x * d2.y - d1.y * d2.x;
                     if det.abs() > 1e-12 {
@@ -243,7 +274,7 @@ impl<'a> PathTracer<'a> {
                 };
                 let frame = Frame::from_normal_tangent(ns, tangent);
                 if frame.s.dot(tangent) > 0.0 {
-                    let tex = self.scene.textures[nt.0 as usize].sample(uv);
+                    let tex = nt.sample(&uv, &self.scene.textures);
                     let mut tn = Vec3::new(tex.x * 2.0 - 1.0, tex.y * 2.0 - 1.0, tex.z * 2.0 - 1.0);
                     tn.x *= m.normal_scale;
                     tn.y *= m.normal_scale;
@@ -357,6 +388,15 @@ impl<'a> PathTracer<'a> {
         let mut sh = self.shade(&hit);
         let wo = -st.ray.direction;
         sh.front = wo.dot(sh.ng) > 0.0;
+        // A ray that meets the back of a KHR_materials_volume surface travelled inside its
+        // medium (closed, outward-wound meshes, as the extension requires): Beer–Lambert
+        // attenuation over the segment.
+        if !child
+            && !sh.front
+            && let Some(v) = scene.materials[sh.material as usize].volume
+        {
+            st.beta *= v.transmittance(hit.t);
+        }
         let emission = if child {
             (Vec3::ZERO, 0.0)
         } else {
@@ -370,10 +410,10 @@ impl<'a> PathTracer<'a> {
             return false;
         }
         let material = &scene.materials[sh.material as usize];
-        let m = material.evaluate(sh.uv, &scene.textures);
-        let (ng, ns) = orient_normals(&m, &sh, wo);
+        let m = material.evaluate(&sh.uv, &scene.textures);
+        let (ng, ns, ns_diffuse) = orient_normals(&m, &sh, wo);
         let frame = Frame::from_normal(ns);
-        let bsdf = Bsdf::new(&m, frame, ng, wo);
+        let bsdf = Bsdf::new(&m, frame, ng, wo).with_diffuse_normal(ns_diffuse);
         let wants_adjoint = st.depth > 0 && self.termination.decides_at_vertex();
         let (scatter, field_adjoint) = match &self.guide {
             Some(g) => {
@@ -483,8 +523,9 @@ impl<'a> PathTracer<'a> {
         id: VertexId,
     ) -> bool {
         st.beta *= s.weight;
-        if s.lobe == crate::bsdf::Lobe::SpecularTransmission
-            || s.lobe == crate::bsdf::Lobe::GlossyTransmission
+        if !m.thin_walled
+            && (s.lobe == crate::bsdf::Lobe::SpecularTransmission
+                || s.lobe == crate::bsdf::Lobe::GlossyTransmission)
         {
             // Radiance scales by 1/η² through a refraction; undo that for roulette.
             let entering = wo.dot(sh.ng) > 0.0;
@@ -606,7 +647,7 @@ impl<'a> PathTracer<'a> {
         let mut emission = (Vec3::ZERO, 0.0f32);
         if material.is_emissive() && (sh.front || material.double_sided) {
             let prev = st.prev;
-            let le = material.emission(sh.uv, &scene.textures);
+            let le = material.emission(&sh.uv, &scene.textures);
             let w = self.emission_weight(
                 prev,
                 || match self.lights.light_of_triangle(hit.triangle) {
@@ -746,26 +787,31 @@ impl<'a> PathTracer<'a> {
 }
 
 /// Orients the frame. Opaque surfaces shade on the side the ray came from; glass keeps the
-/// outward normal so the BSDF knows inside from outside. Returns (geometric, shading) normal.
+/// outward normal so the BSDF knows inside from outside. Returns the geometric normal, the
+/// shading normal of the specular lobes and that of the diffuse lobe.
 #[inline]
-fn orient_normals(m: &crate::scene::MaterialSample, sh: &Shading, wo: Vec3) -> (Vec3, Vec3) {
+fn orient_normals(m: &crate::scene::MaterialSample, sh: &Shading, wo: Vec3) -> (Vec3, Vec3, Vec3) {
     let (mut ng, mut ns) = (sh.ng, sh.ns);
     if m.transmission <= 0.0 && !sh.front {
         ng = -ng;
         ns = -ns;
     }
+    let mut ns_diffuse = ns;
     if m.transmission <= 0.0 {
-        if m.metallic > 0.0 || m.specular_factor > 0.0 {
-            // A specular lobe: keep the view's mirror reflection above the surface.
-            ns = bend_shading_normal(ng, wo, ns);
-        } else if wo.dot(ns) <= 1e-4 {
-            // Purely diffuse: only a normal that hides wo falls back to the geometric one
-            // (bending would change the diffuse look at every silhouette, which Mitsuba and
-            // Cycles do not).
-            ns = ng;
+        // The diffuse lobe keeps its normal unless it hides wo, then falls back to the
+        // geometric one (bending would change the diffuse look at every silhouette and
+        // normal-mapped rim, which Mitsuba and Cycles do not).
+        if wo.dot(ns) <= 1e-4 {
+            ns_diffuse = ng;
         }
+        ns = if m.metallic > 0.0 || m.specular_factor > 0.0 {
+            // A specular lobe: keep the view's mirror reflection above the surface.
+            bend_shading_normal(ng, wo, ns)
+        } else {
+            ns_diffuse
+        };
     }
-    (ng, ns)
+    (ng, ns, ns_diffuse)
 }
 
 /// Bends an opaque surface's shading normal `ns` (interpolated or normal-mapped) towards the

@@ -258,12 +258,18 @@ impl LightSet {
                     return None;
                 }
                 let m = &scene.materials[t.material as usize];
-                let le = if m.emissive_texture.is_some() && t.flags & flags::UVS != 0 {
-                    let uv = interpolate_uv(scene, t.v, bary);
-                    m.emission(uv, &scene.textures)
+                let textured = t.flags & (flags::UVS | flags::UVS1) != 0;
+                let mut le = if m.emissive_texture.is_some() && textured {
+                    m.emission(&scene.mesh.uvs_at(triangle as usize, bary), &scene.textures)
                 } else {
                     m.emissive
                 };
+                // A blended emitter is met by rays with probability α, so what it sends
+                // towards a point is α·Le on average: light sampling gives the expectation,
+                // and both strategies of MIS estimate the same integral.
+                if m.alpha_mode == crate::scene::AlphaMode::Blend {
+                    le *= m.alpha(&scene.mesh.uvs_at(triangle as usize, bary), &scene.textures);
+                }
                 let pdf = dist2 / (cos_abs * area);
                 if !pdf.is_finite() {
                     return None;
@@ -383,13 +389,6 @@ impl LightSet {
     }
 }
 
-/// Interpolated TEXCOORD_0 at barycentrics (b1, b2).
-#[inline]
-pub fn interpolate_uv(scene: &Scene, v: [u32; 3], b: Vec2) -> Vec2 {
-    let uvs = &scene.mesh.uvs;
-    uvs[v[0] as usize] * (1.0 - b.x - b.y) + uvs[v[1] as usize] * b.x + uvs[v[2] as usize] * b.y
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -407,6 +406,7 @@ mod tests {
             ],
             normals: vec![Vec3::ZERO; 3],
             uvs: vec![Vec2::ZERO; 3],
+            uvs1: Vec::new(),
             tangents: vec![Vec4::ZERO; 3],
             triangles: vec![Triangle {
                 v: [0, 2, 1],
@@ -432,6 +432,7 @@ mod tests {
             )],
             punctual_lights: Vec::new(),
             environment: None,
+            world_offset: Vec3::ZERO,
             report: Default::default(),
         }
     }

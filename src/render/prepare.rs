@@ -7,7 +7,7 @@ use crate::integrator::{PathTracer, Termination};
 use crate::light::{LightSampler, LightSet};
 use crate::scene::gltf::LoadOptions;
 use crate::scene::{Camera, Environment, EnvironmentMap, Scene, Texture, Wrap};
-use glam::Vec4;
+use glam::{Vec3, Vec4};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -118,9 +118,36 @@ pub fn prepare_scene(
     config: &Config,
     load_time: Duration,
 ) -> Result<Prepared, String> {
-    let camera = scene
-        .select_camera(&config.scene.camera)
-        .map_err(|e| format!("scene.camera: {e}"))?;
+    let camera = match config.camera.resolve() {
+        // `[camera]` overrides the file's cameras.
+        Some(u) => {
+            use crate::config::UserView;
+            let (target, up, rotation) = match u.view {
+                UserView::Target(t, up) => (t.map(Vec3::from), Vec3::from(up), None),
+                UserView::Rotation(q) => (None, Vec3::Y, Some(glam::Quat::from_array(q))),
+            };
+            let position = Vec3::from(u.position);
+            if target.is_none()
+                && rotation.is_none()
+                && (position - scene.world_offset - {
+                    let (lo, hi) = scene.mesh.bounds();
+                    0.5 * (lo + hi)
+                })
+                .length()
+                    < 1e-6
+            {
+                return Err(
+                    "camera.position is the centre of the scene, which camera.target \
+                     defaults to: give camera.target or camera.rotation"
+                        .into(),
+                );
+            }
+            scene.user_camera(position, target, up, rotation, u.yfov)
+        }
+        None => scene
+            .select_camera(&config.scene.camera)
+            .map_err(|e| format!("scene.camera: {e}"))?,
+    };
     let accel = Accel::build(&mut scene.mesh);
     let lights = LightSet::build(&scene);
     let light_sampler = LightSampler::build(config.integrator.light_sampler, &lights, &scene);

@@ -22,6 +22,17 @@ pub fn to_unit_f32(bits: u64) -> f32 {
     ((bits >> 40) as u32) as f32 * (1.0 / 16_777_216.0)
 }
 
+/// A uniform value in [0, 1) that is a pure function of `words` (for decisions keyed by
+/// data already random, such as a ray, where no stream dimension is free).
+#[inline]
+pub fn hash_to_unit(words: &[u32]) -> f32 {
+    let mut h = 0x243f_6a88_85a3_08d3u64;
+    for &w in words {
+        h = mix64(h ^ u64::from(w).wrapping_mul(0x9e37_79b9_7f4a_7c15));
+    }
+    to_unit_f32(h)
+}
+
 /// The random stream of one camera sample: (seed, pixel, sample index) fixed, dimensions drawn
 /// in order. Cheap to create (two mixes). Deliberately not `Copy`: a copy replays the same
 /// numbers, so a path that forks (splitting) must ask for [`SampleStream::branch`] instead.

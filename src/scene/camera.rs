@@ -1,4 +1,7 @@
-//! The pinhole perspective camera of glTF (`yfov` vertical, looking down its local −Z).
+//! The cameras of glTF, looking down their local −Z: the pinhole perspective camera (`yfov`
+//! vertical, the image's aspect ratio horizontally) and the orthographic one (`xmag`, `ymag`:
+//! half the width and height of the view in scene units, as the spec's projection matrix
+//! reads them).
 
 use glam::{Mat4, Vec2, Vec3};
 
@@ -10,8 +13,11 @@ pub struct Camera {
     pub right: Vec3,
     pub up: Vec3,
     pub forward: Vec3,
-    /// Vertical field of view in radians.
+    /// Vertical field of view in radians (perspective cameras).
     pub yfov: f32,
+    /// `Some((xmag, ymag))` for an orthographic camera: parallel rays along `forward` from a
+    /// rectangle of half extents xmag × ymag around `origin` (`yfov` is then unused).
+    pub orthographic: Option<Vec2>,
 }
 
 impl Camera {
@@ -29,6 +35,7 @@ impl Camera {
             up,
             forward,
             yfov,
+            orthographic: None,
         }
     }
 
@@ -44,17 +51,51 @@ impl Camera {
             up,
             forward,
             yfov,
+            orthographic: None,
         }
     }
 
-    /// Primary ray direction through film position `p` in pixels (x right, y down).
+    /// The same camera with an orthographic projection of half extents `mag` = (xmag, ymag).
+    pub fn with_orthographic(self, mag: Vec2) -> Self {
+        Self {
+            orthographic: Some(mag),
+            ..self
+        }
+    }
+
+    /// Primary ray (origin, direction) through film position `p` in pixels (x right, y down).
     #[inline]
     pub fn generate_ray(&self, p: Vec2, width: u32, height: u32) -> (Vec3, Vec3) {
+        if let Some(mag) = self.orthographic {
+            let sx = (2.0 * p.x / width as f32 - 1.0) * mag.x;
+            let sy = (1.0 - 2.0 * p.y / height as f32) * mag.y;
+            return (self.origin + self.right * sx + self.up * sy, self.forward);
+        }
         let tan_half = (0.5 * self.yfov).tan();
         let aspect = width as f32 / height as f32;
         let sx = (2.0 * p.x / width as f32 - 1.0) * tan_half * aspect;
         let sy = (1.0 - 2.0 * p.y / height as f32) * tan_half;
         let d = (self.forward + self.right * sx + self.up * sy).normalize();
         (self.origin, d)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// An orthographic camera's rays are parallel and a pixel covers 2·xmag/width by
+    /// 2·ymag/height of the view plane.
+    #[test]
+    fn orthographic_pixel_footprint() {
+        let cam = Camera::look_at("o".into(), Vec3::ZERO, Vec3::NEG_Z, Vec3::Y, 1.0)
+            .with_orthographic(Vec2::new(3.0, 1.0));
+        let (o0, d0) = cam.generate_ray(Vec2::new(0.0, 0.0), 60, 40);
+        let (o1, d1) = cam.generate_ray(Vec2::new(1.0, 1.0), 60, 40);
+        assert_eq!(d0, Vec3::NEG_Z);
+        assert_eq!(d1, Vec3::NEG_Z);
+        assert!((o0 - Vec3::new(-3.0, 1.0, 0.0)).length() < 1e-6, "{o0}");
+        let step = o1 - o0;
+        assert!((step.x - 6.0 / 60.0).abs() < 1e-6 && (step.y + 2.0 / 40.0).abs() < 1e-6);
     }
 }

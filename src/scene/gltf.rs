@@ -2,7 +2,7 @@
 //! file into a [`Scene`] in world space, and turns every problem in the file into an error that
 //! names the file and the offending object.
 
-use super::material::{AlphaMode, Material, TextureRef};
+use super::material::{AlphaMode, Material, TextureRef, UvMap};
 use super::mesh::{Mesh, Triangle, flags};
 use super::texture::{Texture, Wrap, srgb_to_linear};
 use super::{Camera, LoadReport, PunctualLight, Scene};
@@ -10,14 +10,21 @@ use glam::{DMat4, DVec3, Mat3, Mat4, Vec2, Vec3, Vec4};
 use std::collections::HashMap;
 use std::path::Path;
 
-/// Extensions whose absence would change the image; a file may require these.
+/// The extensions lodestar implements; a file may require these. Any other extension the file
+/// uses is ignored, with a warning naming it.
 const SUPPORTED_EXTENSIONS: &[&str] = &[
     "KHR_lights_punctual",
     "KHR_materials_emissive_strength",
     "KHR_materials_specular",
     "KHR_materials_transmission",
     "KHR_materials_ior",
+    "KHR_materials_volume",
+    "KHR_texture_transform",
+    "KHR_mesh_quantization",
 ];
+
+/// The texture-info extension read for every texture slot.
+const TEXTURE_TRANSFORM: &str = "KHR_texture_transform";
 
 /// Options of the loader that come from the config.
 #[derive(Clone, Debug)]
@@ -93,12 +100,11 @@ fn load_inner(path: &Path, options: &LoadOptions) -> Result<Scene, String> {
     let invalid = |e: gltf::Error| format!("not a valid glTF 2.0 file: {e}");
     let raw = gltf::Gltf::from_slice_without_validation(&bytes).map_err(invalid)?;
     precheck(raw.document.as_json())?;
-    let gltf = gltf::Gltf {
-        document: gltf::Document::from_json(raw.document.into_json()).map_err(invalid)?,
-        blob: raw.blob,
-    };
-    let unsupported: Vec<&str> = gltf
-        .extensions_required()
+    let mut root = raw.document.into_json();
+    let unsupported: Vec<&str> = root
+        .extensions_required
+        .iter()
+        .map(String::as_str)
         .filter(|e| !SUPPORTED_EXTENSIONS.contains(e))
         .collect();
     if !unsupported.is_empty() {
@@ -108,11 +114,32 @@ fn load_inner(path: &Path, options: &LoadOptions) -> Result<Scene, String> {
             SUPPORTED_EXTENSIONS.join(", ")
         ));
     }
+    let ignored: Vec<String> = root
+        .extensions_used
+        .iter()
+        .filter(|e| !SUPPORTED_EXTENSIONS.contains(&e.as_str()))
+        .cloned()
+        .collect();
+    // Every required extension is one lodestar implements (checked above), but the gltf
+    // crate's validation refuses those it does not parse itself (KHR_mesh_quantization,
+    // KHR_texture_transform, …), so it is not shown them.
+    root.extensions_required.clear();
+    let gltf = gltf::Gltf {
+        document: gltf::Document::from_json(root).map_err(invalid)?,
+        blob: raw.blob,
+    };
     let base = path.parent().unwrap_or(Path::new("."));
     let buffers = gltf::import_buffers(&gltf.document, Some(base), gltf.blob.clone())
         .map_err(|e| format!("cannot load buffers: {e}"))?;
     let doc = &gltf.document;
     let mut report = LoadReport::default();
+    if !ignored.is_empty() {
+        report.warnings.push(format!(
+            "the file uses extensions lodestar ignores: {} (the image may differ from what \
+             they describe)",
+            ignored.join(", ")
+        ));
+    }
 
     // Materials first; textures are decoded lazily, once per (image, colour space).
     let mut textures: Vec<Texture> = Vec::new();
@@ -225,9 +252,18 @@ fn load_inner(path: &Path, options: &LoadOptions) -> Result<Scene, String> {
                     }
                     cameras.push(Camera::from_transform(name, world, yfov));
                 }
-                gltf::camera::Projection::Orthographic(_) => report.warnings.push(format!(
-                    "camera '{name}' is orthographic, which lodestar does not support; skipped"
-                )),
+                gltf::camera::Projection::Orthographic(o) => {
+                    let mag = Vec2::new(o.xmag(), o.ymag());
+                    // The spec forbids zero; a negative magnification would mirror the image.
+                    if !(mag.is_finite() && mag.min_element() > 0.0) {
+                        return Err(format!(
+                            "camera '{name}' has xmag {} and ymag {}: expected positive \
+                             half-width and half-height of the view",
+                            mag.x, mag.y
+                        ));
+                    }
+                    cameras.push(Camera::from_transform(name, world, 0.0).with_orthographic(mag));
+                }
             }
         }
         if let Some(l) = node.light() {
@@ -244,6 +280,7 @@ fn load_inner(path: &Path, options: &LoadOptions) -> Result<Scene, String> {
         cameras,
         punctual_lights,
         environment: None,
+        world_offset: shift.as_vec3(),
         report,
     })
 }
@@ -309,10 +346,86 @@ fn wrap_mode(m: gltf::texture::WrappingMode) -> Wrap {
     }
 }
 
+/// The coordinates a texture reference reads: its `texCoord` and its `KHR_texture_transform`
+/// (whose own `texCoord`, when present, overrides the reference's).
+fn uv_map(
+    tex_coord: u32,
+    transform: Option<&serde_json::Value>,
+    what: &str,
+    material: &str,
+    report: &mut LoadReport,
+) -> Result<UvMap, String> {
+    let field = |f: &str| format!("material {material}: {what}: KHR_texture_transform.{f}");
+    let mut set = tex_coord;
+    let (mut offset, mut rotation, mut scale) = (Vec2::ZERO, 0.0f32, Vec2::ONE);
+    if let Some(t) = transform {
+        let object = t.as_object().ok_or_else(|| {
+            format!("material {material}: {what}: KHR_texture_transform is not an object")
+        })?;
+        let pair = |key: &str, default: Vec2| -> Result<Vec2, String> {
+            match object.get(key) {
+                None => Ok(default),
+                Some(v) => {
+                    let a = v.as_array().filter(|a| a.len() == 2);
+                    let xy: Option<Vec<f32>> = a.map(|a| {
+                        a.iter()
+                            .filter_map(|x| x.as_f64())
+                            .map(|x| x as f32)
+                            .collect()
+                    });
+                    match xy {
+                        Some(xy) if xy.len() == 2 && xy.iter().all(|x| x.is_finite()) => {
+                            Ok(Vec2::new(xy[0], xy[1]))
+                        }
+                        _ => Err(format!(
+                            "{}: expected two finite numbers, found {v}",
+                            field(key)
+                        )),
+                    }
+                }
+            }
+        };
+        offset = pair("offset", Vec2::ZERO)?;
+        scale = pair("scale", Vec2::ONE)?;
+        if let Some(v) = object.get("rotation") {
+            rotation = v
+                .as_f64()
+                .map(|r| r as f32)
+                .filter(|r| r.is_finite())
+                .ok_or_else(|| {
+                    format!(
+                        "{}: expected a finite number of radians, found {v}",
+                        field("rotation")
+                    )
+                })?;
+        }
+        if let Some(v) = object.get("texCoord") {
+            set = v
+                .as_u64()
+                .and_then(|s| u32::try_from(s).ok())
+                .ok_or_else(|| {
+                    format!(
+                        "{}: expected a non-negative integer, found {v}",
+                        field("texCoord")
+                    )
+                })?;
+        }
+    }
+    if set > 1 {
+        report.warnings.push(format!(
+            "material {material}: {what} uses TEXCOORD_{set}; lodestar reads TEXCOORD_0 and \
+             TEXCOORD_1 only, and uses TEXCOORD_0"
+        ));
+        set = 0;
+    }
+    Ok(UvMap::new(set as u8, offset, rotation, scale))
+}
+
 #[allow(clippy::too_many_arguments)]
 fn load_texture(
     info_texture: gltf::texture::Texture,
     tex_coord: u32,
+    transform: Option<&serde_json::Value>,
     srgb: bool,
     what: &str,
     material: &str,
@@ -322,15 +435,11 @@ fn load_texture(
     cache: &mut HashMap<(usize, bool), u32>,
     report: &mut LoadReport,
 ) -> Result<TextureRef, String> {
-    if tex_coord != 0 {
-        report.warnings.push(format!(
-            "material {material}: {what} uses TEXCOORD_{tex_coord}; lodestar reads TEXCOORD_0 only"
-        ));
-    }
+    let uv = uv_map(tex_coord, transform, what, material, report)?;
     let image = info_texture.source();
     let key = (info_texture.index(), srgb);
-    if let Some(&i) = cache.get(&key) {
-        return Ok(TextureRef(i));
+    if let Some(&index) = cache.get(&key) {
+        return Ok(TextureRef { index, uv });
     }
     let label = match image.source() {
         gltf::image::Source::Uri { uri, .. } if !uri.starts_with("data:") => {
@@ -393,7 +502,7 @@ fn load_texture(
     textures.push(tex);
     let index = (textures.len() - 1) as u32;
     cache.insert(key, index);
-    Ok(TextureRef(index))
+    Ok(TextureRef { index, uv })
 }
 
 /// Largest texture lodestar decodes: 2²⁷ texels (2 GiB as linear RGBA floats), e.g. 11585².
@@ -513,6 +622,7 @@ fn load_material(
         mat.base_color_texture = Some(load_texture(
             t.texture(),
             t.tex_coord(),
+            t.extension_value(TEXTURE_TRANSFORM),
             true,
             "base colour",
             &label,
@@ -527,6 +637,7 @@ fn load_material(
         mat.metallic_roughness_texture = Some(load_texture(
             t.texture(),
             t.tex_coord(),
+            t.extension_value(TEXTURE_TRANSFORM),
             false,
             "metallic-roughness",
             &label,
@@ -541,6 +652,7 @@ fn load_material(
         mat.normal_texture = Some(load_texture(
             t.texture(),
             t.tex_coord(),
+            t.extension_value(TEXTURE_TRANSFORM),
             false,
             "normal map",
             &label,
@@ -556,6 +668,7 @@ fn load_material(
         mat.emissive_texture = Some(load_texture(
             t.texture(),
             t.tex_coord(),
+            t.extension_value(TEXTURE_TRANSFORM),
             true,
             "emission",
             &label,
@@ -577,24 +690,61 @@ fn load_material(
     }
     if let Some(t) = m.transmission() {
         mat.transmission = t.transmission_factor();
-        if t.transmission_texture().is_some() {
-            report.warnings.push(format!(
-                "material {label}: the transmission texture is ignored (factor used)"
-            ));
+        if let Some(t) = t.transmission_texture() {
+            mat.transmission_texture = Some(load_texture(
+                t.texture(),
+                t.tex_coord(),
+                t.extension_value(TEXTURE_TRANSFORM),
+                false,
+                "transmission",
+                &label,
+                base,
+                buffers,
+                textures,
+                cache,
+                report,
+            )?);
         }
     }
     if let Some(ior) = m.ior() {
         mat.ior = ior;
     }
+    if let Some(v) = m.volume() {
+        let (thickness, distance) = (v.thickness_factor(), v.attenuation_distance());
+        let colour = Vec3::from(v.attenuation_color());
+        if !(thickness.is_finite() && thickness >= 0.0) {
+            return Err(format!(
+                "material {label}: KHR_materials_volume.thicknessFactor is {thickness}; \
+                 expected a finite number ≥ 0"
+            ));
+        }
+        if !(distance > 0.0) {
+            return Err(format!(
+                "material {label}: KHR_materials_volume.attenuationDistance is {distance}; \
+                 expected a positive distance (omit it for no attenuation)"
+            ));
+        }
+        if !(colour.is_finite() && colour.min_element() >= 0.0 && colour.max_element() <= 1.0) {
+            return Err(format!(
+                "material {label}: KHR_materials_volume.attenuationColor is {colour}; expected \
+                 three numbers in [0, 1]"
+            ));
+        }
+        if v.thickness_texture().is_some() {
+            report.warnings.push(format!(
+                "material {label}: the thickness texture is ignored (it only matters to \
+                 rasterisers; a path tracer measures the distance inside)"
+            ));
+        }
+        // Thickness 0 is the extension's way of saying thin-walled.
+        if thickness > 0.0 {
+            mat.volume = Some(super::material::Volume::new(thickness, colour, distance));
+        }
+    }
     mat.alpha_mode = match m.alpha_mode() {
         gltf::material::AlphaMode::Opaque => AlphaMode::Opaque,
         gltf::material::AlphaMode::Mask => AlphaMode::Mask(m.alpha_cutoff().unwrap_or(0.5)),
-        gltf::material::AlphaMode::Blend => {
-            report.warnings.push(format!(
-                "material {label}: alphaMode BLEND is rendered as OPAQUE"
-            ));
-            AlphaMode::Opaque
-        }
+        gltf::material::AlphaMode::Blend => AlphaMode::Blend,
     };
     let checks = [
         (
@@ -632,10 +782,11 @@ fn load_material(
     Ok(mat)
 }
 
-/// The accessors a primitive's vertices come from (POSITION, NORMAL, TEXCOORD_0, and TANGENT
-/// where its material uses it) and the bits of its world transform.
+/// The accessors a primitive's vertices come from (POSITION, NORMAL, TEXCOORD_0, and
+/// TEXCOORD_1 and TANGENT where its material uses them) and the bits of its world transform.
 type VertexKey = (
     usize,
+    Option<usize>,
     Option<usize>,
     Option<usize>,
     Option<usize>,
@@ -664,15 +815,20 @@ fn load_primitive(
         describe(m.index(), m.name()),
         p.index()
     );
-    if p.mode() != gltf::mesh::Mode::Triangles {
+    use gltf::mesh::Mode;
+    if !matches!(
+        p.mode(),
+        Mode::Triangles | Mode::TriangleStrip | Mode::TriangleFan
+    ) {
         report.skipped_primitives += 1;
         report.warnings.push(format!(
-            "{label}: mode {:?} is not triangles; skipped",
+            "{label}: mode {:?} draws points or lines, not triangles; skipped",
             p.mode()
         ));
         return Ok(());
     }
-    let reader = p.reader(|b| buffers.get(b.index()).map(|d| d.0.as_slice()));
+    let get = |b: gltf::Buffer| buffers.get(b.index()).map(|d| d.0.as_slice());
+    let reader = p.reader(get);
     let material = match p.material().index() {
         Some(i) if i < materials.len() => i as u32,
         Some(i) => return Err(format!("{label}: material {i} does not exist")),
@@ -686,12 +842,16 @@ fn load_primitive(
     let normal_matrix = m3.inverse().transpose();
     let mirrored = m3.determinant() < 0.0;
     let uses_tangents = mat.normal_texture.is_some();
+    let uses_uv1 = mat.uses_second_uv_set();
     let key: VertexKey = (
         p.get(&gltf::Semantic::Positions)
             .ok_or_else(|| format!("{label}: no POSITION attribute"))?
             .index(),
         p.get(&gltf::Semantic::Normals).map(|a| a.index()),
         p.get(&gltf::Semantic::TexCoords(0)).map(|a| a.index()),
+        p.get(&gltf::Semantic::TexCoords(1))
+            .filter(|_| uses_uv1)
+            .map(|a| a.index()),
         p.get(&gltf::Semantic::Tangents)
             .filter(|_| uses_tangents)
             .map(|a| a.index()),
@@ -700,11 +860,17 @@ fn load_primitive(
     let (base, n, mut tri_flags) = match vertex_cache.get(&key) {
         Some(&cached) => cached,
         None => {
-            let positions: Vec<Vec3> = reader
-                .read_positions()
-                .ok_or_else(|| format!("{label}: no POSITION attribute"))?
-                .map(Vec3::from)
-                .collect();
+            let attribute = |semantic: gltf::Semantic| p.get(&semantic);
+            let positions: Vec<Vec3> = read_vectors::<3>(
+                attribute(gltf::Semantic::Positions),
+                &get,
+                "POSITION",
+                &label,
+            )?
+            .ok_or_else(|| format!("{label}: no POSITION attribute"))?
+            .into_iter()
+            .map(Vec3::from)
+            .collect();
             if let Some(i) = positions.iter().position(|p| !p.is_finite()) {
                 return Err(format!(
                     "{label}: POSITION accessor has a non-finite value at vertex {i}"
@@ -712,15 +878,29 @@ fn load_primitive(
             }
             let n = positions.len();
             let normals: Option<Vec<Vec3>> =
-                reader.read_normals().map(|r| r.map(Vec3::from).collect());
-            let uvs: Option<Vec<Vec2>> = reader
-                .read_tex_coords(0)
-                .map(|r| r.into_f32().map(Vec2::from).collect());
+                read_vectors::<3>(attribute(gltf::Semantic::Normals), &get, "NORMAL", &label)?
+                    .map(|v| v.into_iter().map(Vec3::from).collect());
+            let uvs: Option<Vec<Vec2>> = read_vectors::<2>(
+                attribute(gltf::Semantic::TexCoords(0)),
+                &get,
+                "TEXCOORD_0",
+                &label,
+            )?
+            .map(|v| v.into_iter().map(Vec2::from).collect());
+            let uvs1: Option<Vec<Vec2>> = read_vectors::<2>(
+                attribute(gltf::Semantic::TexCoords(1)).filter(|_| uses_uv1),
+                &get,
+                "TEXCOORD_1",
+                &label,
+            )?
+            .map(|v| v.into_iter().map(Vec2::from).collect());
             let tangents: Option<Vec<Vec4>> =
-                reader.read_tangents().map(|r| r.map(Vec4::from).collect());
+                read_vectors::<4>(attribute(gltf::Semantic::Tangents), &get, "TANGENT", &label)?
+                    .map(|v| v.into_iter().map(Vec4::from).collect());
             for (what, len) in [
                 ("NORMAL", normals.as_ref().map(Vec::len)),
                 ("TEXCOORD_0", uvs.as_ref().map(Vec::len)),
+                ("TEXCOORD_1", uvs1.as_ref().map(Vec::len)),
                 ("TANGENT", tangents.as_ref().map(Vec::len)),
             ] {
                 if let Some(l) = len
@@ -745,6 +925,12 @@ fn load_primitive(
                 (
                     "TEXCOORD_0",
                     bad(uvs
+                        .as_ref()
+                        .map(|v| v.iter().filter(|x| !x.is_finite()).count())),
+                ),
+                (
+                    "TEXCOORD_1",
+                    bad(uvs1
                         .as_ref()
                         .map(|v| v.iter().filter(|x| !x.is_finite()).count())),
                 ),
@@ -790,6 +976,17 @@ fn load_primitive(
                 }
                 None => mesh.uvs.extend(std::iter::repeat_n(Vec2::ZERO, n)),
             }
+            // TEXCOORD_1 is stored only once some primitive needs it.
+            if let Some(uv) = &uvs1 {
+                tri_flags |= flags::UVS1;
+                mesh.uvs1.resize(base as usize, Vec2::ZERO);
+                mesh.uvs1.extend(
+                    uv.iter()
+                        .map(|&u| if u.is_finite() { u } else { Vec2::ZERO }),
+                );
+            } else if !mesh.uvs1.is_empty() {
+                mesh.uvs1.extend(std::iter::repeat_n(Vec2::ZERO, n));
+            }
             match &tangents {
                 Some(ts) if mat.normal_texture.is_some() => {
                     tri_flags |= flags::TANGENTS;
@@ -809,9 +1006,12 @@ fn load_primitive(
             (base, n, tri_flags)
         }
     };
-    if uses_tangents && key.2.is_none() {
+    if let Some(nt) = mat.normal_texture
+        && [key.2, key.3][nt.uv.set as usize].is_none()
+    {
         report.warnings.push(format!(
-            "{label}: a normal map without TEXCOORD_0 is ignored"
+            "{label}: a normal map without TEXCOORD_{} is ignored",
+            nt.uv.set
         ));
     }
     let indices: Vec<u32> = match reader.read_indices() {
@@ -823,19 +1023,22 @@ fn load_primitive(
             "{label}: index {bad} is out of range for {n} vertices"
         ));
     }
-    if !indices.len().is_multiple_of(3) {
+    let (triangles, leftover) = triangulate(p.mode(), &indices);
+    if leftover {
         report.warnings.push(format!(
-            "{label}: {} indices is not a multiple of 3; the remainder is ignored",
-            indices.len()
+            "{label}: {} indices do not make whole triangles in mode {:?}; the remainder is \
+             ignored",
+            indices.len(),
+            p.mode()
         ));
     }
-    if matches!(mat.alpha_mode, AlphaMode::Mask(_))
+    if mat.alpha_mode != AlphaMode::Opaque
         && (mat.base_color_texture.is_some() || mat.base_color.w < 1.0)
     {
         tri_flags |= flags::MASKED;
     }
-    for t in indices.chunks_exact(3) {
-        let mut v = [t[0] + base, t[1] + base, t[2] + base];
+    for t in triangles {
+        let mut v = t.map(|i| i + base);
         if mirrored {
             v.swap(1, 2);
         }
@@ -854,6 +1057,142 @@ fn load_primitive(
         });
     }
     Ok(())
+}
+
+/// The triangles a primitive's index list draws in `mode` (glTF 2.0 §3.7.2.1): lists by
+/// threes; strips as (i, i+1, i+2) for even i and (i, i+2, i+1) for odd i, so every triangle
+/// keeps the first one's winding; fans as (i+1, i+2, 0). The flag says indices were left over.
+fn triangulate(mode: gltf::mesh::Mode, indices: &[u32]) -> (Vec<[u32; 3]>, bool) {
+    use gltf::mesh::Mode;
+    let n = indices.len();
+    match mode {
+        Mode::TriangleStrip => (
+            (0..n.saturating_sub(2))
+                .map(|i| {
+                    if i % 2 == 0 {
+                        [indices[i], indices[i + 1], indices[i + 2]]
+                    } else {
+                        [indices[i], indices[i + 2], indices[i + 1]]
+                    }
+                })
+                .collect(),
+            n > 0 && n < 3,
+        ),
+        Mode::TriangleFan => (
+            (0..n.saturating_sub(2))
+                .map(|i| [indices[i + 1], indices[i + 2], indices[0]])
+                .collect(),
+            n > 0 && n < 3,
+        ),
+        _ => (
+            indices
+                .chunks_exact(3)
+                .map(|t| [t[0], t[1], t[2]])
+                .collect(),
+            !n.is_multiple_of(3),
+        ),
+    }
+}
+
+/// Reads a vertex attribute of `N` components as floats: 32-bit floats as they are, and the
+/// integer types `KHR_mesh_quantization` allows (8- and 16-bit, signed or not), normalised to
+/// [0, 1] or [−1, 1] when the accessor says `normalized` (signed values by max(c / (2ᵇ⁻¹ − 1),
+/// −1), as the spec's decoding reads) and taken as integers otherwise (a node transform then
+/// dequantises them). `None` when the primitive lacks the attribute.
+fn read_vectors<'a, const N: usize>(
+    accessor: Option<gltf::Accessor<'a>>,
+    get: &(impl Fn(gltf::Buffer<'a>) -> Option<&'a [u8]> + Clone),
+    what: &str,
+    label: &str,
+) -> Result<Option<Vec<[f32; N]>>, String>
+where
+    [f32; N]: gltf::accessor::Item,
+    [i8; N]: gltf::accessor::Item,
+    [u8; N]: gltf::accessor::Item,
+    [i16; N]: gltf::accessor::Item,
+    [u16; N]: gltf::accessor::Item,
+{
+    use gltf::accessor::{DataType, Dimensions, Iter};
+    let Some(a) = accessor else {
+        return Ok(None);
+    };
+    let expected = match N {
+        2 => Dimensions::Vec2,
+        3 => Dimensions::Vec3,
+        _ => Dimensions::Vec4,
+    };
+    if a.dimensions() != expected {
+        return Err(format!(
+            "{label}: {what} accessor {} is {:?}; expected {expected:?}",
+            a.index(),
+            a.dimensions()
+        ));
+    }
+    let normalized = a.normalized();
+    let out_of_range = || {
+        format!(
+            "{label}: {what} accessor {} reads past the end of its buffer",
+            a.index()
+        )
+    };
+    fn convert<T: Copy, const N: usize>(
+        items: impl Iterator<Item = [T; N]>,
+        f: impl Fn(T) -> f32,
+    ) -> Vec<[f32; N]> {
+        items.map(|v| v.map(&f)).collect()
+    }
+    let scale = |max: f32, signed: bool| {
+        move |c: f32| {
+            if !normalized {
+                c
+            } else if signed {
+                (c / max).max(-1.0)
+            } else {
+                c / max
+            }
+        }
+    };
+    let values = match a.data_type() {
+        DataType::F32 => Iter::<[f32; N]>::new(a.clone(), get.clone())
+            .ok_or_else(out_of_range)?
+            .collect(),
+        DataType::I8 => {
+            let f = scale(127.0, true);
+            convert(
+                Iter::<[i8; N]>::new(a.clone(), get.clone()).ok_or_else(out_of_range)?,
+                |c| f(c as f32),
+            )
+        }
+        DataType::U8 => {
+            let f = scale(255.0, false);
+            convert(
+                Iter::<[u8; N]>::new(a.clone(), get.clone()).ok_or_else(out_of_range)?,
+                |c| f(c as f32),
+            )
+        }
+        DataType::I16 => {
+            let f = scale(32767.0, true);
+            convert(
+                Iter::<[i16; N]>::new(a.clone(), get.clone()).ok_or_else(out_of_range)?,
+                |c| f(c as f32),
+            )
+        }
+        DataType::U16 => {
+            let f = scale(65535.0, false);
+            convert(
+                Iter::<[u16; N]>::new(a.clone(), get.clone()).ok_or_else(out_of_range)?,
+                |c| f(c as f32),
+            )
+        }
+        DataType::U32 => {
+            return Err(format!(
+                "{label}: {what} accessor {} has 32-bit unsigned integers; vertex attributes \
+                 may be floats or (KHR_mesh_quantization) 8- or 16-bit integers",
+                a.index()
+            ));
+        }
+    };
+    Ok(Some(values))
 }
 
 #[cfg(test)]

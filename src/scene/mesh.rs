@@ -10,8 +10,10 @@ pub mod flags {
     pub const UVS: u32 = 2;
     /// The vertices carry tangents (xyz, w = bitangent sign).
     pub const TANGENTS: u32 = 4;
-    /// The material is alpha-masked: intersection must test the cut-out.
+    /// The material is alpha-masked or alpha-blended: intersection must test its alpha.
     pub const MASKED: u32 = 8;
+    /// The vertices carry TEXCOORD_1 (in [`super::Mesh::uvs1`]).
+    pub const UVS1: u32 = 16;
 }
 
 /// One triangle: three vertex indices, its material, and [`flags`].
@@ -29,6 +31,8 @@ pub struct Mesh {
     pub positions: Vec<Vec3>,
     pub normals: Vec<Vec3>,
     pub uvs: Vec<Vec2>,
+    /// TEXCOORD_1, one per vertex when any material reads it, else empty.
+    pub uvs1: Vec<Vec2>,
     pub tangents: Vec<Vec4>,
     pub triangles: Vec<Triangle>,
 }
@@ -42,6 +46,31 @@ impl Mesh {
             self.positions[t.v[1] as usize],
             self.positions[t.v[2] as usize],
         ]
+    }
+
+    /// The TEXCOORD sets of triangle `tri` interpolated at barycentrics `b` (zero where the
+    /// vertices lack them).
+    #[inline]
+    pub fn uvs_at(&self, tri: usize, b: Vec2) -> [Vec2; 2] {
+        let t = &self.triangles[tri];
+        let w = [1.0 - b.x - b.y, b.x, b.y];
+        let lerp = |uvs: &[Vec2]| {
+            t.v.iter()
+                .zip(w)
+                .map(|(&i, w)| uvs[i as usize] * w)
+                .sum::<Vec2>()
+        };
+        let uv0 = if t.flags & flags::UVS != 0 {
+            lerp(&self.uvs)
+        } else {
+            Vec2::ZERO
+        };
+        let uv1 = if t.flags & flags::UVS1 != 0 {
+            lerp(&self.uvs1)
+        } else {
+            Vec2::ZERO
+        };
+        [uv0, uv1]
     }
 
     /// Area of triangle `tri`.
@@ -73,6 +102,7 @@ impl Mesh {
         self.positions.capacity() * 12
             + self.normals.capacity() * 12
             + self.uvs.capacity() * 8
+            + self.uvs1.capacity() * 8
             + self.tangents.capacity() * 16
             + self.triangles.capacity() * std::mem::size_of::<Triangle>()
     }

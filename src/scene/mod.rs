@@ -54,6 +54,9 @@ pub struct Scene {
     pub punctual_lights: Vec<PunctualLight>,
     /// `None`: the world is black outside the scene's emitters.
     pub environment: Option<Environment>,
+    /// Where the scene's origin lies in the file's world space: the loader centres the
+    /// geometry on the origin for f32 precision, so world = scene + `world_offset`.
+    pub world_offset: Vec3,
     pub report: LoadReport,
 }
 
@@ -99,6 +102,32 @@ impl Scene {
         ))
     }
 
+    /// A camera of the user's own at `position` (file world space), looking at `target` (the
+    /// centre of the bounds when `None`) with `up`, or turned by the glTF-style unit
+    /// quaternion `rotation` when given; vertical field of view `yfov` in radians.
+    pub fn user_camera(
+        &self,
+        position: Vec3,
+        target: Option<Vec3>,
+        up: Vec3,
+        rotation: Option<glam::Quat>,
+        yfov: f32,
+    ) -> Camera {
+        let eye = position - self.world_offset;
+        match rotation {
+            Some(q) => Camera::from_transform(
+                "user".into(),
+                glam::Mat4::from_rotation_translation(q, eye),
+                yfov,
+            ),
+            None => {
+                let (lo, hi) = self.mesh.bounds();
+                let at = target.map_or(0.5 * (lo + hi), |t| t - self.world_offset);
+                Camera::look_at("user".into(), eye, at, up, yfov)
+            }
+        }
+    }
+
     /// A camera on +Z looking at the centre of the bounds, framing the bounding sphere.
     pub fn default_camera(&self) -> Camera {
         let (lo, hi) = self.mesh.bounds();
@@ -115,10 +144,11 @@ impl Scene {
         )
     }
 
-    /// Does any material cut out geometry by alpha?
+    /// Does any material cut out or blend geometry by alpha? (If none does, rays skip the
+    /// alpha test altogether: opaque scenes pay nothing.)
     pub fn has_masked_materials(&self) -> bool {
         self.materials
             .iter()
-            .any(|m| matches!(m.alpha_mode, AlphaMode::Mask(_)))
+            .any(|m| m.alpha_mode != AlphaMode::Opaque)
     }
 }

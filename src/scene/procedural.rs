@@ -202,6 +202,7 @@ fn scene_of(mesh: Mesh, materials: Vec<Material>, camera: Camera) -> Scene {
         cameras: vec![camera],
         punctual_lights: Vec::new(),
         environment: None,
+        world_offset: Vec3::ZERO,
         report: LoadReport::default(),
     }
 }

@@ -160,6 +160,7 @@ pub fn scene_with(mesh: Mesh, materials: Vec<Material>, camera: Camera) -> Scene
         cameras: vec![camera],
         punctual_lights: Vec::new(),
         environment: None,
+        world_offset: Vec3::ZERO,
         report: Default::default(),
     }
 }
