@@ -907,3 +907,44 @@ fn bent_normals_leave_the_diffuse_lobe_alone() {
     assert!((a / expect - 1.0).abs() < 0.03, "diffuse {a} vs {expect}");
     assert!((b / a - 1.0).abs() < 0.005, "layered {b} vs diffuse {a}");
 }
+
+/// The channel mapping and colour spaces the glTF spec fixes, checked on the loaded material
+/// (issue 16's "textured PBR asset darker than Cycles" suspects): metallic-roughness reads G
+/// as roughness and B as metallic, linearly (R, the occlusion channel of packed ORM
+/// textures, is unused); the emissive and base colour textures are sRGB, decoded per texel
+/// before bilinear filtering.
+#[test]
+fn metallic_roughness_channels_and_colour_spaces() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let mr = png(d, "mr.png", 1, 1, &[[255, 64, 191, 255]]);
+    let colour = png(d, "c.png", 2, 1, &[[0, 0, 0, 255], [128, 128, 128, 255]]);
+    let mut b = Buffers::default();
+    let prim = textured_quad(&mut b, false);
+    let doc = json!({
+        "scene": 0, "scenes": [{"nodes": [0]}], "nodes": [{"mesh": 0}],
+        "meshes": [{"primitives": [prim]}],
+        "images": [{"uri": mr}, {"uri": colour}],
+        "samplers": [{"wrapS": 33071, "wrapT": 33071}],
+        "textures": [{"source": 0}, {"source": 1, "sampler": 0}],
+        "materials": [{"emissiveFactor": [1.0, 1.0, 1.0], "emissiveTexture": {"index": 1},
+            "pbrMetallicRoughness": {"metallicRoughnessTexture": {"index": 0},
+                "baseColorTexture": {"index": 1}}}]
+    });
+    let p = write(d, "mr", doc, b);
+    let scene = lodestar::scene::gltf::load(&p, &Default::default()).unwrap();
+    let m = &scene.materials[0];
+    let uvs = [glam::Vec2::new(0.75, 0.5); 2];
+    let s = m.evaluate(&uvs, &scene.textures);
+    assert!((s.roughness - 64.0 / 255.0).abs() < 1e-6, "{}", s.roughness);
+    assert!((s.metallic - 191.0 / 255.0).abs() < 1e-6, "{}", s.metallic);
+    // At the second texel's centre: sRGB 128 → 0.2158 linear, in both colour slots.
+    let srgb128 = ((128.0f32 / 255.0 + 0.055) / 1.055).powf(2.4);
+    assert!((s.base_color.x - srgb128).abs() < 1e-5, "{}", s.base_color);
+    assert!((m.emission(&uvs, &scene.textures).x - srgb128).abs() < 1e-5);
+    // Halfway between the texels: the mean of the decoded values (0.108), not the decode of
+    // the mean code value (0.0513), which is what filtering 8-bit sRGB first would give.
+    let mid = [glam::Vec2::new(0.5, 0.5); 2];
+    let e = m.emission(&mid, &scene.textures).x;
+    assert!((e - 0.5 * srgb128).abs() < 1e-5, "{e}");
+}
