@@ -1043,9 +1043,9 @@ fn run_compare(a: &CompareArgs) -> Result<(), String> {
                 outcome.verdicts[0].name,
                 a.metric,
                 match (v.reach, v.speedup) {
-                    (report::Reach::ByFirst(t), Some(x)) => {
-                        format!("≤ {t:.2} s (≥ {x:.2}× faster: already at the first snapshot)")
-                    }
+                    (report::Reach::Before { first, estimate }, Some(x)) => format!(
+                        "≈ {estimate:.3} s (≈ {x:.2}× faster, extrapolated 1/t: already below it at the first snapshot, {first:.2} s)"
+                    ),
                     (report::Reach::At(t), Some(x)) => format!("{t:.2} s ({x:.2}× faster)"),
                     _ => "not reached".into(),
                 }

@@ -6,8 +6,11 @@
 //! between the last snapshot above that level and the next one, interpolated linearly in
 //! log(error)–log(time). "Stays" (rather than "first dips") keeps a lucky noisy snapshot from
 //! flattering a variant. A curve that ends above the level has **not reached** it; one that
-//! starts below it reached it at or before its first snapshot (a lower bound on its speed-up).
-//! The speed-up is the baseline's total time over that time.
+//! starts below it reached it before its first snapshot, at a time the curve does not show:
+//! it is **extrapolated** back from the first snapshot by the 1/t law of an unbiased
+//! estimator (t ≈ t₁·e₁/level), and marked as such. (Taking the first snapshot's own time
+//! instead gave two identical estimators speed-ups of 66× and 116×, depending only on when
+//! their first snapshot fell.) The speed-up is the baseline's total time over that time.
 //!
 //! The **efficiency ratio** (error × time of the baseline over that of the variant) is the
 //! speed-up that ideal 1/t convergence would predict from the two final images alone; it is
@@ -75,8 +78,12 @@ impl Metric {
 /// When a curve reaches a level (see the module docs).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Reach {
-    /// At or before the first snapshot, at this time.
-    ByFirst(f64),
+    /// Already below the level at the first snapshot (at `first` seconds); `estimate` is the
+    /// time extrapolated back by the 1/t law.
+    Before {
+        first: f64,
+        estimate: f64,
+    },
     /// At this (interpolated) time.
     At(f64),
     NotReached,
@@ -85,7 +92,7 @@ pub enum Reach {
 impl Reach {
     pub fn time(self) -> Option<f64> {
         match self {
-            Reach::ByFirst(t) | Reach::At(t) => Some(t),
+            Reach::Before { estimate: t, .. } | Reach::At(t) => Some(t),
             Reach::NotReached => None,
         }
     }
@@ -96,7 +103,14 @@ pub fn time_to_reach(points: &[(f64, f64)], level: f64) -> Reach {
     let below = |e: f64| e <= level;
     let Some(last_above) = points.iter().rposition(|&(_, e)| !below(e)) else {
         return match points.first() {
-            Some(&(t, _)) => Reach::ByFirst(t),
+            Some(&(t, e)) => Reach::Before {
+                first: t,
+                estimate: if e > 0.0 && level > 0.0 && e.is_finite() {
+                    t * e / level
+                } else {
+                    t
+                },
+            },
             None => Reach::NotReached,
         };
     };
@@ -263,7 +277,11 @@ fn fmt_e(v: f64) -> String {
 
 fn fmt_reach(r: Reach) -> String {
     match r {
-        Reach::ByFirst(t) => format!("≤ {t:.2} s"),
+        Reach::Before { first, estimate } => {
+            format!(
+                "≈ {estimate:.3} s (extrapolated 1/t; below it at the first snapshot, {first:.2} s)"
+            )
+        }
         Reach::At(t) => format!("{t:.2} s"),
         Reach::NotReached => "not reached".into(),
     }
@@ -271,7 +289,7 @@ fn fmt_reach(r: Reach) -> String {
 
 fn fmt_speedup(v: &Verdict) -> String {
     match (v.reach, v.speedup) {
-        (Reach::ByFirst(_), Some(s)) => format!("≥ {s:.2}×"),
+        (Reach::Before { .. }, Some(s)) => format!("≈ {s:.2}× (extrapolated)"),
         (_, Some(s)) => format!("{s:.2}×"),
         _ => "—".into(),
     }
@@ -413,7 +431,7 @@ pub fn markdown(r: &ReportInput) -> String {
     }
     let _ = writeln!(
         s,
-        "\n*Time to {base}'s final {label}*: the time from which the variant's curve stays at or below that level, interpolated log-log between the snapshots around it (\"≤\": already there at the first snapshot; \"not reached\": its final error is above it). *Speed-up* = {base}'s time ÷ that time. *Efficiency ratio* = ({label} × time) of {base} ÷ that of the variant: what ideal 1/t convergence would predict from the final images alone.\n"
+        "\n*Time to {base}'s final {label}*: the time from which the variant's curve stays at or below that level, interpolated log-log between the snapshots around it (\"≈ … extrapolated\": already below it at the first snapshot, so the time is extrapolated back from there by the 1/t law; \"not reached\": its final error is above it). *Speed-up* = {base}'s time ÷ that time. *Efficiency ratio* = ({label} × time) of {base} ÷ that of the variant: what ideal 1/t convergence would predict from the final images alone.\n"
     );
 
     let _ = writeln!(s, "## Convergence\n");
@@ -506,7 +524,25 @@ mod tests {
             r => panic!("{r:?}"),
         }
         assert_eq!(time_to_reach(&pts, 0.5), Reach::At(2.0));
-        assert_eq!(time_to_reach(&pts, 2.0), Reach::ByFirst(1.0));
+        assert_eq!(
+            time_to_reach(&pts, 2.0),
+            Reach::Before {
+                first: 1.0,
+                estimate: 0.5
+            }
+        );
+        // Two identical estimators (error 0.02/t) whose first snapshots fall at different
+        // times are extrapolated to the same time, not credited with their snapshot times.
+        let a = [(0.1, 0.2), (0.2, 0.1)];
+        let b = [(0.05, 0.4), (0.4, 0.05)];
+        let (ta, tb) = (
+            time_to_reach(&a, 1.0).time().unwrap(),
+            time_to_reach(&b, 1.0).time().unwrap(),
+        );
+        assert!(
+            (ta - 0.02).abs() < 1e-12 && (tb - 0.02).abs() < 1e-12,
+            "{ta} {tb}"
+        );
         assert_eq!(time_to_reach(&pts, 0.1), Reach::NotReached);
         assert_eq!(time_to_reach(&[], 0.1), Reach::NotReached);
         // A noisy dip below the level that comes back up does not count.
