@@ -449,21 +449,8 @@ impl<'a> PathTracer<'a> {
         // receives light, or none for a surface that also transmits.
         let n_sel = if m.transmission > 0.0 { Vec3::ZERO } else { ng };
 
-        // Next-event estimation.
         let radiance_before = acc.radiance;
-        let mut nee = NeeRecord::default();
-        if self.kind != IntegratorKind::Bsdf && !scatter.is_delta_only() {
-            nee = self.sample_direct(&scatter, sh.p, ng, n_sel, wo, &mut st.stream, counts);
-            let c = st.beta * nee.contribution;
-            acc.radiance += c;
-            if R::ENABLED {
-                recorder.add_radiance(st.parent, c);
-            }
-        } else {
-            // Keep the dimension layout identical whatever the integrator.
-            st.stream.next_1d();
-            st.stream.next_2d();
-        }
+        let nee = self.next_event(st, &scatter, &sh, ng, n_sel, wo, acc, counts, recorder);
 
         // The next direction.
         let u_lobe = st.stream.next_1d();
@@ -471,40 +458,56 @@ impl<'a> PathTracer<'a> {
         let sample = scatter.sample(wo, u_lobe, u_dir);
         let mut id = 0;
         if R::ENABLED {
-            let vertex = PathVertex {
-                position: sh.p,
-                normal: ns,
-                geometric_normal: ng,
+            let at = VertexAt {
+                p: sh.p,
+                ns,
+                ng,
                 wo,
-                wi: sample.map_or(Vec3::ZERO, |s| s.wi),
-                pdf: sample.map_or(0.0, |s| s.pdf),
-                delta: sample.is_some_and(|s| s.lobe.is_delta()),
-                guided: sample.is_some_and(|s| s.guided),
-                throughput: st.beta,
                 radiance_before,
-                lobe: sample.map_or(crate::bsdf::Lobe::Diffuse, |s| s.lobe),
-                weight: sample.map_or(Vec3::ZERO, |s| s.weight),
-                emission: emission.0,
-                emission_weight: emission.1,
+                emission,
                 nee,
                 decision,
                 eta: m.ior,
-                roughness: scatter.bsdf.alpha(),
-                guide_probability: scatter.guide_probability(),
-                guide_pdf: match sample {
-                    Some(s) if R::DETAILED => scatter.guide_pdf(s.wi),
-                    _ => 0.0,
-                },
-                bsdf_pdf: sample.map_or(0.0, |s| s.bsdf_pdf),
                 adjoint: vertex_adjoint,
                 pixel_estimate: ctx.pixel_estimate,
             };
-            id = recorder.record_vertex(st.parent, &vertex);
+            id = record_vertex(recorder, st, &scatter, sample, &at);
         }
         let Some(s) = sample else {
             return false;
         };
         self.continue_path(st, &m, &sh, ng, n_sel, wo, s, counts, id)
+    }
+
+    /// Next-event estimation at a vertex: one light sample added to the estimate (and handed
+    /// to the recorder), or, for the `bsdf` integrator and delta-only vertices, the same
+    /// random dimensions skipped so the block layout stays fixed.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn next_event<R: PathRecorder>(
+        &self,
+        st: &mut PathState,
+        scatter: &Scatter,
+        sh: &Shading,
+        ng: Vec3,
+        n_sel: Vec3,
+        wo: Vec3,
+        acc: &mut Accumulator,
+        counts: &mut RayCounts,
+        recorder: &mut R,
+    ) -> NeeRecord {
+        if self.kind == IntegratorKind::Bsdf || scatter.is_delta_only() {
+            st.stream.next_1d();
+            st.stream.next_2d();
+            return NeeRecord::default();
+        }
+        let nee = self.sample_direct(scatter, sh.p, ng, n_sel, wo, &mut st.stream, counts);
+        let c = st.beta * nee.contribution;
+        acc.radiance += c;
+        if R::ENABLED {
+            recorder.add_radiance(st.parent, c);
+        }
+        nee
     }
 
     /// Applies a sampled direction to the path: throughput, η scale, MIS state, the next ray,
@@ -785,6 +788,61 @@ impl<'a> PathTracer<'a> {
         rec.contribution = contrib;
         rec
     }
+}
+
+/// What a recorded vertex knows besides its path state and scattering.
+struct VertexAt {
+    p: Vec3,
+    ns: Vec3,
+    ng: Vec3,
+    wo: Vec3,
+    radiance_before: Vec3,
+    emission: (Vec3, f32),
+    nee: NeeRecord,
+    decision: Decision,
+    eta: f32,
+    adjoint: Option<f32>,
+    pixel_estimate: Option<f32>,
+}
+
+/// Hands a vertex to the recorder (only called when one listens, `R::ENABLED`).
+#[inline(always)]
+fn record_vertex<R: PathRecorder>(
+    recorder: &mut R,
+    st: &PathState,
+    scatter: &Scatter,
+    sample: Option<ScatterSample>,
+    at: &VertexAt,
+) -> VertexId {
+    let vertex = PathVertex {
+        position: at.p,
+        normal: at.ns,
+        geometric_normal: at.ng,
+        wo: at.wo,
+        wi: sample.map_or(Vec3::ZERO, |s| s.wi),
+        pdf: sample.map_or(0.0, |s| s.pdf),
+        delta: sample.is_some_and(|s| s.lobe.is_delta()),
+        guided: sample.is_some_and(|s| s.guided),
+        throughput: st.beta,
+        radiance_before: at.radiance_before,
+        lobe: sample.map_or(crate::bsdf::Lobe::Diffuse, |s| s.lobe),
+        weight: sample.map_or(Vec3::ZERO, |s| s.weight),
+        emission: at.emission.0,
+        emission_weight: at.emission.1,
+        nee: at.nee,
+        decision: at.decision,
+        eta: at.eta,
+        roughness: scatter.bsdf.alpha(),
+        guide_probability: scatter.guide_probability(),
+        guide_pdf: match sample {
+            Some(s) if R::DETAILED => scatter.guide_pdf(s.wi),
+            _ => 0.0,
+        },
+        bsdf_pdf: sample.map_or(0.0, |s| s.bsdf_pdf),
+        adjoint: at.adjoint,
+        pixel_estimate: at.pixel_estimate,
+    };
+    recorder.record_vertex(st.parent, &vertex)
 }
 
 /// Orients the frame. Opaque surfaces shade on the side the ray came from; glass keeps the

@@ -276,22 +276,14 @@ pub fn render_with<L: Learner>(
     let resumed_samples = film.total_samples();
     let mut planner = Planner::from_config(&film, config, control.max_pass_seconds, &resumed);
     let target = planner.target();
-    let adaptive = planner.is_adaptive();
     let budget = (config.render.time > 0.0).then(|| Duration::from_secs_f64(config.render.time));
     let shard = crate::shard::Shard::parse(&config.render.shard).unwrap_or(Shard::WHOLE);
     // Checkpoints say which scene they are of (shards of others are refused by the merge);
     // computed before the render clock starts.
-    let scene = if control.checkpoint.is_some() {
-        prepared.scene.fingerprint()
-    } else {
-        String::new()
-    };
+    let scene =
+        (control.checkpoint.as_ref()).map_or_else(String::new, |_| prepared.scene.fingerprint());
     let progress = progress::Progress::new(control.progress, target, budget);
-    let mut clock = Clock {
-        start: Instant::now(),
-        deadline: None,
-    };
-    clock.deadline = budget.map(|b| clock.start + b);
+    let mut clock = Clock::new(budget);
     let mut passes = 0u32;
     let mut counts = RayCounts::default();
     let mut error = None;
@@ -330,16 +322,10 @@ pub fn render_with<L: Learner>(
         };
         let out = match pass::run_pass(&pool, &film, &plan, &input, &*learner, &abort) {
             Ok(out) => out,
-            Err(PassFailure::Aborted) if control.cancel.is_cancelled() => {
-                break StopReason::Interrupted;
-            }
-            Err(PassFailure::Aborted) => break StopReason::TimeBudget,
-            Err(PassFailure::Panicked(msg)) => {
-                error = Some(format!(
-                    "a render worker failed ({msg}); the image holds the {} samples completed before it",
-                    film.total_samples()
-                ));
-                break StopReason::WorkerFailure;
+            Err(failure) => {
+                let (reason, e) = stop_for(failure, &control.cancel, &film);
+                error = e;
+                break reason;
             }
         };
         for (y, row) in out.rows.iter().enumerate() {
@@ -350,70 +336,153 @@ pub fn render_with<L: Learner>(
         planner.completed(&film, total, pass_start.elapsed().as_secs_f64(), learning);
         // Learning is render time: it is inside the clock and the budget.
         learner.after_pass(&film, out.recorders, planner.done);
+        let io = PassIo {
+            config,
+            film: &film,
+            planner: &planner,
+            resumed: &resumed,
+            scene: &scene,
+        };
+        if let Some(e) = io.periodic(&mut control, &mut clock, &mut last_checkpoint, learner) {
+            checkpoint_error = Some(e);
+        }
+        progress.update(&status(&film, &planner, passes, &clock, resumed_samples));
+    };
+    progress.finish();
+    let render_seconds = clock.start.elapsed().as_secs_f64();
+    let io = PassIo {
+        config,
+        film: &film,
+        planner: &planner,
+        resumed: &resumed,
+        scene: &scene,
+    };
+    if let Some(e) = io.last(&control, shard, stop_reason, render_seconds, learner) {
+        checkpoint_error = Some(e);
+    }
+    let error = error.or(checkpoint_error);
+    let stats = summary(
+        prepared,
+        &film,
+        &planner,
+        passes,
+        counts,
+        render_seconds,
+        learner,
+    );
+    RenderResult {
+        stats: RenderStats {
+            stop_reason,
+            interrupted: stop_reason == StopReason::Interrupted,
+            // This run's samples only: a resumed checkpoint's were rendered before the clock.
+            samples_per_second: (stats.samples - resumed_samples.min(stats.samples)) as f64
+                / render_seconds.max(1e-9),
+            ..stats
+        },
+        film,
+        error,
+    }
+}
+
+/// What the between-pass outputs (periodic checkpoint, observer) read.
+struct PassIo<'a> {
+    config: &'a Config,
+    film: &'a Film,
+    planner: &'a Planner,
+    resumed: &'a crate::checkpoint::DriverState,
+    scene: &'a str,
+}
+
+impl PassIo<'_> {
+    /// Writes a periodic checkpoint when one is due and calls the observer; neither counts as
+    /// render time. Returns a checkpoint write error, if any.
+    fn periodic<L: Learner>(
+        &self,
+        control: &mut RenderControl,
+        clock: &mut Clock,
+        last_checkpoint: &mut Instant,
+        learner: &L,
+    ) -> Option<String> {
+        let mut error = None;
         if let Some((_, every)) = &control.checkpoint
             && *every > 0.0
             && last_checkpoint.elapsed().as_secs_f64() >= *every
         {
             let t0 = Instant::now();
-            let state = driver_state(&planner, &resumed, clock.seconds_at(t0), learner);
-            if let Err(e) = write_checkpoint(&control, config, &film, &state, &scene) {
-                checkpoint_error = Some(e);
-            }
-            last_checkpoint = Instant::now();
+            let state = driver_state(self.planner, self.resumed, clock.seconds_at(t0), learner);
+            error = write_checkpoint(control, self.config, self.film, &state, self.scene).err();
+            *last_checkpoint = Instant::now();
             clock.exclude(t0); // writing is not render time
         }
         if let Some(observe) = control.observer.as_mut() {
             let t0 = Instant::now();
-            observe(&film, clock.seconds_at(t0), planner.done);
+            observe(self.film, clock.seconds_at(t0), self.planner.done);
             clock.exclude(t0); // the observer's time is measurement, not render time
         }
-        let samples = film.total_samples();
-        progress.update(&progress::Status {
-            passes,
-            spp: planner.done,
-            mean_spp: samples as f64 / (film.width as f64 * film.height as f64).max(1.0),
-            target,
-            seconds: clock.start.elapsed().as_secs_f64(),
-            new_samples: samples - resumed_samples.min(samples),
-            adaptive: (adaptive && planner.adaptive_passes > 0).then_some(planner.last_plan_info),
-        });
-    };
-    progress.finish();
-    let render_seconds = clock.start.elapsed().as_secs_f64();
-    // A film without a sample holds nothing to resume: an existing checkpoint is kept. A
-    // shard still leaves its file where there is none (the merge then names it unfinished).
-    let keep_existing = film.total_samples() == 0
-        && (shard.is_whole() || control.checkpoint.as_ref().is_some_and(|(p, _)| p.exists()));
-    if control.checkpoint.is_some() && !keep_existing {
+        error
+    }
+
+    /// The checkpoint at the end of a render. A film without a sample holds nothing to
+    /// resume: an existing checkpoint is kept. A shard still leaves its file where there is
+    /// none (the merge then names it unfinished).
+    fn last<L: Learner>(
+        &self,
+        control: &RenderControl,
+        shard: Shard,
+        stop_reason: StopReason,
+        render_seconds: f64,
+        learner: &L,
+    ) -> Option<String> {
+        let (path, _) = control.checkpoint.as_ref()?;
+        if self.film.total_samples() == 0 && (shard.is_whole() || path.exists()) {
+            return None;
+        }
         let state = crate::checkpoint::DriverState {
             stop_reason: stop_reason.as_str().to_string(),
-            ..driver_state(&planner, &resumed, render_seconds, learner)
+            ..driver_state(self.planner, self.resumed, render_seconds, learner)
         };
-        if let Err(e) = write_checkpoint(&control, config, &film, &state, &scene) {
-            checkpoint_error = Some(e);
-        }
+        write_checkpoint(control, self.config, self.film, &state, self.scene).err()
     }
-    let error = error.or(checkpoint_error);
-    let stats = RenderStats {
-        stop_reason,
-        interrupted: stop_reason == StopReason::Interrupted,
-        ..summary(
-            prepared,
-            &film,
-            &planner,
-            passes,
-            counts,
-            render_seconds,
-            learner,
-        )
-    };
-    // This run's samples only: a resumed checkpoint's were rendered before the clock started.
-    let stats = RenderStats {
-        samples_per_second: (stats.samples - resumed_samples.min(stats.samples)) as f64
-            / render_seconds.max(1e-9),
-        ..stats
-    };
-    RenderResult { film, stats, error }
+}
+
+/// What the progress display shows after a pass.
+fn status(
+    film: &Film,
+    planner: &Planner,
+    passes: u32,
+    clock: &Clock,
+    resumed_samples: u64,
+) -> progress::Status {
+    let samples = film.total_samples();
+    progress::Status {
+        passes,
+        spp: planner.done,
+        mean_spp: samples as f64 / (film.width as f64 * film.height as f64).max(1.0),
+        target: planner.target(),
+        seconds: clock.start.elapsed().as_secs_f64(),
+        new_samples: samples - resumed_samples.min(samples),
+        adaptive: (planner.is_adaptive() && planner.adaptive_passes > 0)
+            .then_some(planner.last_plan_info),
+    }
+}
+
+/// Why a pass that failed stops the render, and the error to report.
+fn stop_for(
+    failure: PassFailure,
+    cancel: &CancelToken,
+    film: &Film,
+) -> (StopReason, Option<String>) {
+    match failure {
+        PassFailure::Aborted if cancel.is_cancelled() => (StopReason::Interrupted, None),
+        PassFailure::Aborted => (StopReason::TimeBudget, None),
+        PassFailure::Panicked(msg) => (
+            StopReason::WorkerFailure,
+            Some(format!(
+                "a render worker failed ({msg}); the image holds the {} samples completed before it",
+                film.total_samples()
+            )),
+        ),
+    }
 }
 
 /// The render clock: time excluded from it (checkpoint writes, observers) moves the start
@@ -424,6 +493,15 @@ struct Clock {
 }
 
 impl Clock {
+    /// A clock started now, with a deadline `budget` from now (if any).
+    fn new(budget: Option<Duration>) -> Self {
+        let start = Instant::now();
+        Clock {
+            start,
+            deadline: budget.map(|b| start + b),
+        }
+    }
+
     fn remaining(&self) -> Option<f64> {
         self.deadline
             .map(|dl| dl.saturating_duration_since(Instant::now()).as_secs_f64())
