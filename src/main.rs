@@ -122,6 +122,10 @@ enum Command {
     Info {
         /// A render TOML or a .gltf/.glb file.
         scene: PathBuf,
+        /// Also report the guiding field a checkpoint of this scene holds (regions, depth,
+        /// samples, learned selection probabilities, cached products, memory).
+        #[arg(long)]
+        checkpoint: Option<PathBuf>,
     },
     /// Error metrics of an EXR against a reference EXR (same as `metrics IMAGE REF`).
     Error {
@@ -809,6 +813,20 @@ fn run_merge(args: &MergeArgs) -> Result<(), String> {
     Ok(())
 }
 
+/// `lodestar info --checkpoint FILE`: the guiding field the checkpoint holds.
+fn run_field_report(path: &Path) -> Result<(), String> {
+    let (_, _, state) = lodestar::checkpoint::read(path)?;
+    let Some(learner) = state.learner else {
+        return Err(format!(
+            "{} holds no guiding field (the render had guiding and adjoint roulette off)",
+            path.display()
+        ));
+    };
+    println!("guiding field of {}:", path.display());
+    print!("{}", render::guiding::report(&learner)?);
+    Ok(())
+}
+
 fn run_info(scene: &Path) -> Result<(), String> {
     let args = RenderArgs {
         scene: Some(scene.to_path_buf()),
@@ -1064,7 +1082,9 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let r = match &cli.command {
         Command::Render(a) => run_render(a),
-        Command::Info { scene } => run_info(scene),
+        Command::Info { scene, checkpoint } => {
+            run_info(scene).and_then(|()| checkpoint.as_deref().map_or(Ok(()), run_field_report))
+        }
         Command::Error { image, reference } => run_error(image, reference),
         Command::Metrics(a) => run_metrics(a),
         Command::Reference(a) => run_reference(a),

@@ -334,3 +334,53 @@ fn training_stops_early_where_the_guide_does_not_pay() {
     let (_, f) = render(&shared("furnace", &fixed));
     assert_eq!(f.learner.unwrap().stopped_after, None);
 }
+
+/// `lodestar info --checkpoint`: the report of a guided render's field names its regions,
+/// their learned selection probabilities (one count per region) and the training passes.
+#[test]
+fn the_field_report_describes_a_checkpointed_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let ck = dir.path().join("g.ckpt");
+    let c = shared(
+        "indirect_room",
+        &[
+            "render.width=32",
+            "render.height=32",
+            "render.spp=15",
+            "integrator.max_depth=8",
+            "guiding.enabled=true",
+            "guiding.split_threshold=2000",
+        ],
+    );
+    let prepared = lodestar::render::prepare(&c).unwrap();
+    lodestar::render::render(
+        &prepared,
+        &c,
+        lodestar::render::RenderControl {
+            checkpoint: Some((ck.clone(), 0.0)),
+            ..lodestar::render::RenderControl::quiet()
+        },
+    );
+    let (_, _, state) = lodestar::checkpoint::read(&ck).unwrap();
+    let report = lodestar::render::guiding::report(&state.learner.unwrap()).unwrap();
+    assert!(
+        report.contains("passes       4 training passes"),
+        "{report}"
+    );
+    let regions: usize = report
+        .lines()
+        .find_map(|l| l.strip_prefix("regions"))
+        .and_then(|l| l.split_whitespace().next())
+        .and_then(|n| n.parse().ok())
+        .expect("a regions line");
+    assert!(regions > 1, "{report}");
+    // Every region is counted once among the selection probabilities.
+    let line = report.lines().find(|l| l.starts_with("selection")).unwrap();
+    let counted: usize = line
+        .trim_end_matches(" regions")
+        .split(',')
+        .filter_map(|part| part.split_whitespace().last()?.parse::<usize>().ok())
+        .sum();
+    assert_eq!(counted, regions, "{report}");
+    assert!(lodestar::render::guiding::report(&serde_json::json!({"x": 1})).is_err());
+}

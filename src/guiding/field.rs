@@ -730,11 +730,19 @@ impl GuidingField {
         self.regions.len()
     }
 
-    /// Heap and inline memory of the field, in bytes.
+    /// Heap and inline memory of the field, in bytes (cached guide products included).
     pub fn memory_bytes(&self) -> usize {
         std::mem::size_of::<Self>()
             + self.nodes.capacity() * std::mem::size_of::<Node>()
             + self.regions.capacity() * std::mem::size_of::<Region>()
+            + self
+                .regions
+                .iter()
+                .map(|r| {
+                    r.products.capacity() * std::mem::size_of::<CachedProduct>()
+                        + r.product_bins.capacity() * std::mem::size_of::<u16>()
+                })
+                .sum::<usize>()
     }
 
     /// Valid samples the field has learnt from, over all updates.
@@ -745,6 +753,56 @@ impl GuidingField {
     /// Updates that had at least one valid sample.
     pub fn updates(&self) -> u64 {
         self.updates
+    }
+
+    /// A human-readable summary: the tree's shape, what the regions learned and how often
+    /// they guide (for `lodestar info --checkpoint`).
+    pub fn report(&self) -> String {
+        let n = self.regions.len();
+        let trained = self.regions.iter().filter(|r| r.is_trained()).count();
+        let depths: Vec<u32> = self.regions.iter().map(|r| r.depth).collect();
+        let max_depth = depths.iter().copied().max().unwrap_or(0);
+        let mean_depth = depths.iter().map(|&d| f64::from(d)).sum::<f64>() / n.max(1) as f64;
+        let seen: Vec<u64> = self.regions.iter().map(|r| r.samples_seen).collect();
+        let max_seen = seen.iter().copied().max().unwrap_or(0);
+        let median_seen = {
+            let mut s = seen.clone();
+            s.sort_unstable();
+            s.get(s.len() / 2).copied().unwrap_or(0)
+        };
+        // Learned selection probabilities: not judged, then each candidate.
+        let mut selection = vec![0usize; SELECTION_CANDIDATES.len() + 1];
+        for r in &self.regions {
+            match r.selection {
+                None => selection[0] += 1,
+                Some(a) => {
+                    let k = SELECTION_CANDIDATES
+                        .iter()
+                        .position(|&c| c == a)
+                        .unwrap_or(0);
+                    selection[k + 1] += 1;
+                }
+            }
+        }
+        let bins: usize = self.regions.iter().map(|r| r.product_bins.len()).sum();
+        let mut s = format!(
+            "regions      {n} ({trained} trained), {} nodes, depth mean {mean_depth:.1} max {max_depth}\n",
+            self.nodes.len()
+        );
+        s += &format!(
+            "samples      {} over {} updates; per region median {median_seen}, max {max_seen}\n",
+            self.samples_total, self.updates
+        );
+        s += &format!("selection α  not judged {}", selection[0]);
+        for (a, c) in SELECTION_CANDIDATES.iter().zip(&selection[1..]) {
+            s += &format!(", {a}: {c}");
+        }
+        s += &format!(
+            " regions\ncached       {bins} guide products ({:.1} per region)\nmemory       {:.2} MiB\n",
+            bins as f64 / n.max(1) as f64,
+            self.memory_bytes() as f64 / (1024.0 * 1024.0)
+        );
+        s
     }
 }
 
@@ -1141,6 +1199,10 @@ mod tests {
         let json = serde_json::to_string(&field).unwrap();
         let mut back: GuidingField = serde_json::from_str(&json).unwrap();
         assert!(back.regions()[0].cached_product(Vec3::Z).is_none());
+        let report = back.report();
+        assert!(report.contains("regions      1 (1 trained)"), "{report}");
+        assert!(report.contains("not judged 1, 0: 0"), "{report}");
+        assert!(report.contains("cached       1 guide products"), "{report}");
         back.rebuild_caches();
         assert_eq!(
             back.regions()[0]

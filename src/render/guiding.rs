@@ -289,6 +289,27 @@ struct LearnerState {
     training_samples: u64,
 }
 
+/// A report of the guiding learner's state as a checkpoint holds it (`lodestar info
+/// --checkpoint`): the training passes and the field's [`GuidingField::report`].
+pub fn report(state: &serde_json::Value) -> Result<String, String> {
+    let s: LearnerState = serde_json::from_value(state.clone())
+        .map_err(|e| format!("not a guiding field of this lodestar ({e})"))?;
+    let mut out = format!("passes       {} training passes", s.passes);
+    if let Some(p) = s.stopped_after {
+        out += &format!(" (stopped early after pass {p})");
+    }
+    out += &format!(
+        ", {} training samples, pixel estimate {}\n",
+        s.training_samples,
+        if s.estimate.is_empty() {
+            "none"
+        } else {
+            "kept"
+        }
+    );
+    Ok(out + &s.field.report())
+}
+
 /// The film's per-pixel mean luminance, box-filtered over 3×3 pixels (pixels without samples
 /// left out of the average).
 pub fn filtered_luminance(film: &Film) -> Vec<f32> {
