@@ -565,15 +565,7 @@ fn run_render(args: &RenderArgs) -> Result<(), String> {
     }
     let every = checkpoint_every(args)?;
     let mut config = build_config(args)?;
-    let threads = render::worker_threads(config.render.threads);
-    if config.render.threads > threads {
-        eprintln!(
-            "warning: --threads {} capped to {threads} ({} per core): more threads than that only slow a render down",
-            config.render.threads,
-            render::MAX_THREADS_PER_CORE
-        );
-        config.render.threads = threads;
-    }
+    config.render.threads = capped_threads(config.render.threads);
     let shard_file = shard_file(&config, args)?;
     if shard_file.is_none() {
         check_render_outputs(&config, args.checkpoint.as_ref())?;
@@ -976,8 +968,25 @@ fn interrupt_token() -> render::CancelToken {
     token
 }
 
+/// The worker threads a request gets (see [`render::worker_threads`]), with a warning when
+/// the request is capped. `render`, `reference` and `compare` all say so.
+fn capped_threads(requested: usize) -> usize {
+    let threads = render::worker_threads(requested);
+    if requested > threads {
+        eprintln!(
+            "warning: --threads {requested} capped to {threads} ({} per core): more threads than that only slow a render down",
+            render::MAX_THREADS_PER_CORE
+        );
+        return threads;
+    }
+    requested
+}
+
 fn run_reference(a: &ReferenceArgs) -> Result<(), String> {
     use lodestar::compare::reference::{ReferenceOptions, render_reference};
+    if let Some(t) = a.common.threads {
+        capped_threads(t);
+    }
     let s = render_reference(&ReferenceOptions {
         cancel: interrupt_token(),
         scene: a.scene.clone(),
@@ -1006,6 +1015,9 @@ fn run_reference(a: &ReferenceArgs) -> Result<(), String> {
 
 fn run_compare(a: &CompareArgs) -> Result<(), String> {
     use lodestar::compare::{self, report, report::Metric, runs};
+    if let Some(t) = a.common.threads {
+        capped_threads(t);
+    }
     let budget = match a.equal.as_str() {
         "spp" => {
             if a.time.is_some() {

@@ -895,3 +895,29 @@ fn adaptive_resume_after_sigint_is_bit_identical() {
         "{differing} values of the resumed render differ"
     );
 }
+
+/// Item 5, for the other commands that render: `reference` (and `compare`, through the same
+/// function) say when `--threads` is capped, as `render` does.
+#[test]
+fn reference_warns_when_threads_are_capped() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("ref.exr");
+    let r = run(&[
+        "reference",
+        &cornell(),
+        "--spp",
+        "1",
+        "--width",
+        "8",
+        "--height",
+        "8",
+        "--threads",
+        "100000",
+        "-q",
+        "--out",
+        s(&out),
+    ]);
+    assert!(r.ok(), "{}", r.stderr);
+    assert!(r.stderr.contains("capped to"), "{}", r.stderr);
+    assert!(out.exists());
+}
