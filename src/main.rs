@@ -266,7 +266,7 @@ struct CompareCommonArgs {
     /// An extra TOML layer applied over the scene's settings.
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Worker threads (0 = one per core; at most 4 per core).
+    /// Worker threads (0 = one per core; at most 4 per core, more are capped with a warning).
     #[arg(long)]
     threads: Option<usize>,
     /// Random seed, 0–9223372036854775807 (render.seed).
@@ -748,13 +748,7 @@ fn write_shard_outputs(
         config.render.shard,
         result.film.total_samples()
     )];
-    if !config.output.stats.is_empty() {
-        let stats = Path::new(&config.output.stats);
-        let json = serde_json::to_string_pretty(&result.stats).map_err(|e| e.to_string())?;
-        std::fs::write(stats, json)
-            .map_err(|e| format!("cannot write the stats {}: {e}", stats.display()))?;
-        written.push(stats.display().to_string());
-    }
+    written.extend(render::write_stats(result, config)?);
     Ok(written)
 }
 

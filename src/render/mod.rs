@@ -686,12 +686,18 @@ pub fn write_outputs(result: &RenderResult, config: &Config) -> Result<Vec<Strin
             path.display()
         ));
     }
-    if !config.output.stats.is_empty() {
-        let path = Path::new(&config.output.stats);
-        let json = serde_json::to_string_pretty(&result.stats).map_err(|e| e.to_string())?;
-        std::fs::write(path, json)
-            .map_err(|e| format!("cannot write the stats {}: {e}", path.display()))?;
-        written.push(path.display().to_string());
-    }
+    written.extend(write_stats(result, config)?);
     Ok(written)
+}
+
+/// The stats JSON (`output.stats`), if asked for: the path written.
+pub fn write_stats(result: &RenderResult, config: &Config) -> Result<Option<String>, String> {
+    if config.output.stats.is_empty() {
+        return Ok(None);
+    }
+    let path = Path::new(&config.output.stats);
+    let json = serde_json::to_string_pretty(&result.stats).map_err(|e| e.to_string())?;
+    std::fs::write(path, json)
+        .map_err(|e| format!("cannot write the stats {}: {e}", path.display()))?;
+    Ok(Some(path.display().to_string()))
 }

@@ -1346,38 +1346,25 @@ where
             }
         }
     };
+    // One integer type of KHR_mesh_quantization: read, then normalised by `max` if the
+    // accessor says so (signed values clamp at −1, as the glTF spec's decoding rule reads).
+    macro_rules! quantized {
+        ($t:ty, $max:expr, $signed:expr) => {{
+            let f = scale($max, $signed);
+            convert(
+                Iter::<[$t; N]>::new(a.clone(), get.clone()).ok_or_else(out_of_range)?,
+                |c| f(c as f32),
+            )
+        }};
+    }
     let values = match a.data_type() {
         DataType::F32 => Iter::<[f32; N]>::new(a.clone(), get.clone())
             .ok_or_else(out_of_range)?
             .collect(),
-        DataType::I8 => {
-            let f = scale(127.0, true);
-            convert(
-                Iter::<[i8; N]>::new(a.clone(), get.clone()).ok_or_else(out_of_range)?,
-                |c| f(c as f32),
-            )
-        }
-        DataType::U8 => {
-            let f = scale(255.0, false);
-            convert(
-                Iter::<[u8; N]>::new(a.clone(), get.clone()).ok_or_else(out_of_range)?,
-                |c| f(c as f32),
-            )
-        }
-        DataType::I16 => {
-            let f = scale(32767.0, true);
-            convert(
-                Iter::<[i16; N]>::new(a.clone(), get.clone()).ok_or_else(out_of_range)?,
-                |c| f(c as f32),
-            )
-        }
-        DataType::U16 => {
-            let f = scale(65535.0, false);
-            convert(
-                Iter::<[u16; N]>::new(a.clone(), get.clone()).ok_or_else(out_of_range)?,
-                |c| f(c as f32),
-            )
-        }
+        DataType::I8 => quantized!(i8, 127.0, true),
+        DataType::U8 => quantized!(u8, 255.0, false),
+        DataType::I16 => quantized!(i16, 32767.0, true),
+        DataType::U16 => quantized!(u16, 65535.0, false),
         DataType::U32 => {
             return Err(format!(
                 "{label}: {what} accessor {} has 32-bit unsigned integers; vertex attributes \
