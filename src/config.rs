@@ -286,11 +286,13 @@ pub struct IntegratorConfig {
     pub kind: IntegratorKind,
     /// Mitsuba 3 convention: 1 = emitters seen directly, 2 = direct light, …; −1 = unlimited.
     pub max_depth: i32,
+    /// The roulette policy (`auto` resolves through [`Config::roulette`]).
     pub rr: RouletteKind,
-    /// Bounces before Russian roulette may terminate a path (for `adjoint`: before the
-    /// fallback to throughput roulette where the estimates are not yet trusted).
+    /// Bounces before Russian roulette may terminate a path (for `adjoint` and `efficiency`:
+    /// before the fallback to throughput roulette where the estimates are not yet trusted).
     pub rr_depth: u32,
-    /// `rr = "adjoint"`: also split paths whose weight is above the window.
+    /// `rr = "adjoint"` / `"efficiency"`: also split paths whose weight is above the window /
+    /// whose split factor is above 1.
     pub splitting: bool,
     /// `rr = "adjoint"`: the weight window's ratio s = δ⁺/δ⁻ (> 1).
     pub rr_window: f32,
@@ -358,9 +360,9 @@ impl Default for IntegratorConfig {
         Self {
             kind: IntegratorKind::Mis,
             max_depth: -1,
-            rr: RouletteKind::Throughput,
+            rr: RouletteKind::Auto,
             rr_depth: 5,
-            splitting: true,
+            splitting: false,
             rr_window: 5.0,
             light_sampler: LightSamplerKind::Auto,
         }
@@ -550,6 +552,24 @@ fn tidy(s: &str) -> String {
 }
 
 impl Config {
+    /// The roulette policy a render uses: `integrator.rr`, with `auto` resolved — throughput
+    /// roulette for a plain path tracer, efficiency-aware roulette where path guiding applies.
+    /// Throughput roulette reads a guided direction's high density as low importance (the
+    /// throughput drops by p_bsdf / p_guided exactly where the light is) and kills the paths
+    /// guiding found: on indirect_room at 30 s guiding with it is 1.06× plain MIS's relMSE,
+    /// with efficiency-aware roulette 0.16× (CHANGELOG, issue 11).
+    pub fn roulette(&self) -> RouletteKind {
+        match self.integrator.rr {
+            RouletteKind::Auto
+                if self.guiding.enabled && !(0..=2).contains(&self.integrator.max_depth) =>
+            {
+                RouletteKind::Efficiency
+            }
+            RouletteKind::Auto => RouletteKind::Throughput,
+            r => r,
+        }
+    }
+
     /// Checks the values that types alone cannot.
     pub fn validate(&self) -> Result<(), String> {
         let r = &self.render;
@@ -719,6 +739,28 @@ impl Config {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn auto_roulette_is_throughput_without_guiding_and_efficiency_with_it() {
+        let mut c = Config::default();
+        assert_eq!(c.integrator.rr, RouletteKind::Auto);
+        assert_eq!(c.roulette(), RouletteKind::Throughput);
+        c.guiding.enabled = true;
+        assert_eq!(c.roulette(), RouletteKind::Efficiency);
+        // Depth ≤ 2 has no vertex to guide (or to decide at).
+        c.integrator.max_depth = 2;
+        assert_eq!(c.roulette(), RouletteKind::Throughput);
+        c.integrator.max_depth = -1;
+        for r in [
+            RouletteKind::None,
+            RouletteKind::Throughput,
+            RouletteKind::Adjoint,
+            RouletteKind::Efficiency,
+        ] {
+            c.integrator.rr = r;
+            assert_eq!(c.roulette(), r, "an explicit choice is kept");
+        }
+    }
 
     #[test]
     fn default_toml_equals_builtin_defaults() {

@@ -693,7 +693,7 @@ fn run_render(args: &RenderArgs) -> Result<(), String> {
         );
         if let Some(p) = l.stopped_after {
             eprintln!(
-                "{}: training stopped after pass {p}: the guide no longer paid in the regions the paths visit",
+                "{}: training stopped after pass {p}: it no longer paid (regions the paths visit do not guide, or paths rarely reach a vertex where roulette decides)",
                 l.name
             );
         }

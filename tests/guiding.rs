@@ -18,8 +18,8 @@ fn render(config: &Config) -> (Film, lodestar::render::RenderStats) {
     (r.film, r.stats)
 }
 
-/// The four combinations the comparisons run.
-const VARIANTS: [(&str, &[&str]); 4] = [
+/// The combinations the comparisons run.
+const VARIANTS: [(&str, &[&str]); 6] = [
     (
         "guided",
         &["guiding.enabled=true", "guiding.selection=\"fixed\""],
@@ -34,6 +34,15 @@ const VARIANTS: [(&str, &[&str]); 4] = [
             "integrator.rr=\"adjoint\"",
         ],
     ),
+    ("efficiency", &["integrator.rr=\"efficiency\""]),
+    (
+        "guided + efficiency",
+        &[
+            "guiding.enabled=true",
+            "guiding.selection=\"fixed\"",
+            "integrator.rr=\"efficiency\"",
+        ],
+    ),
 ];
 
 /// Cornell box (depth 8): each technique's image agrees block by block with the plain path
@@ -46,6 +55,7 @@ fn guided_and_adjoint_renders_converge_to_the_plain_image_on_cornell() {
         "render.spp=128",
         "integrator.max_depth=8",
         "guiding.split_threshold=2000",
+        "integrator.splitting=true",
     ];
     let (plain, _) = render(&shared("cornell", &base));
     let mut shares = Vec::new();
@@ -65,6 +75,10 @@ fn guided_and_adjoint_renders_converge_to_the_plain_image_on_cornell() {
             );
         }
         shares.push(l.guided_share);
+        if name.ends_with("efficiency") {
+            // Throughput roulette (the fallback) never splits: these splits are the policy's.
+            assert!(stats.rays.splits > 1000, "{name}: {:?}", stats.rays);
+        }
         assert_same_image_z(&plain, &film, &format!("cornell: plain vs {name}"));
     }
     // In the Cornell box the light is direct (next-event estimation covers it) and the
@@ -87,6 +101,7 @@ fn guided_adjoint_converges_on_the_indirect_room() {
         "render.spp=64",
         "integrator.max_depth=18",
         "guiding.split_threshold=4000",
+        "integrator.splitting=true",
     ];
     let (plain, _) = render(&shared("indirect_room", &base));
     let mut all: Vec<&str> = base.to_vec();

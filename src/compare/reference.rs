@@ -166,7 +166,7 @@ pub fn render_reference(opts: &ReferenceOptions) -> Result<ReferenceSummary, Str
         "seed": config.render.seed,
         "integrator": "mis",
         "max_depth": config.integrator.max_depth,
-        "rr": config.integrator.rr,
+        "rr": config.roulette(),
         "estimated_rel_mse": est,
         "estimated_mse": mean_var,
         "epsilon": REL_MSE_EPSILON,

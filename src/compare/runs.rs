@@ -494,7 +494,7 @@ mod tests {
         let all = standard_variants();
         let c = variant_config(&setup, &all[0]).unwrap();
         assert_eq!(c.integrator.kind, crate::integrator::IntegratorKind::Bsdf);
-        assert_eq!(c.integrator.rr, crate::integrator::RouletteKind::Throughput);
+        assert_eq!(c.roulette(), crate::integrator::RouletteKind::Throughput);
         assert_eq!((c.render.width, c.render.height), (40, 30));
         assert_eq!((c.render.time, c.render.spp), (2.5, 0));
         assert_eq!(c.integrator.max_depth, 7);

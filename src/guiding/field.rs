@@ -65,6 +65,10 @@ pub struct FieldParams {
     /// cost (the learned selection turns a region's guide off unless it lowers the variance by
     /// more than this). Default [`GUIDED_VERTEX_COST`].
     pub guided_cost: f32,
+    /// Fit the directional mixtures (and their cached products and selections)? Off when
+    /// nothing samples or integrates them — efficiency-aware roulette without guiding needs
+    /// only the regions' radiance moments — which skips the EM, the update's main cost.
+    pub directional: bool,
 }
 
 /// A guided vertex's extra cost (lookup, cosine product, mixture sampling and two mixture
@@ -90,6 +94,7 @@ impl Default for FieldParams {
             fit: FitParams::default(),
             learn_selection: false,
             guided_cost: GUIDED_VERTEX_COST,
+            directional: true,
         }
     }
 }
@@ -147,6 +152,16 @@ pub struct Region {
     /// Running mean of radiance / pdf: Σ and count (inherited share included).
     radiance_sum: [f64; 3],
     radiance_count: f64,
+    /// Efficiency-aware roulette: Σ outgoing², Σ cost and their count (inherited share
+    /// included) of the samples' radiance leaving their vertex (see [`Region::roulette_factor`]).
+    #[serde(default)]
+    outgoing_sum: f64,
+    #[serde(default)]
+    outgoing_sq: f64,
+    #[serde(default)]
+    cost_sum: f64,
+    #[serde(default)]
+    outgoing_count: f64,
     /// The learned guide selection probability, once judged (see [`Region::selection`]).
     #[serde(default)]
     selection: Option<f32>,
@@ -226,6 +241,10 @@ impl Region {
             position_sq: [0.0; 3],
             radiance_sum: [0.0; 3],
             radiance_count: 0.0,
+            outgoing_sum: 0.0,
+            outgoing_sq: 0.0,
+            cost_sum: 0.0,
+            outgoing_count: 0.0,
             selection: None,
             product_bins: Vec::new(),
             products: Vec::new(),
@@ -405,6 +424,26 @@ impl Region {
         self.incident_radiance_integral() * self.mixture.pdf(w)
     }
 
+    /// The efficiency-aware roulette's per-vertex factors here: (√(E[L_o²] / E[C]),
+    /// √(Var[L_o] / E[C])), the root second moment and the root variance of the
+    /// (albedo-normalised) radiance leaving a vertex towards the previous one, each over the
+    /// root of the cost (vertices) of the path tree from it — Rath et al. 2022's M₂/C and V/C.
+    /// `None` below `min_samples` samples or where no light left.
+    pub fn roulette_factors(&self, min_samples: f64) -> Option<(f32, f32)> {
+        let n = self.outgoing_count;
+        if n < min_samples || !(self.cost_sum > 0.0) {
+            return None;
+        }
+        let (m1, m2, c) = (
+            self.outgoing_sum / n,
+            self.outgoing_sq / n,
+            self.cost_sum / n,
+        );
+        let moment = (m2 / c).sqrt() as f32;
+        let variance = ((m2 - m1 * m1).max(0.0) / c).sqrt() as f32;
+        (moment > 0.0 && moment.is_finite()).then_some((moment, variance))
+    }
+
     /// Samples routed to this leaf since it was created.
     pub fn samples_seen(&self) -> u64 {
         self.samples_seen
@@ -471,6 +510,10 @@ impl Region {
         c.stats = self.stats.scaled(INHERITED_FIT);
         c.radiance_sum = self.radiance_sum.map(|s| s * INHERITED_RADIANCE);
         c.radiance_count = self.radiance_count * INHERITED_RADIANCE;
+        c.outgoing_sum = self.outgoing_sum * INHERITED_RADIANCE;
+        c.outgoing_sq = self.outgoing_sq * INHERITED_RADIANCE;
+        c.cost_sum = self.cost_sum * INHERITED_RADIANCE;
+        c.outgoing_count = self.outgoing_count * INHERITED_RADIANCE;
         c.selection = self.selection;
         c.product_bins = self.product_bins.clone();
         c.products = self.products.clone();
@@ -478,12 +521,12 @@ impl Region {
     }
 
     /// Learns from this update's samples (all valid).
-    fn train(&mut self, batch: &[TrainingSample], fit: &FitParams) {
+    fn train(&mut self, batch: &[TrainingSample], fit: &FitParams, directional: bool) {
         if batch.is_empty() {
             return;
         }
         self.samples_seen += batch.len() as u64;
-        let mut directional = Vec::with_capacity(batch.len());
+        let mut samples = Vec::with_capacity(if directional { batch.len() } else { 0 });
         for s in batch {
             let Some(q) = s.radiance_over_pdf() else {
                 continue;
@@ -492,12 +535,22 @@ impl Region {
                 self.radiance_sum[a] += f64::from(q[a]);
             }
             self.radiance_count += 1.0;
-            directional.push(DirectionalSample {
-                dir: s.direction,
-                weight: luminance(q),
-            });
+            if s.cost >= 1.0 && s.outgoing >= 0.0 && s.outgoing.is_finite() {
+                self.outgoing_sum += f64::from(s.outgoing);
+                self.outgoing_sq += f64::from(s.outgoing).powi(2);
+                self.cost_sum += f64::from(s.cost);
+                self.outgoing_count += 1.0;
+            }
+            if directional {
+                samples.push(DirectionalSample {
+                    dir: s.direction,
+                    weight: luminance(q),
+                });
+            }
         }
-        fit_step(&mut self.mixture, &mut self.stats, &directional, fit);
+        if directional {
+            fit_step(&mut self.mixture, &mut self.stats, &samples, fit);
+        }
     }
 }
 
@@ -630,14 +683,27 @@ impl GuidingField {
     pub fn update(&mut self, samples: &[TrainingSample]) {
         // Each leaf's samples are copied out contiguously (one sequential pass over `samples`),
         // so the per-leaf work below reads memory in order instead of gathering by index.
-        let mut batches: Vec<Vec<TrainingSample>> = vec![Vec::new(); self.regions.len()];
-        let mut accepted = 0u64;
-        for s in samples {
-            if s.radiance_over_pdf().is_none() {
-                continue;
+        // The leaf of every sample is found in parallel (the tree is read-only here), then
+        // the samples are distributed in their order, so the batches do not depend on it.
+        let leaves: Vec<u32> = samples
+            .par_iter()
+            .map(|s| match s.radiance_over_pdf() {
+                Some(_) => self.leaf_index(s.position).map_or(u32::MAX, |r| r as u32),
+                None => u32::MAX,
+            })
+            .collect();
+        let mut sizes = vec![0usize; self.regions.len()];
+        for &r in &leaves {
+            if let Some(n) = sizes.get_mut(r as usize) {
+                *n += 1;
             }
-            if let Some(r) = self.leaf_index(s.position) {
-                batches[r].push(*s);
+        }
+        let mut batches: Vec<Vec<TrainingSample>> =
+            sizes.iter().map(|&n| Vec::with_capacity(n)).collect();
+        let mut accepted = 0u64;
+        for (s, &r) in samples.iter().zip(&leaves) {
+            if let Some(b) = batches.get_mut(r as usize) {
+                b.push(*s);
                 accepted += 1;
             }
         }
@@ -654,12 +720,13 @@ impl GuidingField {
         }
         let fit = self.params.fit;
         let (learn, cost) = (self.params.learn_selection, self.params.guided_cost);
+        let directional = self.params.directional;
         self.regions
             .par_iter_mut()
             .zip(batches.par_iter())
             .for_each(|(region, batch)| {
-                region.train(batch, &fit);
-                if region.is_trained() && !batch.is_empty() {
+                region.train(batch, &fit, directional);
+                if directional && region.is_trained() && !batch.is_empty() {
                     region.cache_products(batch);
                     if learn {
                         region.judge_selection(batch, cost);
@@ -1118,6 +1185,7 @@ mod tests {
                         bsdf_pdf: d.z * std::f32::consts::FRAC_1_PI,
                         radiance_mis: l,
                     },
+                    ..Default::default()
                 }
             })
             .collect()
@@ -1211,6 +1279,54 @@ mod tests {
                 .mixture
                 .pdf(w),
             exact.pdf(w)
+        );
+    }
+
+    /// A region's roulette factors are √(E[x²]/E[c]) and √(Var x/E[c]) of its samples'
+    /// outgoing values x and costs c, also with the mixtures left unfitted; none below the
+    /// sample minimum, and samples without a recorded cost do not count.
+    #[test]
+    fn roulette_factors_are_moments_over_cost() {
+        let params = FieldParams {
+            directional: false,
+            split_threshold: 1_000_000,
+            ..FieldParams::default()
+        };
+        let mut field = GuidingField::new(Vec3::ZERO, Vec3::ONE, params);
+        let n = 4000;
+        let samples: Vec<TrainingSample> = (0..n)
+            .map(|i| TrainingSample {
+                position: Vec3::splat(0.5),
+                direction: Vec3::Z,
+                radiance: Vec3::ONE,
+                pdf: 1.0,
+                // x alternates 1 and 3 (mean 2, E[x²] 5, Var 1); c alternates 2 and 4.
+                outgoing: if i % 2 == 0 { 1.0 } else { 3.0 },
+                cost: if i % 2 == 0 { 2.0 } else { 4.0 },
+                ..Default::default()
+            })
+            .chain((0..100).map(|_| TrainingSample {
+                position: Vec3::splat(0.5),
+                direction: Vec3::Z,
+                radiance: Vec3::ONE,
+                pdf: 1.0,
+                outgoing: 100.0,
+                cost: 0.0,
+                ..Default::default()
+            }))
+            .collect();
+        field.update(&samples);
+        let region = field.lookup(Vec3::splat(0.5)).unwrap();
+        assert!(!region.is_trained(), "no mixture was fitted");
+        assert!(region.roulette_factors(n as f64 + 1.0).is_none());
+        let (m, v) = region.roulette_factors(n as f64).unwrap();
+        assert!(
+            (m - (5.0f32 / 3.0).sqrt()).abs() < 1e-5,
+            "moment factor {m}"
+        );
+        assert!(
+            (v - (1.0f32 / 3.0).sqrt()).abs() < 1e-5,
+            "variance factor {v}"
         );
     }
 }

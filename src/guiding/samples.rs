@@ -22,6 +22,13 @@ pub struct TrainingSample {
     pub pdf: f32,
     /// What the vertex's strategies did there, for the learned selection probability.
     pub strategy: StrategyRecord,
+    /// Luminance of the radiance that left the vertex towards the previous one (its light
+    /// sample plus what its sampled direction brought, emission at the vertex excluded), over
+    /// the luminance of the BSDF's albedo: the efficiency-aware roulette's moment sample.
+    pub outgoing: f32,
+    /// Vertices of the path tree from this vertex on (itself included): the cost of
+    /// continuing a path here. 0 = not recorded.
+    pub cost: f32,
 }
 
 /// A training sample's view of the vertex's sampling strategies: enough to estimate, for any

@@ -82,6 +82,8 @@ pub struct PathVertex {
     /// The adjoint and pixel estimates the termination policy saw here, if any.
     pub adjoint: Option<f32>,
     pub pixel_estimate: Option<f32>,
+    /// Luminance of the BSDF's albedo (what a learner normalises leaving radiance by).
+    pub albedo: f32,
 }
 
 /// What next-event estimation did at a vertex.

@@ -414,29 +414,29 @@ impl<'a> PathTracer<'a> {
         let (ng, ns, ns_diffuse) = orient_normals(&m, &sh, wo);
         let frame = Frame::from_normal(ns);
         let bsdf = Bsdf::new(&m, frame, ng, wo).with_diffuse_normal(ns_diffuse);
+        if st.depth == 0 {
+            out.albedo = bsdf.albedo();
+        }
+        if bsdf.is_black() {
+            return false;
+        }
         let wants_adjoint = st.depth > 0 && self.termination.decides_at_vertex();
         let (scatter, field_adjoint) = match &self.guide {
             Some(g) => {
                 let buffer = scratch.get_or_insert_with(crate::guiding::VmfMixture::uniform);
                 g.at(&bsdf, sh.p, ns, wants_adjoint, buffer)
             }
-            None => (Scatter::new(&bsdf), self.adjoint),
+            None => (Scatter::new(&bsdf), self.adjoint.map(|a| (a, a))),
         };
         if scatter.is_guided() {
             counts.guided_vertices += 1;
-        }
-        if st.depth == 0 {
-            out.albedo = scatter.bsdf.albedo();
-        }
-        if scatter.bsdf.is_black() {
-            return false;
         }
 
         // Roulette or splitting at this vertex (policies that need the vertex).
         let mut decision = Decision::Continue { survival: 1.0 };
         let mut vertex_adjoint = None;
         if wants_adjoint {
-            vertex_adjoint = field_adjoint;
+            vertex_adjoint = field_adjoint.map(|a| a.0);
             decision = self.decide_at_vertex(st, ctx, &hit, acc, counts, field_adjoint);
             if decision == Decision::Stop {
                 counts.vertex_kills += 1;
@@ -560,6 +560,7 @@ impl<'a> PathTracer<'a> {
             eta_scale: st.eta_scale,
             pixel_estimate: None,
             adjoint: None,
+            adjoint_spread: None,
         };
         match self.termination.after_bounce(&ctx, u_rr) {
             Decision::Stop => false,
@@ -586,7 +587,7 @@ impl<'a> PathTracer<'a> {
         hit: &crate::accel::Hit,
         acc: &mut Accumulator,
         counts: &mut RayCounts,
-        adjoint: Option<f32>,
+        adjoint: Option<(f32, f32)>,
     ) -> Decision {
         // The termination dimension of the previous bounce's block (unused by this policy
         // after that bounce), so the block layout stays fixed.
@@ -598,7 +599,8 @@ impl<'a> PathTracer<'a> {
             throughput: st.beta,
             eta_scale: st.eta_scale,
             pixel_estimate: ctx.pixel_estimate,
-            adjoint,
+            adjoint: adjoint.map(|a| a.0),
+            adjoint_spread: adjoint.map(|a| a.1),
         };
         let decision = self.termination.at_vertex(&tctx, u);
         match decision {
@@ -841,6 +843,7 @@ fn record_vertex<R: PathRecorder>(
         bsdf_pdf: sample.map_or(0.0, |s| s.bsdf_pdf),
         adjoint: at.adjoint,
         pixel_estimate: at.pixel_estimate,
+        albedo: crate::color::luminance(scatter.bsdf.albedo()),
     };
     recorder.record_vertex(st.parent, &vertex)
 }

@@ -24,12 +24,32 @@ pub struct GuideField<'a> {
     /// Sample directions from the field (path guiding)? Off, the field only answers how much
     /// light arrives (for adjoint-driven roulette).
     pub sample_directions: bool,
+    /// Which adjoint the termination policy asks for.
+    pub adjoint: AdjointKind,
+}
+
+/// The adjoint a termination policy reads at a vertex.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AdjointKind {
+    /// The radiance expected to leave towards the previous vertex (the weight window).
+    Radiance,
+    /// Albedo × the region's root second moment of leaving radiance over root cost
+    /// ([`crate::guiding::Region::roulette_factor`], efficiency-aware roulette).
+    Efficiency,
 }
 
 /// Regions with fewer training samples than this give no adjoint estimate.
 pub const MIN_ADJOINT_SAMPLES: u64 = 256;
 
 impl GuideField<'_> {
+    /// Samples a region needs before its roulette moments are trusted:
+    /// [`MIN_EFFICIENCY_SAMPLES`], or a quarter of the split threshold where regions split
+    /// sooner (a child inherits a quarter of its parent's samples).
+    #[inline]
+    fn efficiency_min_samples(&self) -> f64 {
+        MIN_EFFICIENCY_SAMPLES.min(self.field.params().split_threshold as f64 * 0.25)
+    }
+
     /// The scattering object at `p` with shading normal `n` for `bsdf`, and (when `adjoint`
     /// is asked for) the adjoint estimate there, from one lookup.
     ///
@@ -42,7 +62,9 @@ impl GuideField<'_> {
     /// towards the previous vertex, from the region's incident radiance Φ = ∫ L_i dω and its
     /// mixture: ∫ L_i cos⁺ dω ≈ Φ·π·∫ mix·vMF(n, κ_c) dω (the cosine as π·vMF), times the
     /// BSDF's albedo over π; a surface that transmits takes the mean over both sides, ρΦ/(2π).
-    /// `None` where the region has too few samples to be trusted.
+    /// `None` where the region has too few samples to be trusted. The adjoint comes as
+    /// (value, spread): for efficiency-aware roulette the moment and variance factors
+    /// ([`efficiency_adjoint`]), for the window the radiance twice.
     #[inline]
     pub fn at<'b>(
         &'b self,
@@ -51,16 +73,23 @@ impl GuideField<'_> {
         n: Vec3,
         adjoint: bool,
         scratch: &'b mut VmfMixture,
-    ) -> (Scatter<'b>, Option<f32>) {
+    ) -> (Scatter<'b>, Option<(f32, f32)>) {
         let may_guide = self.sample_directions
             && !bsdf.is_delta_only()
             && (bsdf.diffuse_probability() > 0.0 || bsdf.alpha() >= self.min_roughness);
         if !may_guide && !adjoint {
             return (Scatter::new(bsdf), None);
         }
-        let Some(region) = self.field.lookup(p).filter(|r| r.is_trained()) else {
+        let Some(region) = self.field.lookup(p) else {
             return (Scatter::new(bsdf), None);
         };
+        if !region.is_trained() {
+            // Efficiency-aware roulette needs no mixture (it may not be fitted at all).
+            let l = (adjoint && self.adjoint == AdjointKind::Efficiency)
+                .then(|| efficiency_adjoint(bsdf, region, self.efficiency_min_samples()))
+                .flatten();
+            return (Scatter::new(bsdf), l);
+        }
         // The region's learned selection probability, where it has one (0: not guided here).
         let probability = region.selection().unwrap_or(self.probability);
         let guide = may_guide && probability > 0.0;
@@ -74,6 +103,7 @@ impl GuideField<'_> {
         } else {
             region.cached_product(n)
         };
+        let radiance_adjoint = adjoint && self.adjoint == AdjointKind::Radiance;
         let (product, integral) = if transmits {
             (false, 0.0)
         } else if let Some(c) = cached {
@@ -82,19 +112,29 @@ impl GuideField<'_> {
             region
                 .mixture()
                 .product_into(n, COSINE_KAPPA, PRUNE, scratch)
-        } else {
+        } else if radiance_adjoint {
             (false, region.mixture().integral_with_lobe(n, COSINE_KAPPA))
+        } else {
+            (false, 0.0)
         };
         let mut l = None;
-        if adjoint && region.samples_seen() >= MIN_ADJOINT_SAMPLES {
-            let phi = crate::color::luminance(region.incident_radiance_integral());
-            let rho = crate::color::luminance(bsdf.albedo());
-            let v = if transmits {
-                rho * phi * std::f32::consts::FRAC_1_PI * 0.5
-            } else {
-                rho * phi * integral
+        if adjoint {
+            l = match self.adjoint {
+                AdjointKind::Efficiency => {
+                    efficiency_adjoint(bsdf, region, self.efficiency_min_samples())
+                }
+                AdjointKind::Radiance if region.samples_seen() >= MIN_ADJOINT_SAMPLES => {
+                    let rho = crate::color::luminance(bsdf.albedo());
+                    let phi = crate::color::luminance(region.incident_radiance_integral());
+                    let v = if transmits {
+                        rho * phi * std::f32::consts::FRAC_1_PI * 0.5
+                    } else {
+                        rho * phi * integral
+                    };
+                    (v > 0.0 && v.is_finite()).then_some((v, v))
+                }
+                AdjointKind::Radiance => None,
             };
-            l = (v > 0.0 && v.is_finite()).then_some(v);
         }
         if !guide {
             return (Scatter::new(bsdf), l);
@@ -113,6 +153,26 @@ impl GuideField<'_> {
         );
         (scatter, l)
     }
+}
+
+/// Samples (with the inherited share) a region needs before efficiency-aware roulette trusts
+/// its moments: second moments of heavy-tailed radiance settle slowly, and an underestimate
+/// kills paths that matter (Rath et al. 2022 wait for 40 000 per cache cell; our regions split
+/// at `split_threshold`, 16 000 by default, and children inherit a quarter of the parent's).
+pub const MIN_EFFICIENCY_SAMPLES: f64 = 4096.0;
+
+/// The efficiency-aware adjoint at a vertex: the BSDF's albedo times the region's
+/// [`roulette_factors`](crate::guiding::Region::roulette_factors) (moment, variance).
+#[inline]
+fn efficiency_adjoint(
+    bsdf: &Bsdf,
+    region: &crate::guiding::Region,
+    min_samples: f64,
+) -> Option<(f32, f32)> {
+    let (m, v) = region.roulette_factors(min_samples)?;
+    let rho = crate::color::luminance(bsdf.albedo());
+    let (m, v) = (rho * m, rho * v);
+    (m > 0.0 && m.is_finite() && v.is_finite()).then_some((m, v))
 }
 
 /// A sampled direction, as the path loop needs it.

@@ -19,6 +19,9 @@ use serde::{Deserialize, Serialize};
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
 #[serde(rename_all = "lowercase")]
 pub enum RouletteKind {
+    /// Throughput roulette for a plain path tracer, efficiency-aware roulette with path
+    /// guiding ([`crate::config::Config::roulette`] resolves it).
+    Auto,
     /// Never terminate early (paths end at `max_depth` or when they leave the scene).
     None,
     /// Survival probability min(1, max component of throughput).
@@ -27,6 +30,11 @@ pub enum RouletteKind {
     /// around the pixel estimate over the expected radiance at the vertex (Vorba & Křivánek
     /// 2016), with the guiding field's radiance estimate as the adjoint.
     Adjoint,
+    /// Efficiency-aware roulette and splitting (after Rath et al. 2022, "EARS"): the split
+    /// factor that minimises the image's relative variance × cost, from the second moment and
+    /// cost of the radiance leaving each vertex (learned by the guiding field) and the image's
+    /// variance and cost per camera sample (from the film).
+    Efficiency,
 }
 
 /// What the policy decides for a path.
@@ -58,8 +66,12 @@ pub struct TerminationContext {
     /// The pixel's estimated value Ĩ (luminance, from earlier passes), if known.
     pub pixel_estimate: Option<f32>,
     /// The expected radiance L̃ leaving this vertex towards the previous one (luminance), if
-    /// known: the adjoint of Vorba & Křivánek 2016.
+    /// known: the adjoint of Vorba & Křivánek 2016. For efficiency-aware roulette: the root
+    /// second moment over root cost of the radiance leaving the vertex.
     pub adjoint: Option<f32>,
+    /// Efficiency-aware roulette: the root variance over root cost of the same (what a split
+    /// is judged by); `None` for other policies.
+    pub adjoint_spread: Option<f32>,
 }
 
 /// The weight window of Vorba & Křivánek 2016, §4 (after Booth's weight windows in neutron
@@ -113,6 +125,59 @@ impl WeightWindow {
     }
 }
 
+/// Survival probability below which efficiency-aware roulette does not go (a bound on the
+/// weight a surviving path can gain, 1/0.05 = 20, so a misjudged estimate cannot make
+/// fireflies).
+pub const MIN_SURVIVAL: f32 = 0.05;
+
+/// The split factor q as a decision with one uniform `u`: q < 1 survives with probability
+/// max(q, [`MIN_SURVIVAL`]); q > 1 (when splitting) becomes n = ⌊q + u⌋ children of weight
+/// 1/q, capped at `max_split` (q capped with it, so E[n] = q still holds).
+#[inline]
+pub fn decide_factor(q: f32, u: f32, splitting: bool, max_split: u32) -> Decision {
+    if !(q > 0.0) || !q.is_finite() {
+        return Decision::Continue { survival: 1.0 };
+    }
+    if q < 1.0 {
+        let survival = q.max(MIN_SURVIVAL);
+        return if u < survival {
+            Decision::Continue { survival }
+        } else {
+            Decision::Stop
+        };
+    }
+    if splitting && max_split > 1 {
+        let q = q.min(max_split as f32);
+        let n = ((q + u) as u32).clamp(1, max_split);
+        if !(n == 1 && q < 1.0 + f32::EPSILON) {
+            return Decision::Split { n, q };
+        }
+    }
+    Decision::Continue { survival: 1.0 }
+}
+
+/// Efficiency-aware decision from the two factors of Rath et al. 2022: `by_moment` (from the
+/// second moment of the radiance leaving the vertex) decides roulette, `by_variance` (from
+/// its variance) decides splitting — a split pays only for the variance it averages away —
+/// and where they disagree (the moment asks for more paths, the variance not) the path just
+/// continues.
+#[inline]
+pub fn efficiency_decision(
+    by_moment: f32,
+    by_variance: f32,
+    u: f32,
+    splitting: bool,
+    max_split: u32,
+) -> Decision {
+    if by_moment < 1.0 {
+        decide_factor(by_moment, u, splitting, max_split)
+    } else if by_variance > 1.0 {
+        decide_factor(by_variance, u, splitting, max_split)
+    } else {
+        Decision::Continue { survival: 1.0 }
+    }
+}
+
 /// A termination policy.
 #[derive(Clone, Copy, Debug)]
 pub enum Termination {
@@ -132,6 +197,23 @@ pub enum Termination {
         /// Where the estimates are missing: throughput roulette from this bounce on.
         fallback_depth: u32,
     },
+    /// Efficiency-aware roulette and splitting, decided at each vertex from `start_depth` on:
+    /// the split factor q = w · a · `gain` / √(Ĩ² + `epsilon`), where w is the path weight, a
+    /// the vertex's root second moment of leaving radiance over root cost
+    /// ([`TerminationContext::adjoint`]), Ĩ the pixel estimate and `gain` = √(C̄ / V̄) the
+    /// image's cost over relative variance per camera sample. This is the q minimising
+    /// (V + w²M₂/q)(C + q·C_x) — variance times cost — with V and C the camera sample's
+    /// relative variance and cost (Rath et al. 2022, §4, with the image's relMSE as the
+    /// objective). Where any estimate is missing (`gain` 0 before the learner sets it) the
+    /// path falls back to throughput roulette.
+    Efficiency {
+        start_depth: u32,
+        splitting: bool,
+        max_split: u32,
+        fallback_depth: u32,
+        gain: f32,
+        epsilon: f32,
+    },
 }
 
 /// Children one vertex may split into, at most (the cap the path loop's tree caps add to).
@@ -143,7 +225,9 @@ impl Termination {
     pub fn new(kind: RouletteKind, start_depth: u32, ratio: f32, splitting: bool) -> Self {
         match kind {
             RouletteKind::None => Termination::Never,
-            RouletteKind::Throughput => Termination::Throughput { start_depth },
+            RouletteKind::Throughput | RouletteKind::Auto => {
+                Termination::Throughput { start_depth }
+            }
             RouletteKind::Adjoint => Termination::Window {
                 start_depth: 1,
                 ratio,
@@ -151,13 +235,39 @@ impl Termination {
                 max_split: MAX_SPLIT,
                 fallback_depth: start_depth,
             },
+            RouletteKind::Efficiency => Termination::Efficiency {
+                start_depth: 1,
+                splitting,
+                max_split: MAX_SPLIT,
+                fallback_depth: start_depth,
+                gain: 0.0,
+                epsilon: 0.0,
+            },
         }
+    }
+
+    /// Sets the image-level factors of the efficiency-aware policy (no-op for others).
+    pub fn set_efficiency(&mut self, image_gain: f32, image_epsilon: f32) {
+        if let Termination::Efficiency { gain, epsilon, .. } = self {
+            *gain = image_gain;
+            *epsilon = image_epsilon;
+        }
+    }
+
+    /// Does this policy take the efficiency-aware adjoint (second moment over cost) rather
+    /// than the expected radiance?
+    #[inline]
+    pub fn wants_efficiency_adjoint(&self) -> bool {
+        matches!(self, Termination::Efficiency { .. })
     }
 
     /// Does this policy decide at vertices (and so need the pixel estimate and adjoint)?
     #[inline]
     pub fn decides_at_vertex(&self) -> bool {
-        matches!(self, Termination::Window { .. })
+        matches!(
+            self,
+            Termination::Window { .. } | Termination::Efficiency { .. }
+        )
     }
 
     /// The decision after a bounce, before its ray is traced.
@@ -191,6 +301,33 @@ impl Termination {
                     _ => Decision::Continue { survival: 1.0 },
                 }
             }
+            Termination::Efficiency {
+                start_depth,
+                splitting,
+                max_split,
+                fallback_depth,
+                gain,
+                epsilon,
+            } if ctx.depth >= start_depth => {
+                let w = crate::color::luminance(ctx.throughput);
+                match (ctx.pixel_estimate, ctx.adjoint) {
+                    (Some(i), Some(a)) if gain > 0.0 && a > 0.0 => {
+                        if !(w > 0.0) || !w.is_finite() {
+                            return Decision::Stop;
+                        }
+                        let scale = w * gain / (i * i + epsilon).sqrt();
+                        efficiency_decision(
+                            scale * a,
+                            scale * ctx.adjoint_spread.unwrap_or(a),
+                            u,
+                            splitting,
+                            max_split,
+                        )
+                    }
+                    _ if ctx.depth >= fallback_depth => throughput_roulette(ctx, u),
+                    _ => Decision::Continue { survival: 1.0 },
+                }
+            }
             _ => Decision::Continue { survival: 1.0 },
         }
     }
@@ -218,6 +355,7 @@ mod tests {
             eta_scale: 1.0,
             pixel_estimate: None,
             adjoint: None,
+            adjoint_spread: None,
         }
     }
 
@@ -344,6 +482,104 @@ mod tests {
         assert!(matches!(t.at_vertex(&known, 0.5), Decision::Split { .. }));
         assert_eq!(
             t.after_bounce(&known, 0.99),
+            Decision::Continue { survival: 1.0 }
+        );
+    }
+
+    /// The efficiency-aware decision keeps the expected weight (Σ children / q, or 1/survival
+    /// on survival) at the parent's for factors below, at and above one, kills more the lower
+    /// q is, never gives a survivor more than 1/MIN_SURVIVAL, and splits by ⌊q + u⌋.
+    #[test]
+    fn efficiency_factor_is_unbiased_and_bounded() {
+        let n = 20_000;
+        for q in [0.01f32, 0.2, 0.7, 1.0, 1.6, 3.3, 7.9, 40.0] {
+            let (mut total, mut alive) = (0.0f64, 0usize);
+            for i in 0..n {
+                let u = (i as f32 + 0.5) / n as f32;
+                match decide_factor(q, u, true, MAX_SPLIT) {
+                    Decision::Stop => {}
+                    Decision::Continue { survival } => {
+                        assert!(survival >= MIN_SURVIVAL);
+                        total += 1.0 / survival as f64;
+                        alive += 1;
+                    }
+                    Decision::Split { n: k, q: qq } => {
+                        assert!((1..=MAX_SPLIT).contains(&k) && qq <= MAX_SPLIT as f32);
+                        total += k as f64 / qq as f64;
+                        alive += 1;
+                    }
+                }
+            }
+            let mean = total / n as f64;
+            assert!((mean - 1.0).abs() < 2e-3, "q {q}: expected weight {mean}");
+            let share = alive as f32 / n as f32;
+            let expected = q.clamp(MIN_SURVIVAL, 1.0);
+            assert!((share - expected).abs() < 2e-3, "q {q}: survival {share}");
+        }
+        // Roulette only: a heavy path continues as one.
+        assert_eq!(
+            decide_factor(3.0, 0.5, false, MAX_SPLIT),
+            Decision::Continue { survival: 1.0 }
+        );
+        assert_eq!(
+            decide_factor(3.4, 0.7, true, MAX_SPLIT),
+            Decision::Split { n: 4, q: 3.4 }
+        );
+    }
+
+    /// Roulette by the second moment, splitting by the variance, nothing where they disagree.
+    #[test]
+    fn efficiency_decision_splits_by_variance_and_kills_by_moment() {
+        assert_eq!(
+            efficiency_decision(0.5, 0.1, 0.4, true, MAX_SPLIT),
+            Decision::Continue { survival: 0.5 }
+        );
+        assert_eq!(
+            efficiency_decision(0.5, 0.1, 0.6, true, MAX_SPLIT),
+            Decision::Stop
+        );
+        assert_eq!(
+            efficiency_decision(3.0, 0.8, 0.9, true, MAX_SPLIT),
+            Decision::Continue { survival: 1.0 }
+        );
+        assert_eq!(
+            efficiency_decision(3.0, 2.5, 0.6, true, MAX_SPLIT),
+            Decision::Split { n: 3, q: 2.5 }
+        );
+    }
+
+    /// The efficiency policy's factor is w · a · gain / √(Ĩ² + ε); without the image factor
+    /// or the vertex's estimate it falls back to throughput roulette from its depth.
+    #[test]
+    fn efficiency_policy_uses_its_factor_and_falls_back() {
+        let mut t = Termination::new(RouletteKind::Efficiency, 3, 5.0, true);
+        let c = TerminationContext {
+            depth: 3,
+            pixel_estimate: Some(0.5),
+            adjoint: Some(2.0),
+            ..ctx(Vec3::splat(0.1))
+        };
+        // No gain yet: throughput roulette (depth 3 ≥ rr_depth 3).
+        assert_eq!(t.at_vertex(&c, 0.05), throughput_roulette(&c, 0.05));
+        assert_eq!(t.at_vertex(&c, 0.5), throughput_roulette(&c, 0.5));
+        // q = 0.1 · 2 · 1 / √(0.25 + 0) = 0.4.
+        t.set_efficiency(1.0, 0.0);
+        assert_eq!(t.at_vertex(&c, 0.3), Decision::Continue { survival: 0.4 });
+        assert_eq!(t.at_vertex(&c, 0.45), Decision::Stop);
+        // gain 10: q = 4, a split into ⌊4 + u⌋.
+        t.set_efficiency(10.0, 0.0);
+        assert_eq!(t.at_vertex(&c, 0.5), Decision::Split { n: 4, q: 4.0 });
+        // ε enters the denominator: √(0.25 + 0.75) = 1, q = 2.
+        t.set_efficiency(1.0, 0.75);
+        let heavy = TerminationContext {
+            throughput: Vec3::splat(1.0),
+            ..c
+        };
+        assert_eq!(t.at_vertex(&heavy, 0.2), Decision::Split { n: 2, q: 2.0 });
+        // Never on the camera ray's vertex.
+        let first = TerminationContext { depth: 0, ..c };
+        assert_eq!(
+            t.at_vertex(&first, 0.99),
             Decision::Continue { survival: 1.0 }
         );
     }

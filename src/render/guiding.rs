@@ -19,6 +19,7 @@ use crate::config::Config;
 use crate::film::Film;
 use crate::guiding::{FieldParams, GuidingField, StrategyRecord, TrainingSample};
 use crate::integrator::recorder::{IncidentRecorder, RecordedVertex, VertexSink};
+use crate::integrator::scatter::AdjointKind;
 use crate::integrator::{GuideField, PathTracer};
 use crate::sampling::rng::{mix64, to_unit_f32};
 use std::time::Instant;
@@ -31,8 +32,10 @@ pub struct GuidingSink {
     key: u64,
     counter: u64,
     keep_current: bool,
-    /// Camera samples whose vertices were kept.
+    /// Camera samples whose vertices were kept, and all their vertices (delta ones too).
     kept_samples: u64,
+    kept_vertices: u64,
+    decision_vertices: u64,
 }
 
 impl GuidingSink {
@@ -44,6 +47,8 @@ impl GuidingSink {
             counter: 0,
             keep_current: true,
             kept_samples: 0,
+            kept_vertices: 0,
+            decision_vertices: 0,
         };
         s.keep_current = s.draw();
         s
@@ -57,9 +62,21 @@ impl GuidingSink {
 
 impl VertexSink for GuidingSink {
     #[inline]
+    fn wants_current(&self) -> bool {
+        self.keep_current
+    }
+    #[inline]
     fn take(&mut self, v: &RecordedVertex) {
         let x = &v.vertex;
+        self.kept_vertices += self.keep_current as u64;
+        // A vertex past the first is where a roulette policy decides.
+        self.decision_vertices += (self.keep_current && v.parent.is_some()) as u64;
         if self.keep_current && !x.delta && x.pdf > 0.0 {
+            let outgoing = if x.albedo > 0.0 {
+                crate::color::luminance(v.outgoing()) / x.albedo
+            } else {
+                0.0
+            };
             self.samples.push(TrainingSample {
                 position: x.position,
                 direction: x.wi,
@@ -71,6 +88,8 @@ impl VertexSink for GuidingSink {
                     bsdf_pdf: x.bsdf_pdf,
                     radiance_mis: crate::color::luminance(v.incident_mis),
                 },
+                outgoing,
+                cost: v.cost as f32,
             });
         }
     }
@@ -87,6 +106,11 @@ pub struct GuidingLearner {
     /// Guide directions (path guiding on) / keep a pixel estimate (adjoint roulette).
     sample_directions: bool,
     adjoint: bool,
+    /// Efficiency-aware roulette (`rr = "efficiency"`): the image's √(cost / relative
+    /// variance) per camera sample and the ε of its relative variance, 0 until a pass is done.
+    efficiency: bool,
+    gain: f32,
+    epsilon: f32,
     /// The filtered pixel estimate (luminance), empty until the first pass.
     estimate: Vec<f32>,
     probability: f32,
@@ -115,6 +139,9 @@ const STOP_GUIDED_FRACTION: f64 = 0.05;
 /// Training samples seen before training may stop, in regions' worth (`split_threshold`
 /// samples each): a field judged on fewer has not had the chance to learn.
 const STOP_MIN_REGIONS: u64 = 4;
+/// Roulette alone stops training when fewer camera samples than this share reach a vertex
+/// where its policy decides (a second scattering vertex).
+const STOP_DECISION_SHARE: f64 = 0.01;
 
 impl GuidingLearner {
     /// A learner for `config`'s `[guiding]` settings over the scene bounds `(min, max)`.
@@ -124,17 +151,33 @@ impl GuidingLearner {
             components: g.components,
             split_threshold: g.split_threshold,
             learn_selection: g.selection == crate::config::GuideSelection::Learned,
+            // Efficiency-aware roulette alone reads no mixture.
+            directional: g.enabled
+                || config.roulette() != crate::integrator::RouletteKind::Efficiency,
             ..FieldParams::default()
         };
         Self {
             field: GuidingField::new(bounds.0, bounds.1, params),
             sample_directions: g.enabled,
-            adjoint: config.integrator.rr == crate::integrator::RouletteKind::Adjoint,
+            adjoint: matches!(
+                config.roulette(),
+                crate::integrator::RouletteKind::Adjoint
+                    | crate::integrator::RouletteKind::Efficiency
+            ),
+            efficiency: config.roulette() == crate::integrator::RouletteKind::Efficiency,
+            gain: 0.0,
+            epsilon: 0.0,
             estimate: Vec::new(),
             probability: 1.0 - g.bsdf_fraction,
             min_roughness: g.min_roughness,
             training_passes: g.training_passes,
-            max_samples: g.max_samples_per_pass,
+            // Roulette alone learns only per-region moments (means, not 16-lobe fits), which
+            // settle on a quarter of the samples: a quarter of the update's cost.
+            max_samples: if g.enabled {
+                g.max_samples_per_pass
+            } else {
+                (g.max_samples_per_pass / 4).max(1000)
+            },
             passes: 0,
             pass_samples: 0,
             samples_per_camera_sample: 3.0,
@@ -178,8 +221,14 @@ impl Learner for GuidingLearner {
                 probability: self.probability,
                 min_roughness: self.min_roughness,
                 sample_directions: self.sample_directions,
+                adjoint: if self.efficiency {
+                    AdjointKind::Efficiency
+                } else {
+                    AdjointKind::Radiance
+                },
             });
         }
+        tracer.termination.set_efficiency(self.gain, self.epsilon);
     }
 
     fn pixel_estimate(&self, pixel: u32) -> Option<f32> {
@@ -197,10 +246,17 @@ impl Learner for GuidingLearner {
         if self.adjoint {
             self.estimate = filtered_luminance(film);
         }
-        let (mut n, mut kept) = (0usize, 0u64);
+        let (mut n, mut kept, mut vertices, mut decisions) = (0usize, 0u64, 0u64, 0u64);
         for r in &recorders {
             n += r.sink.samples.len();
             kept += r.sink.kept_samples;
+            vertices += r.sink.kept_vertices;
+            decisions += r.sink.decision_vertices;
+        }
+        if self.efficiency && kept > 0 {
+            // A camera sample costs its vertices plus one for the camera ray and the film.
+            let cost = 1.0 + vertices as f64 / kept as f64;
+            (self.gain, self.epsilon) = image_efficiency(film, &self.estimate, cost);
         }
         let mut samples = Vec::with_capacity(n);
         for r in recorders {
@@ -212,12 +268,23 @@ impl Learner for GuidingLearner {
         self.field.update(&samples);
         self.training_samples += n as u64;
         self.passes += 1;
-        // Guiding alone with learned selection: once the regions the pass's vertices fell in
-        // have (nearly) all switched their guide off, more training costs without paying, so
-        // the field is frozen (deterministically: it depends on the samples only). Adjoint
-        // roulette keeps training (it needs the field's radiance estimates).
+        // Guiding with learned selection (alone or with efficiency-aware roulette, whose
+        // moments have settled by then): once the regions the pass's vertices fell in have
+        // (nearly) all switched their guide off, more training costs without paying, so the
+        // field is frozen (deterministically: it depends on the samples only). The adjoint
+        // window keeps training (it needs the field's radiance estimates).
+        // Roulette alone, where (nearly) no path reaches a second scattering vertex (a
+        // policy decides there): nothing to learn for, so training stops after the first
+        // pass (the paths of such a scene do not change with the policy).
+        if !self.sample_directions
+            && self.adjoint
+            && kept > 0
+            && (decisions as f64) < STOP_DECISION_SHARE * kept as f64
+        {
+            self.stopped_after = Some(self.passes);
+        }
         if self.sample_directions
-            && !self.adjoint
+            && (!self.adjoint || self.efficiency)
             && self.learn_selection
             && self.passes >= STOP_MIN_PASSES
             && self.training_samples >= STOP_MIN_REGIONS * self.split_threshold as u64
@@ -241,6 +308,8 @@ impl Learner for GuidingLearner {
             stopped_after: self.stopped_after,
             samples_per_camera_sample: self.samples_per_camera_sample,
             training_samples: self.training_samples,
+            gain: self.gain,
+            epsilon: self.epsilon,
         })
         .ok()
     }
@@ -255,14 +324,20 @@ impl Learner for GuidingLearner {
         self.stopped_after = s.stopped_after;
         self.samples_per_camera_sample = s.samples_per_camera_sample;
         self.training_samples = s.training_samples;
+        self.gain = s.gain;
+        self.epsilon = s.epsilon;
         Ok(())
     }
 
     fn stats(&self) -> Option<LearnerStats> {
         Some(LearnerStats {
-            name: match (self.sample_directions, self.adjoint) {
-                (true, true) => "guiding + adjoint roulette",
-                (true, false) => "guiding",
+            name: match (self.sample_directions, self.adjoint, self.efficiency) {
+                (true, true, true) => "guiding + efficiency-aware roulette",
+                (true, true, false) => "guiding + adjoint roulette",
+                (true, false, _) => "guiding",
+                (false, _, true) => {
+                    "efficiency-aware roulette (field trained, directions not guided)"
+                }
                 _ => "adjoint roulette (field trained, directions not guided)",
             }
             .into(),
@@ -287,6 +362,10 @@ struct LearnerState {
     stopped_after: Option<u32>,
     samples_per_camera_sample: f64,
     training_samples: u64,
+    #[serde(default)]
+    gain: f32,
+    #[serde(default)]
+    epsilon: f32,
 }
 
 /// A report of the guiding learner's state as a checkpoint holds it (`lodestar info
@@ -308,6 +387,44 @@ pub fn report(state: &serde_json::Value) -> Result<String, String> {
         }
     );
     Ok(out + &s.field.report())
+}
+
+/// The image-level factors of efficiency-aware roulette from the film after a pass:
+/// `(√(C̄ / V̄), ε)`, where V̄ is the mean over pixels of the per-sample variance of the
+/// pixel's luminance over (Ĩ² + ε) — the image's relative variance per camera sample, with
+/// Ĩ the filtered `estimate` — and C̄ = `cost` the camera sample's cost in vertices. ε is the
+/// relMSE's own ([`crate::compare::metrics::REL_MSE_EPSILON`]): the roulette minimises the
+/// error `lodestar compare` reports. (0, 0) when the film cannot tell yet.
+pub fn image_efficiency(film: &Film, estimate: &[f32], cost: f64) -> (f32, f32) {
+    let n = estimate.len().min(film.pixels.len());
+    if n == 0 || !(cost > 0.0) {
+        return (0.0, 0.0);
+    }
+    let epsilon = crate::compare::metrics::REL_MSE_EPSILON;
+    let (mut v, mut m) = (0.0f64, 0usize);
+    for (p, &e) in film.pixels[..n].iter().zip(estimate) {
+        if p.count < 2 {
+            continue;
+        }
+        let sigma = (p.variance_of_mean() * p.count as f32)
+            .max(glam::Vec3::ZERO)
+            .sqrt();
+        let s = f64::from(crate::color::luminance(sigma));
+        let r = s * s / (f64::from(e).powi(2) + epsilon);
+        if r.is_finite() {
+            v += r;
+            m += 1;
+        }
+    }
+    if m == 0 || !(v > 0.0) || !(epsilon > 0.0) {
+        return (0.0, 0.0);
+    }
+    let gain = (cost / (v / m as f64)).sqrt() as f32;
+    if gain.is_finite() && gain > 0.0 {
+        (gain, epsilon as f32)
+    } else {
+        (0.0, 0.0)
+    }
 }
 
 /// The film's per-pixel mean luminance, box-filtered over 3×3 pixels (pixels without samples

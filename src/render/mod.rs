@@ -608,8 +608,12 @@ pub fn trace_pixel<R: crate::integrator::PathRecorder>(
 
 /// The learner `render` would use for `config` (guiding, adjoint roulette), if any.
 pub fn learner_for(prepared: &Prepared, config: &Config) -> Option<guiding::GuidingLearner> {
-    (guiding_applies(config) || config.integrator.rr == crate::integrator::RouletteKind::Adjoint)
-        .then(|| guiding::GuidingLearner::new(config, prepared.scene.mesh.bounds()))
+    (guiding_applies(config)
+        || matches!(
+            config.roulette(),
+            crate::integrator::RouletteKind::Adjoint | crate::integrator::RouletteKind::Efficiency
+        ))
+    .then(|| guiding::GuidingLearner::new(config, prepared.scene.mesh.bounds()))
 }
 
 /// [`trace_pixel`] with the tracer and pixel estimate a (trained) learner gives.

@@ -32,7 +32,7 @@ impl Prepared {
             config.integrator.kind,
             config.integrator.max_depth,
             Termination::new(
-                config.integrator.rr,
+                config.roulette(),
                 config.integrator.rr_depth,
                 config.integrator.rr_window,
                 config.integrator.splitting,
