@@ -18,7 +18,7 @@ use crate::film::exact::ExactSum;
 use crate::film::{Film, Pixel};
 use glam::DVec3;
 use std::io::{Read, Write};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 const MAGIC: &[u8; 16] = b"LODESTAR-CKPT-1\n";
 /// One pixel record: seven order-independent sums (radiance, squares, depth: an `i32` top bin
@@ -31,6 +31,67 @@ const PIXEL_BYTES: usize = 7 * EXACT_BYTES + 5 * 8 + 2 * 4 + 6 * 8;
 /// 3: order-independent sums in the records, a CRC-32 of the body, the scene's fingerprint and
 /// the stop reason in the header.
 pub const FORMAT_VERSION: u32 = 3;
+
+/// Why a checkpoint could not be written or read. Every variant names the file.
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointError {
+    #[error("cannot read the checkpoint {}: {source}", .path.display())]
+    Read {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("cannot write the checkpoint {}: {source}", .path.display())]
+    Write {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("cannot write the checkpoint {}: {source}", .path.display())]
+    WriteHeader {
+        path: PathBuf,
+        #[source]
+        source: serde_json::Error,
+    },
+    /// The file is not a checkpoint, or a damaged one.
+    #[error("{}: not a valid lodestar checkpoint ({defect})", .path.display())]
+    Invalid { path: PathBuf, defect: Defect },
+    /// A checkpoint of another format version (`None`: the unversioned first format).
+    #[error("{}: a checkpoint of format version {} — this lodestar reads version {FORMAT_VERSION}; resume it with the lodestar that wrote it, or start a new render", .path.display(), .found.map_or("1 (unversioned)".to_string(), |v| v.to_string()))]
+    Version { path: PathBuf, found: Option<u64> },
+    /// The stored settings (or the settings to store) are refused.
+    #[error(transparent)]
+    Config(#[from] crate::config::ConfigError),
+}
+
+/// What is wrong inside a file that is not a valid checkpoint.
+#[derive(Debug, thiserror::Error)]
+pub enum Defect {
+    #[error("wrong magic")]
+    Magic,
+    #[error("truncated header")]
+    TruncatedHeader,
+    #[error("header is not UTF-8")]
+    HeaderNotUtf8,
+    #[error("header is not JSON")]
+    HeaderNotJson,
+    #[error("header: {0}")]
+    Header(#[source] serde_json::Error),
+    /// The pixel records are not the size the header's film needs.
+    #[error(
+        "pixel data of {found} bytes where a {width}×{height} film has {expected} — a truncated file?"
+    )]
+    BodySize {
+        found: usize,
+        expected: usize,
+        width: u32,
+        height: u32,
+    },
+    #[error("the pixel data's CRC-32 is {found} but the header says {header}: the file is corrupt")]
+    Crc { found: String, header: String },
+    #[error("pixel {0} holds an impossible sum")]
+    ImpossibleSum(usize),
+}
 
 /// Driver state that a resumed render needs besides the film.
 #[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -94,7 +155,7 @@ pub fn write(
     film: &Film,
     state: &DriverState,
     scene: &str,
-) -> Result<(), String> {
+) -> Result<(), CheckpointError> {
     let mut body = Vec::with_capacity(film.pixels.len() * PIXEL_BYTES);
     for p in &film.pixels {
         for s in p.sum.iter().chain(&p.sum_sq).chain([&p.depth]) {
@@ -120,79 +181,91 @@ pub fn write(
         body_crc32: format!("{:08x}", crc32fast::hash(&body)),
         config: config.to_toml_string()?,
     };
-    let header = serde_json::to_string(&header)
-        .map_err(|e| format!("cannot write the checkpoint {}: {e}", path.display()))?;
+    let header = serde_json::to_string(&header).map_err(|source| CheckpointError::WriteHeader {
+        path: path.to_path_buf(),
+        source,
+    })?;
     crate::film::output::write_atomically(path, |w| {
         w.write_all(MAGIC)?;
         w.write_all(&(header.len() as u64).to_le_bytes())?;
         w.write_all(header.as_bytes())?;
         w.write_all(&body)
     })
-    .map_err(|e| format!("cannot write the checkpoint {}: {e}", path.display()))
+    .map_err(|source| CheckpointError::Write {
+        path: path.to_path_buf(),
+        source,
+    })
 }
 
 /// The settings stored in a checkpoint, as TOML text (a config layer).
-pub fn read_config_text(path: &Path) -> Result<String, String> {
-    read_checkpoint(path)?.config.to_toml_string()
+pub fn read_config_text(path: &Path) -> Result<String, CheckpointError> {
+    Ok(read_checkpoint(path)?.config.to_toml_string()?)
 }
 
 /// Reads a checkpoint: (config, film, driver state).
-pub fn read(path: &Path) -> Result<(Config, Film, DriverState), String> {
+pub fn read(path: &Path) -> Result<(Config, Film, DriverState), CheckpointError> {
     let c = read_checkpoint(path)?;
     Ok((c.config, c.film, c.state))
 }
 
 /// Reads a checkpoint, checking its format version, its size and its body's CRC-32.
-pub fn read_checkpoint(path: &Path) -> Result<Checkpoint, String> {
-    let shown = path.display();
+pub fn read_checkpoint(path: &Path) -> Result<Checkpoint, CheckpointError> {
     let mut bytes = Vec::new();
     std::fs::File::open(path)
         .and_then(|mut f| f.read_to_end(&mut bytes))
-        .map_err(|e| format!("cannot read the checkpoint {shown}: {e}"))?;
-    let bad = |what: &str| format!("{shown}: not a valid lodestar checkpoint ({what})");
+        .map_err(|source| CheckpointError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+    let bad = |defect| CheckpointError::Invalid {
+        path: path.to_path_buf(),
+        defect,
+    };
     if bytes.len() < 24 || &bytes[..16] != MAGIC {
-        return Err(bad("wrong magic"));
+        return Err(bad(Defect::Magic));
     }
-    let hlen =
-        u64::from_le_bytes(bytes[16..24].try_into().map_err(|_| bad("header length"))?) as usize;
+    let mut len = [0u8; 8];
+    len.copy_from_slice(&bytes[16..24]);
+    let hlen = u64::from_le_bytes(len) as usize;
     let header = bytes
         .get(24..24usize.saturating_add(hlen))
-        .ok_or_else(|| bad("truncated header"))?;
-    let header = std::str::from_utf8(header).map_err(|_| bad("header is not UTF-8"))?;
+        .ok_or_else(|| bad(Defect::TruncatedHeader))?;
+    let header = std::str::from_utf8(header).map_err(|_| bad(Defect::HeaderNotUtf8))?;
     // The version first, so an old or newer checkpoint says so rather than "bad header".
     let version = serde_json::from_str::<serde_json::Value>(header)
-        .map_err(|_| bad("header is not JSON"))?
+        .map_err(|_| bad(Defect::HeaderNotJson))?
         .get("version")
         .and_then(|v| v.as_u64());
     if version != Some(FORMAT_VERSION as u64) {
-        return Err(format!(
-            "{shown}: a checkpoint of format version {} — this lodestar reads version {FORMAT_VERSION}; resume it with the lodestar that wrote it, or start a new render",
-            version.map_or("1 (unversioned)".to_string(), |v| v.to_string())
-        ));
+        return Err(CheckpointError::Version {
+            path: path.to_path_buf(),
+            found: version,
+        });
     }
-    let header: Header = serde_json::from_str(header).map_err(|e| bad(&format!("header: {e}")))?;
+    let header: Header = serde_json::from_str(header).map_err(|e| bad(Defect::Header(e)))?;
     let (w, h) = (header.width, header.height);
     let n = w as usize * h as usize;
     let body = &bytes[24 + hlen..];
     if body.len() != n.saturating_mul(PIXEL_BYTES) {
-        return Err(bad(&format!(
-            "pixel data of {} bytes where a {w}×{h} film has {} — a truncated file?",
-            body.len(),
-            n.saturating_mul(PIXEL_BYTES)
-        )));
+        return Err(bad(Defect::BodySize {
+            found: body.len(),
+            expected: n.saturating_mul(PIXEL_BYTES),
+            width: w,
+            height: h,
+        }));
     }
     let crc = format!("{:08x}", crc32fast::hash(body));
     if crc != header.body_crc32 {
-        return Err(bad(&format!(
-            "the pixel data's CRC-32 is {crc} but the header says {}: the file is corrupt",
-            header.body_crc32
-        )));
+        return Err(bad(Defect::Crc {
+            found: crc,
+            header: header.body_crc32,
+        }));
     }
-    let config = Config::from_toml_str(&header.config, &shown.to_string())?;
+    let config = Config::from_toml_str(&header.config, &path.display().to_string())?;
     let mut film = Film::new(w, h);
     for (i, p) in film.pixels.iter_mut().enumerate() {
         *p = read_pixel(&body[i * PIXEL_BYTES..(i + 1) * PIXEL_BYTES])
-            .ok_or_else(|| bad(&format!("pixel {i} holds an impossible sum")))?;
+            .ok_or_else(|| bad(Defect::ImpossibleSum(i)))?;
     }
     Ok(Checkpoint {
         config,
@@ -298,11 +371,65 @@ mod tests {
             bad[offset] ^= 0x10;
             std::fs::write(&path, &bad).unwrap();
             let e = read(&path).expect_err("a corrupt body must be refused");
+            assert!(
+                matches!(&e, CheckpointError::Invalid { path: p, defect: Defect::Crc { .. } } if *p == path),
+                "{e:?}"
+            );
+            let e = e.to_string();
             assert!(e.contains("c.ckpt") && e.contains("corrupt"), "{e}");
         }
         std::fs::write(&path, &good[..good.len() - 100]).unwrap();
         let e = read(&path).expect_err("a truncated body must be refused");
-        assert!(e.contains("truncated"), "{e}");
+        match &e {
+            CheckpointError::Invalid {
+                path: p,
+                defect:
+                    Defect::BodySize {
+                        found,
+                        expected,
+                        width: 3,
+                        height: 2,
+                    },
+            } => {
+                assert_eq!(p, &path);
+                assert_eq!(
+                    (*found, *expected),
+                    (6 * PIXEL_BYTES - 100, 6 * PIXEL_BYTES)
+                );
+            }
+            other => panic!("a truncated body gave {other:?}"),
+        }
+        assert!(e.to_string().contains("truncated"), "{e}");
+        // Cut inside the header, or before the header length: the other defects.
+        std::fs::write(&path, &good[..40]).unwrap();
+        let e = read(&path).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                CheckpointError::Invalid {
+                    defect: Defect::TruncatedHeader,
+                    ..
+                }
+            ),
+            "{e:?}"
+        );
+        std::fs::write(&path, &good[..20]).unwrap();
+        let e = read(&path).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                CheckpointError::Invalid {
+                    defect: Defect::Magic,
+                    ..
+                }
+            ),
+            "{e:?}"
+        );
+        let e = read(&dir.path().join("absent.ckpt")).unwrap_err();
+        assert!(
+            matches!(&e, CheckpointError::Read { source, .. } if source.kind() == std::io::ErrorKind::NotFound),
+            "{e:?}"
+        );
         std::fs::write(&path, &good).unwrap();
         assert!(read(&path).is_ok());
     }
@@ -323,15 +450,31 @@ mod tests {
         std::fs::write(&path, header(v1)).unwrap();
         let e = read(&path).unwrap_err();
         assert!(
+            matches!(e, CheckpointError::Version { found: None, .. }),
+            "{e:?}"
+        );
+        let e = e.to_string();
+        assert!(
             e.contains("format version 1") && e.contains("old.ckpt"),
             "{e}"
         );
         std::fs::write(&path, header(r#"{"version":99}"#)).unwrap();
         let e = read(&path).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                CheckpointError::Version {
+                    found: Some(99),
+                    ..
+                }
+            ),
+            "{e:?}"
+        );
+        let e = e.to_string();
         assert!(e.contains("format version 99"), "{e}");
         // A checkpoint of the previous format (version 2, no body hash) is refused by version.
         std::fs::write(&path, header(r#"{"version":2,"width":1,"height":1}"#)).unwrap();
-        let e = read(&path).unwrap_err();
+        let e = read(&path).unwrap_err().to_string();
         assert!(
             e.contains("format version 2") && e.contains("reads version 3"),
             "{e}"
@@ -341,6 +484,16 @@ mod tests {
         );
         std::fs::write(&path, header(&odd)).unwrap();
         let e = read(&path).unwrap_err();
-        assert!(e.contains("colour"), "{e}");
+        assert!(
+            matches!(
+                e,
+                CheckpointError::Invalid {
+                    defect: Defect::Header(_),
+                    ..
+                }
+            ),
+            "{e:?}"
+        );
+        assert!(e.to_string().contains("colour"), "{e}");
     }
 }

@@ -13,6 +13,95 @@ use crate::light::LightSamplerKind;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
+/// Why a config layer or a whole config is refused. Every variant names where the setting
+/// came from (a file, `--set …`, a flag) or the setting itself.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("cannot read the config {}: {source}", .path.display())]
+    Read {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// Text that is not TOML at all.
+    #[error("{}: invalid TOML: {source}", .origin.display())]
+    Syntax {
+        origin: PathBuf,
+        #[source]
+        source: toml::de::Error,
+    },
+    /// A section or key no setting has: `key` is `section` or `section.key`; `message` is
+    /// the TOML reader's (it lists the expected keys).
+    #[error("{origin}: {message}")]
+    UnknownKey {
+        origin: String,
+        key: String,
+        message: String,
+    },
+    /// A value of the wrong type, or not one of the setting's choices (the TOML reader's
+    /// message, on one line).
+    #[error("{origin}: {message}")]
+    BadValue { origin: String, message: String },
+    /// The merged layers do not make a config (each layer alone was accepted).
+    #[error("{message}")]
+    Merged { message: String },
+    /// A `--set` (or flag) without `=`.
+    #[error("{origin}: expected section.key=value")]
+    NotAnAssignment { origin: String },
+    /// A `--set` key that is not `section.key`.
+    #[error("{origin}: expected section.key=value (e.g. render.spp=128)")]
+    BadKey { origin: String, key: String },
+    /// A SCENE argument that is neither a render TOML nor a glTF.
+    #[error("{}: expected a render .toml or a .gltf/.glb scene", .path.display())]
+    NotAScene { path: PathBuf },
+    /// A value the types accept but the renderer cannot use; `field` is its dotted key.
+    #[error("{message}")]
+    Invalid { field: String, message: String },
+    #[error("render.shard: {0}")]
+    Shard(#[source] crate::shard::ShardError),
+    #[error("cannot serialise the config: {0}")]
+    Serialize(#[from] toml::ser::Error),
+}
+
+/// [`ConfigError::Invalid`] for `field`.
+fn invalid(field: &str, message: impl Into<String>) -> ConfigError {
+    ConfigError::Invalid {
+        field: field.to_string(),
+        message: message.into(),
+    }
+}
+
+/// The first section or key of `table` that [`Config`] does not have (`section` or
+/// `section.key`).
+fn unknown_key(table: &toml::Table) -> Option<String> {
+    let known = toml::Table::try_from(Config::default()).ok()?;
+    for (section, value) in table {
+        let Some(toml::Value::Table(keys)) = known.get(section) else {
+            return Some(section.clone());
+        };
+        if let toml::Value::Table(t) = value
+            && let Some(k) = t.keys().find(|k| !keys.contains_key(*k))
+        {
+            return Some(format!("{section}.{k}"));
+        }
+    }
+    None
+}
+
+/// The error for a layer from `origin` that TOML read but [`Config`] refused.
+fn schema_error(origin: &str, table: &toml::Table, e: impl std::fmt::Display) -> ConfigError {
+    let message = tidy(&e.to_string());
+    let origin = origin.to_string();
+    match unknown_key(table) {
+        Some(key) => ConfigError::UnknownKey {
+            origin,
+            key,
+            message,
+        },
+        None => ConfigError::BadValue { origin, message },
+    }
+}
+
 #[derive(Clone, Debug, Default, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Config {
@@ -203,7 +292,7 @@ impl CameraConfig {
         })
     }
 
-    fn validate(&self) -> Result<(), String> {
+    fn validate(&self) -> Result<(), ConfigError> {
         let finite = |v: &[f32]| v.iter().all(|x| x.is_finite());
         for (key, v, n) in [
             ("position", &self.position, 3),
@@ -211,34 +300,47 @@ impl CameraConfig {
             ("rotation", &self.rotation, 4),
         ] {
             if !(v.is_empty() || (v.len() == n && finite(v))) {
-                return Err(format!(
-                    "camera.{key} must be {n} finite numbers, or [] for none (got {v:?})"
+                return Err(invalid(
+                    &format!("camera.{key}"),
+                    format!("camera.{key} must be {n} finite numbers, or [] for none (got {v:?})"),
                 ));
             }
         }
         let set = !self.position.is_empty();
         if !set && (!self.target.is_empty() || !self.rotation.is_empty()) {
-            return Err("camera.target and camera.rotation need camera.position".into());
+            return Err(invalid(
+                "camera.target",
+                "camera.target and camera.rotation need camera.position",
+            ));
         }
         if !self.target.is_empty() && !self.rotation.is_empty() {
-            return Err("camera.target and camera.rotation both set: give one of them".into());
+            return Err(invalid(
+                "camera.target",
+                "camera.target and camera.rotation both set: give one of them",
+            ));
         }
         let len = |v: &[f32]| v.iter().map(|x| x * x).sum::<f32>().sqrt();
         if !self.rotation.is_empty() && (len(&self.rotation) - 1.0).abs() > 1e-3 {
-            return Err(format!(
-                "camera.rotation must be a unit quaternion [x, y, z, w] (got {:?}, length {})",
-                self.rotation,
-                len(&self.rotation)
+            return Err(invalid(
+                "camera.rotation",
+                format!(
+                    "camera.rotation must be a unit quaternion [x, y, z, w] (got {:?}, length {})",
+                    self.rotation,
+                    len(&self.rotation)
+                ),
             ));
         }
         if !(finite(&self.up) && len(&self.up) > 0.0) {
-            return Err(format!(
-                "camera.up must be a non-zero direction (got {:?})",
-                self.up
+            return Err(invalid(
+                "camera.up",
+                format!("camera.up must be a non-zero direction (got {:?})", self.up),
             ));
         }
         if set && self.target == self.position {
-            return Err("camera.target equals camera.position: no view direction".into());
+            return Err(invalid(
+                "camera.target",
+                "camera.target equals camera.position: no view direction",
+            ));
         }
         if self.rotation.is_empty() && set && self.target.len() == 3 {
             let d: Vec<f32> = (0..3).map(|i| self.target[i] - self.position[i]).collect();
@@ -248,15 +350,19 @@ impl CameraConfig {
                 d[0] * self.up[1] - d[1] * self.up[0],
             ];
             if len(&cross) <= 1e-6 * len(&d) * len(&self.up) {
-                return Err(
-                    "camera.up is parallel to the view direction (target − position)".into(),
-                );
+                return Err(invalid(
+                    "camera.up",
+                    "camera.up is parallel to the view direction (target − position)",
+                ));
             }
         }
         if !(self.yfov > 0.0 && self.yfov < 180.0) {
-            return Err(format!(
-                "camera.yfov must be in (0, 180) degrees (got {})",
-                self.yfov
+            return Err(invalid(
+                "camera.yfov",
+                format!(
+                    "camera.yfov must be in (0, 180) degrees (got {})",
+                    self.yfov
+                ),
             ));
         }
         Ok(())
@@ -432,15 +538,17 @@ impl ConfigBuilder {
     }
 
     /// Adds a TOML file as a layer (checked on its own for unknown keys and types).
-    pub fn add_file(&mut self, path: &Path) -> Result<(), String> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| format!("cannot read the config {}: {e}", path.display()))?;
+    pub fn add_file(&mut self, path: &Path) -> Result<(), ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
         self.add_str(&text, path)
     }
 
     /// Adds SCENE as a layer: a render TOML, or a glTF (`.gltf`/`.glb`) whose path becomes
     /// `scene.file`. The rule every command that takes a SCENE follows.
-    pub fn add_scene(&mut self, scene: &Path) -> Result<(), String> {
+    pub fn add_scene(&mut self, scene: &Path) -> Result<(), ConfigError> {
         let ext = scene
             .extension()
             .map(|e| e.to_string_lossy().to_lowercase())
@@ -451,22 +559,21 @@ impl ConfigBuilder {
                 "scene.file={}",
                 toml_string(&scene.to_string_lossy())
             )),
-            _ => Err(format!(
-                "{}: expected a render .toml or a .gltf/.glb scene",
-                scene.display()
-            )),
+            _ => Err(ConfigError::NotAScene {
+                path: scene.to_path_buf(),
+            }),
         }
     }
 
     /// Adds TOML text that came from `origin` (a file, for messages and relative paths).
-    pub fn add_str(&mut self, text: &str, origin: &Path) -> Result<(), String> {
-        let shown = origin.display();
-        let mut table: toml::Table = text
-            .parse()
-            .map_err(|e| format!("{shown}: invalid TOML: {e}"))?;
+    pub fn add_str(&mut self, text: &str, origin: &Path) -> Result<(), ConfigError> {
+        let mut table: toml::Table = text.parse().map_err(|source| ConfigError::Syntax {
+            origin: origin.to_path_buf(),
+            source,
+        })?;
         toml::Value::Table(table.clone())
             .try_into::<Config>()
-            .map_err(|e| format!("{shown}: {}", tidy(&e.to_string())))?;
+            .map_err(|e| schema_error(&origin.display().to_string(), &table, e))?;
         let dir = origin.parent().map(Path::to_path_buf).unwrap_or_default();
         rebase(&mut table, "scene", "file", &dir);
         rebase(&mut table, "environment", "map", &dir);
@@ -476,16 +583,19 @@ impl ConfigBuilder {
 
     /// Sets one key, `section.key`, to a TOML value (`128`, `"mis"`, `[1, 2, 3]`); text that
     /// does not parse as a TOML value is taken as a string.
-    pub fn set(&mut self, assignment: &str) -> Result<(), String> {
+    pub fn set(&mut self, assignment: &str) -> Result<(), ConfigError> {
         self.set_from(&format!("--set {assignment}"), assignment)
     }
 
     /// [`Self::set`] for a value that came from `origin` (a named flag such as `--width 0`),
     /// which its errors name instead of `--set`.
-    pub fn set_from(&mut self, origin: &str, assignment: &str) -> Result<(), String> {
-        let (key, value) = assignment
-            .split_once('=')
-            .ok_or_else(|| format!("{origin}: expected section.key=value"))?;
+    pub fn set_from(&mut self, origin: &str, assignment: &str) -> Result<(), ConfigError> {
+        let (key, value) =
+            assignment
+                .split_once('=')
+                .ok_or_else(|| ConfigError::NotAnAssignment {
+                    origin: origin.to_string(),
+                })?;
         let key = key.trim();
         let value = value.trim();
         let parsed: toml::Value = match format!("v = {value}").parse::<toml::Table>() {
@@ -496,9 +606,10 @@ impl ConfigBuilder {
         };
         let parts: Vec<&str> = key.split('.').collect();
         if parts.len() != 2 || parts.iter().any(|p| p.is_empty()) {
-            return Err(format!(
-                "{origin}: expected section.key=value (e.g. render.spp=128)"
-            ));
+            return Err(ConfigError::BadKey {
+                origin: origin.to_string(),
+                key: key.to_string(),
+            });
         }
         let mut layer = toml::Table::new();
         let mut inner = toml::Table::new();
@@ -506,27 +617,29 @@ impl ConfigBuilder {
         layer.insert(parts[0].to_string(), toml::Value::Table(inner));
         toml::Value::Table(layer.clone())
             .try_into::<Config>()
-            .map_err(|e| format!("{origin}: {}", tidy(&e.to_string())))?;
+            .map_err(|e| schema_error(origin, &layer, e))?;
         merge(&mut self.table, layer);
         Ok(())
     }
 
     /// The `scene.file` the layers so far name (relative paths already made relative to
     /// the TOML that named them; "" if none).
-    pub fn scene_file(&self) -> Result<String, String> {
-        Ok(self
-            .table
+    pub fn scene_file(&self) -> String {
+        self.table
             .get("scene")
             .and_then(|s| s.get("file"))
             .and_then(|f| f.as_str())
             .unwrap_or_default()
-            .to_string())
+            .to_string()
     }
 
-    pub fn build(self) -> Result<Config, String> {
-        let mut c: Config = toml::Value::Table(self.table)
-            .try_into()
-            .map_err(|e| tidy(&e.to_string()))?;
+    pub fn build(self) -> Result<Config, ConfigError> {
+        let mut c: Config =
+            toml::Value::Table(self.table)
+                .try_into()
+                .map_err(|e: toml::de::Error| ConfigError::Merged {
+                    message: tidy(&e.to_string()),
+                })?;
         // Absolute input paths, so a checkpointed config resumes from any directory.
         for p in [&mut c.scene.file, &mut c.environment.map] {
             if !p.is_empty()
@@ -551,59 +664,80 @@ fn tidy(s: &str) -> String {
 
 impl Config {
     /// Checks the values that types alone cannot.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ConfigError> {
         let r = &self.render;
         if r.width == 0 || r.height == 0 || r.width > 32768 || r.height > 32768 {
-            return Err(format!(
-                "render.width and render.height must be in 1..=32768 (got {}×{})",
-                r.width, r.height
+            return Err(invalid(
+                "render.width",
+                format!(
+                    "render.width and render.height must be in 1..=32768 (got {}×{})",
+                    r.width, r.height
+                ),
             ));
         }
         if !(r.time >= 0.0) || !r.time.is_finite() {
-            return Err(format!(
-                "render.time must be a non-negative number of seconds (got {})",
-                r.time
+            return Err(invalid(
+                "render.time",
+                format!(
+                    "render.time must be a non-negative number of seconds (got {})",
+                    r.time
+                ),
             ));
         }
         if r.spp >= 1 << 31 {
-            return Err(format!(
-                "render.spp must be below 2³¹ (got {}): the film's exact sums hold up to 2³¹ samples a pixel",
-                r.spp
+            return Err(invalid(
+                "render.spp",
+                format!(
+                    "render.spp must be below 2³¹ (got {}): the film's exact sums hold up to 2³¹ samples a pixel",
+                    r.spp
+                ),
             ));
         }
-        crate::shard::Shard::parse(&r.shard).map_err(|e| format!("render.shard: {e}"))?;
+        crate::shard::Shard::parse(&r.shard).map_err(ConfigError::Shard)?;
         if r.spp == 0 && r.time == 0.0 {
-            return Err(
-                "render.spp = 0 (no sample limit) needs a time budget: set render.time or --time"
-                    .into(),
-            );
+            return Err(invalid(
+                "render.spp",
+                "render.spp = 0 (no sample limit) needs a time budget: set render.time or --time",
+            ));
         }
         if self.integrator.max_depth < -1 {
-            return Err(format!(
-                "integrator.max_depth must be -1 (unlimited) or ≥ 0 (got {})",
-                self.integrator.max_depth
+            return Err(invalid(
+                "integrator.max_depth",
+                format!(
+                    "integrator.max_depth must be -1 (unlimited) or ≥ 0 (got {})",
+                    self.integrator.max_depth
+                ),
             ));
         }
         let e = &self.environment;
         if !e.color.iter().all(|c| c.is_finite() && *c >= 0.0) {
-            return Err("environment.color must be three non-negative numbers".into());
+            return Err(invalid(
+                "environment.color",
+                "environment.color must be three non-negative numbers",
+            ));
         }
         if !(e.intensity.is_finite() && e.intensity >= 0.0 && e.rotation.is_finite()) {
-            return Err("environment.intensity must be ≥ 0 and environment.rotation finite".into());
+            return Err(invalid(
+                "environment.intensity",
+                "environment.intensity must be ≥ 0 and environment.rotation finite",
+            ));
         }
         self.camera.validate()?;
         if !(self.scene.lumens_per_watt > 0.0 && self.scene.lumens_per_watt.is_finite()) {
-            return Err("scene.lumens_per_watt must be positive".into());
+            return Err(invalid(
+                "scene.lumens_per_watt",
+                "scene.lumens_per_watt must be positive",
+            ));
         }
         let a = &self.adaptive;
         if !(a.threshold.is_finite() && a.threshold >= 0.0) {
-            return Err(format!(
-                "adaptive.threshold must be ≥ 0 (got {})",
-                a.threshold
+            return Err(invalid(
+                "adaptive.threshold",
+                format!("adaptive.threshold must be ≥ 0 (got {})", a.threshold),
             ));
         }
         if a.step == 0 {
-            return Err("adaptive.step must be ≥ 1".into());
+            return Err(invalid("adaptive.step", "adaptive.step must be ≥ 1"));
         }
         let aovs = &self.output.aovs;
         if let Some((i, a)) = aovs
@@ -612,64 +746,83 @@ impl Config {
             .find(|(i, a)| aovs[..*i].contains(a))
         {
             let name = serde_json::to_value(a).map_or(String::new(), |v| v.to_string());
-            return Err(format!(
-                "output.aovs names {name} twice (entries {} and {}): each AOV is one set of EXR channels",
-                aovs.iter().position(|b| b == a).unwrap_or(0) + 1,
-                i + 1
+            return Err(invalid(
+                "output.aovs",
+                format!(
+                    "output.aovs names {name} twice (entries {} and {}): each AOV is one set of EXR channels",
+                    aovs.iter().position(|b| b == a).unwrap_or(0) + 1,
+                    i + 1
+                ),
             ));
         }
         if !self.output.exposure.is_finite() {
-            return Err("output.exposure must be finite".into());
+            return Err(invalid("output.exposure", "output.exposure must be finite"));
         }
         let w = self.integrator.rr_window;
         if !(w > 1.0 && w.is_finite()) {
-            return Err(format!("integrator.rr_window must be > 1 (got {w})"));
+            return Err(invalid(
+                "integrator.rr_window",
+                format!("integrator.rr_window must be > 1 (got {w})"),
+            ));
         }
         let g = &self.guiding;
         if !(1..=crate::guiding::vmm::MAX_COMPONENTS).contains(&g.components) {
-            return Err(format!(
-                "guiding.components must be in 1..={} (got {})",
-                crate::guiding::vmm::MAX_COMPONENTS,
-                g.components
+            return Err(invalid(
+                "guiding.components",
+                format!(
+                    "guiding.components must be in 1..={} (got {})",
+                    crate::guiding::vmm::MAX_COMPONENTS,
+                    g.components
+                ),
             ));
         }
         if !(g.bsdf_fraction > 0.0 && g.bsdf_fraction < 1.0) {
-            return Err(format!(
-                "guiding.bsdf_fraction must be strictly between 0 and 1 (got {}): the BSDF must keep a share for delta lobes and the guide must have one to be of use",
-                g.bsdf_fraction
+            return Err(invalid(
+                "guiding.bsdf_fraction",
+                format!(
+                    "guiding.bsdf_fraction must be strictly between 0 and 1 (got {}): the BSDF must keep a share for delta lobes and the guide must have one to be of use",
+                    g.bsdf_fraction
+                ),
             ));
         }
         if g.split_threshold < 64 {
-            return Err(format!(
-                "guiding.split_threshold must be ≥ 64 samples (got {})",
-                g.split_threshold
+            return Err(invalid(
+                "guiding.split_threshold",
+                format!(
+                    "guiding.split_threshold must be ≥ 64 samples (got {})",
+                    g.split_threshold
+                ),
             ));
         }
         if g.max_samples_per_pass < 1000 {
-            return Err(format!(
-                "guiding.max_samples_per_pass must be ≥ 1000 (got {})",
-                g.max_samples_per_pass
+            return Err(invalid(
+                "guiding.max_samples_per_pass",
+                format!(
+                    "guiding.max_samples_per_pass must be ≥ 1000 (got {})",
+                    g.max_samples_per_pass
+                ),
             ));
         }
         if !(g.min_roughness.is_finite() && g.min_roughness >= 0.0) {
-            return Err(format!(
-                "guiding.min_roughness must be ≥ 0 (got {})",
-                g.min_roughness
+            return Err(invalid(
+                "guiding.min_roughness",
+                format!(
+                    "guiding.min_roughness must be ≥ 0 (got {})",
+                    g.min_roughness
+                ),
             ));
         }
         Ok(())
     }
 
     /// The whole config as TOML (for checkpoints).
-    pub fn to_toml_string(&self) -> Result<String, String> {
-        toml::to_string(self).map_err(|e| format!("cannot serialise the config: {e}"))
+    pub fn to_toml_string(&self) -> Result<String, ConfigError> {
+        Ok(toml::to_string(self)?)
     }
 
     /// The settings that differ from `other`, as `key = a vs b` lines (dotted keys).
-    pub fn differences(&self, other: &Config) -> Result<Vec<String>, String> {
-        let table = |c: &Config| {
-            toml::Table::try_from(c).map_err(|e| format!("cannot serialise the config: {e}"))
-        };
+    pub fn differences(&self, other: &Config) -> Result<Vec<String>, ConfigError> {
+        let table = |c: &Config| toml::Table::try_from(c).map_err(ConfigError::Serialize);
         fn walk(prefix: &str, a: &toml::Table, b: &toml::Table, out: &mut Vec<String>) {
             let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
             for k in keys {
@@ -697,9 +850,11 @@ impl Config {
     }
 
     /// Parses a whole config written by [`Self::to_toml_string`].
-    pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, String> {
-        let c: Config =
-            toml::from_str(text).map_err(|e| format!("{origin}: {}", tidy(&e.to_string())))?;
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        let c: Config = toml::from_str(text).map_err(|e| {
+            let table = text.parse::<toml::Table>().unwrap_or_default();
+            schema_error(origin, &table, e)
+        })?;
         c.validate()?;
         Ok(c)
     }
@@ -787,7 +942,11 @@ mod tests {
             ),
         ] {
             let e = build(sets).unwrap_err();
-            assert!(e.contains(needle), "{sets:?}: {e}");
+            assert!(
+                matches!(&e, ConfigError::Invalid { field, .. } if field.starts_with("camera.")),
+                "{sets:?}: {e:?}"
+            );
+            assert!(e.to_string().contains(needle), "{sets:?}: {e}");
         }
     }
 
@@ -797,11 +956,52 @@ mod tests {
         let e = b
             .add_str("[render]\nsppp = 4\n", Path::new("scenes/x.toml"))
             .unwrap_err();
-        assert!(e.contains("scenes/x.toml") && e.contains("sppp"), "{e}");
+        match &e {
+            ConfigError::UnknownKey { origin, key, .. } => {
+                assert_eq!(
+                    (origin.as_str(), key.as_str()),
+                    ("scenes/x.toml", "render.sppp")
+                );
+            }
+            other => panic!("an unknown key gave {other:?}"),
+        }
+        let text = e.to_string();
+        assert!(
+            text.contains("scenes/x.toml") && text.contains("sppp"),
+            "{text}"
+        );
         let e = b
             .add_str("[rendr]\nspp = 4\n", Path::new("y.toml"))
             .unwrap_err();
-        assert!(e.contains("y.toml") && e.contains("rendr"), "{e}");
+        assert!(
+            matches!(&e, ConfigError::UnknownKey { key, .. } if key == "rendr"),
+            "{e:?}"
+        );
+        let text = e.to_string();
+        assert!(text.contains("y.toml") && text.contains("rendr"), "{text}");
+        // Through --set, and in a checkpoint's stored settings, the same variant.
+        let e = b.set("output.pgn=true").unwrap_err();
+        assert!(
+            matches!(&e, ConfigError::UnknownKey { origin, key, .. }
+                if origin == "--set output.pgn=true" && key == "output.pgn"),
+            "{e:?}"
+        );
+        let e = Config::from_toml_str("[guiding]\nlobes = 3\n", "c.ckpt").unwrap_err();
+        assert!(
+            matches!(&e, ConfigError::UnknownKey { key, .. } if key == "guiding.lobes"),
+            "{e:?}"
+        );
+        // A known key with a value of the wrong type is not an unknown key.
+        let e = b
+            .add_str("[render]\nspp = \"many\"\n", Path::new("z.toml"))
+            .unwrap_err();
+        assert!(
+            matches!(&e, ConfigError::BadValue { origin, .. } if origin == "z.toml"),
+            "{e:?}"
+        );
+        let e = b.add_str("[render\n", Path::new("w.toml")).unwrap_err();
+        assert!(matches!(&e, ConfigError::Syntax { .. }), "{e:?}");
+        assert!(e.to_string().starts_with("w.toml: invalid TOML: "), "{e}");
     }
 
     #[test]
@@ -825,8 +1025,20 @@ mod tests {
         assert_eq!(c.environment.color, [1.0, 2.0, 3.0]);
         assert_eq!(Path::new(&c.scene.file), Path::new("dir/a.gltf"));
         let mut b = ConfigBuilder::new();
-        assert!(b.set("render.spp=lots").unwrap_err().contains("render.spp"));
-        assert!(b.set("nokey").is_err());
+        let e = b.set("render.spp=lots").unwrap_err();
+        assert!(
+            matches!(&e, ConfigError::BadValue { origin, .. } if origin == "--set render.spp=lots"),
+            "{e:?}"
+        );
+        assert!(e.to_string().contains("render.spp"), "{e}");
+        assert!(matches!(
+            b.set("nokey").unwrap_err(),
+            ConfigError::NotAnAssignment { .. }
+        ));
+        assert!(matches!(
+            b.set("spp=4").unwrap_err(),
+            ConfigError::BadKey { key, .. } if key == "spp"
+        ));
         assert!(b.set("integrator.kind=fast").is_err());
     }
 
@@ -834,10 +1046,21 @@ mod tests {
     fn validation() {
         let mut c = Config::default();
         c.render.width = 0;
-        assert!(c.validate().is_err());
+        assert!(matches!(
+            c.validate().unwrap_err(),
+            ConfigError::Invalid { field, .. } if field == "render.width"
+        ));
         let mut c = Config::default();
         c.render.spp = 0;
         assert!(c.validate().is_err());
+        let mut s = Config::default();
+        s.render.shard = "4/4".into();
+        let e = s.validate().unwrap_err();
+        assert!(matches!(e, ConfigError::Shard(_)), "{e:?}");
+        assert!(
+            e.to_string().starts_with("render.shard: expected \"I/N\""),
+            "{e}"
+        );
         c.render.time = 2.0;
         assert!(c.validate().is_ok());
     }
@@ -860,6 +1083,11 @@ mod tests {
         let err = ConfigBuilder::new()
             .add_scene(Path::new("model.obj"))
             .unwrap_err();
+        assert!(
+            matches!(&err, ConfigError::NotAScene { path } if path == Path::new("model.obj")),
+            "{err:?}"
+        );
+        let err = err.to_string();
         assert!(err.contains("model.obj") && err.contains(".gltf"), "{err}");
     }
 }

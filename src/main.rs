@@ -7,6 +7,11 @@ use lodestar::render::{self, RenderControl};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
+/// A command's failure: one of the library's error types (`ConfigError`, `LoadError`,
+/// `CheckpointError`, `MergeError`, `CompareError`, …) or a message of the command line's own.
+/// [`main`] prints its text as one paragraph and exits with status 1.
+type CliError = Box<dyn std::error::Error>;
+
 #[derive(Parser)]
 #[command(
     name = "lodestar",
@@ -89,7 +94,7 @@ struct ShardArgs {
 
 impl ShardArgs {
     /// The `render.shard` override the flags give, if any.
-    fn set(&self) -> Result<Option<String>, String> {
+    fn set(&self) -> Result<Option<String>, CliError> {
         let shard = match (&self.shard, &self.shard_index_env, self.shard_count) {
             (Some(s), _, _) => {
                 lodestar::shard::Shard::parse(s).map_err(|e| format!("--shard: {e}"))?
@@ -293,7 +298,7 @@ impl CompareCommonArgs {
 }
 
 /// Builds the layered config for SCENE plus the command-line overrides.
-fn build_config(args: &RenderArgs) -> Result<Config, String> {
+fn build_config(args: &RenderArgs) -> Result<Config, CliError> {
     let mut b = ConfigBuilder::new();
     match (&args.resume, &args.scene) {
         (Some(ckpt), scene) => {
@@ -358,15 +363,15 @@ fn build_config(args: &RenderArgs) -> Result<Config, String> {
     for s in &args.common.set {
         b.set(s)?;
     }
-    b.build()
+    Ok(b.build()?)
 }
 
 /// `render SCENE --resume CK` continues CK's scene: a SCENE that names another glTF is an
 /// error, not silently replaced by the checkpoint's.
-fn check_resume_scene(scene: &Path, stored: &Config, ckpt: &Path) -> Result<(), String> {
+fn check_resume_scene(scene: &Path, stored: &Config, ckpt: &Path) -> Result<(), CliError> {
     let mut b = ConfigBuilder::new();
     b.add_scene(scene)?;
-    let given = b.scene_file()?;
+    let given = b.scene_file();
     let same = |a: &str, b: &str| {
         let c = |p: &str| std::fs::canonicalize(p).unwrap_or_else(|_| PathBuf::from(p));
         c(a) == c(b)
@@ -379,11 +384,11 @@ fn check_resume_scene(scene: &Path, stored: &Config, ckpt: &Path) -> Result<(), 
         scene.display(),
         ckpt.display(),
         stored.scene.file
-    ))
+    ).into())
 }
 
 /// The files a render writes, checked before it starts (writable, none the same as another).
-fn check_render_outputs(config: &Config, checkpoint: Option<&PathBuf>) -> Result<(), String> {
+fn check_render_outputs(config: &Config, checkpoint: Option<&PathBuf>) -> Result<(), CliError> {
     let exr = config.output_path();
     let mut outputs = vec![("the output (--out)", exr.clone())];
     if config.output.png {
@@ -401,16 +406,17 @@ fn check_render_outputs(config: &Config, checkpoint: Option<&PathBuf>) -> Result
     if let Some(c) = checkpoint {
         outputs.push(("--checkpoint", c.clone()));
     }
-    lodestar::film::output::check_outputs(&outputs)
+    Ok(lodestar::film::output::check_outputs(&outputs)?)
 }
 
 /// `--checkpoint-every S`: a finite S ≥ 0, and only with `--checkpoint`.
-fn checkpoint_every(args: &RenderArgs) -> Result<f64, String> {
+fn checkpoint_every(args: &RenderArgs) -> Result<f64, CliError> {
     match (args.checkpoint_every, &args.checkpoint) {
         (None, _) => Ok(0.0),
         (Some(s), _) if !(s.is_finite() && s >= 0.0) => Err(format!(
             "--checkpoint-every {s}: expected a number of seconds ≥ 0 (0 = only at the end)"
-        )),
+        )
+        .into()),
         (Some(_), None) => Err(
             "--checkpoint-every needs --checkpoint FILE (the file the checkpoints go to)".into(),
         ),
@@ -503,7 +509,7 @@ impl lodestar::integrator::PathRecorder for TracePrinter {
     }
 }
 
-fn run_debug_pixel(args: &RenderArgs, spec: &str) -> Result<(), String> {
+fn run_debug_pixel(args: &RenderArgs, spec: &str) -> Result<(), CliError> {
     let config = build_config(args)?;
     let parse = || -> Option<(u32, u32)> {
         let (x, y) = spec.split_once(',')?;
@@ -515,7 +521,8 @@ fn run_debug_pixel(args: &RenderArgs, spec: &str) -> Result<(), String> {
         return Err(format!(
             "--debug-pixel {x},{y} is outside the {}×{} image",
             config.render.width, config.render.height
-        ));
+        )
+        .into());
     }
     let prepared = render::prepare(&config)?;
     let n = if config.render.spp == 0 {
@@ -556,7 +563,7 @@ fn run_debug_pixel(args: &RenderArgs, spec: &str) -> Result<(), String> {
     Ok(())
 }
 
-fn run_render(args: &RenderArgs) -> Result<(), String> {
+fn run_render(args: &RenderArgs) -> Result<(), CliError> {
     // First, so Ctrl-C / SIGTERM are handled from the start: during loading and the BVH
     // build they stop the render before it begins.
     let cancel = interrupt_token();
@@ -580,7 +587,8 @@ fn run_render(args: &RenderArgs) -> Result<(), String> {
                     path.display(),
                     saved.render.shard,
                     config.render.shard
-                ));
+                )
+                .into());
             }
             let (w, h) = (config.render.width, config.render.height);
             if (film.width, film.height) != (w, h) {
@@ -589,7 +597,7 @@ fn run_render(args: &RenderArgs) -> Result<(), String> {
                     path.display(),
                     film.width,
                     film.height
-                ));
+                ).into());
             }
             Some((film, state))
         }
@@ -634,11 +642,12 @@ fn run_render(args: &RenderArgs) -> Result<(), String> {
                     ": give more --time, or fewer pixels"
                 }
             )
-        }));
+        })
+        .into());
     }
     let written = match &shard_file {
         Some(path) => write_shard_outputs(&result, &config, path),
-        None => render::write_outputs(&result, &config),
+        None => render::write_outputs(&result, &config).map_err(CliError::from),
     };
     let s = &result.stats;
     eprintln!(
@@ -709,20 +718,21 @@ fn run_render(args: &RenderArgs) -> Result<(), String> {
         Err(e) => return Err(e),
     }
     if let Some(e) = result.error {
-        return Err(e);
+        return Err(e.into());
     }
     if s.interrupted {
         return Err(format!(
             "interrupted after {} spp; the image so far was written",
             s.spp
-        ));
+        )
+        .into());
     }
     Ok(())
 }
 
 /// A shard render's file (`--checkpoint`, else the resumed shard file, else beside the image),
 /// checked writable; `None` for a whole render.
-fn shard_file(config: &Config, args: &RenderArgs) -> Result<Option<PathBuf>, String> {
+fn shard_file(config: &Config, args: &RenderArgs) -> Result<Option<PathBuf>, CliError> {
     let shard = lodestar::shard::Shard::parse(&config.render.shard)?;
     if shard.is_whole() {
         return Ok(None);
@@ -741,7 +751,7 @@ fn write_shard_outputs(
     result: &render::RenderResult,
     config: &Config,
     path: &Path,
-) -> Result<Vec<String>, String> {
+) -> Result<Vec<String>, CliError> {
     let mut written = vec![format!(
         "{} (shard {} of {} samples)",
         path.display(),
@@ -753,7 +763,7 @@ fn write_shard_outputs(
 }
 
 /// `lodestar merge`: every check first, then the image, as `render` writes it.
-fn run_merge(args: &MergeArgs) -> Result<(), String> {
+fn run_merge(args: &MergeArgs) -> Result<(), CliError> {
     let t0 = std::time::Instant::now();
     lodestar::film::output::check_writable(&args.out)?;
     let merged = lodestar::shard::merge(&args.shards, args.allow_partial)?;
@@ -800,20 +810,21 @@ fn run_merge(args: &MergeArgs) -> Result<(), String> {
 }
 
 /// `lodestar info --checkpoint FILE`: the guiding field the checkpoint holds.
-fn run_field_report(path: &Path) -> Result<(), String> {
+fn run_field_report(path: &Path) -> Result<(), CliError> {
     let (_, _, state) = lodestar::checkpoint::read(path)?;
     let Some(learner) = state.learner else {
         return Err(format!(
             "{} holds no guiding field (the render had guiding and adjoint roulette off)",
             path.display()
-        ));
+        )
+        .into());
     };
     println!("guiding field of {}:", path.display());
     print!("{}", render::guiding::report(&learner)?);
     Ok(())
 }
 
-fn run_info(scene: &Path) -> Result<(), String> {
+fn run_info(scene: &Path) -> Result<(), CliError> {
     let args = RenderArgs {
         scene: Some(scene.to_path_buf()),
         common: CommonArgs {
@@ -926,7 +937,7 @@ fn run_info(scene: &Path) -> Result<(), String> {
     Ok(())
 }
 
-fn run_error(image: &Path, reference: &Path) -> Result<(), String> {
+fn run_error(image: &Path, reference: &Path) -> Result<(), CliError> {
     run_metrics(&MetricsArgs {
         test: image.to_path_buf(),
         reference: reference.to_path_buf(),
@@ -935,7 +946,7 @@ fn run_error(image: &Path, reference: &Path) -> Result<(), String> {
     })
 }
 
-fn run_metrics(a: &MetricsArgs) -> Result<(), String> {
+fn run_metrics(a: &MetricsArgs) -> Result<(), CliError> {
     use lodestar::compare;
     let (w, h, e) = compare::metrics_of_files(&a.test, &a.reference, a.discard)?;
     if a.json {
@@ -976,7 +987,7 @@ fn capped_threads(requested: usize) -> usize {
     requested
 }
 
-fn run_reference(a: &ReferenceArgs) -> Result<(), String> {
+fn run_reference(a: &ReferenceArgs) -> Result<(), CliError> {
     use lodestar::compare::reference::{ReferenceOptions, render_reference};
     if let Some(t) = a.common.threads {
         capped_threads(t);
@@ -1007,7 +1018,7 @@ fn run_reference(a: &ReferenceArgs) -> Result<(), String> {
     Ok(())
 }
 
-fn run_compare(a: &CompareArgs) -> Result<(), String> {
+fn run_compare(a: &CompareArgs) -> Result<(), CliError> {
     use lodestar::compare::{self, report, report::Metric, runs};
     if let Some(t) = a.common.threads {
         capped_threads(t);
@@ -1028,9 +1039,9 @@ fn run_compare(a: &CompareArgs) -> Result<(), String> {
             }
             let t = a.time.unwrap_or(30.0);
             if !(t > 0.0 && t.is_finite()) {
-                return Err(format!(
-                    "--time must be a positive number of seconds (got {t})"
-                ));
+                return Err(
+                    format!("--time must be a positive number of seconds (got {t})").into(),
+                );
             }
             runs::Budget::Time(t)
         }

@@ -20,11 +20,97 @@
 //! - guiding and adjoint roulette: each shard trains its own field on its own samples, so each
 //!   shard is unbiased and so is their merge (tested statistically), but not bit-identical.
 
-use crate::checkpoint::{Checkpoint, read_checkpoint};
+use crate::checkpoint::{Checkpoint, CheckpointError, read_checkpoint};
 use crate::config::Config;
 use crate::film::Film;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+
+/// A shard that cannot be named: a bad `"I/N"`, or a bad task index in the environment.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ShardError {
+    #[error("expected \"I/N\" with 0 ≤ I < N (e.g. \"0/4\"), got \"{text}\"")]
+    Spec { text: String },
+    #[error("--shard-index-env {var}: the environment variable {var} is not set")]
+    EnvUnset { var: String },
+    #[error("--shard-index-env {var}: {var} = \"{value}\" is not a shard index (0, 1, …)")]
+    EnvNotIndex { var: String, value: String },
+    #[error("--shard-index-env {var}: {var} = {index}, but shards are numbered 0 to {} of --shard-count {count} (Slurm: --array=0-{})", .count.saturating_sub(1), .count.saturating_sub(1))]
+    EnvOutOfRange { var: String, index: u32, count: u32 },
+}
+
+/// Why shard files cannot be merged. Every variant about a file names it (and, where it is
+/// compared with one, the first shard given).
+#[derive(Debug, thiserror::Error)]
+pub enum MergeError {
+    #[error("merge: give the shard files to merge")]
+    NoFiles,
+    /// A shard file that is not a readable checkpoint.
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+    /// The shard's stored `render.shard` is not one.
+    #[error("{}: {source}", .path.display())]
+    BadShard {
+        path: PathBuf,
+        #[source]
+        source: ShardError,
+    },
+    #[error("{} is a shard of another scene than {} (scene fingerprints {scene} and {first_scene})", .path.display(), .first.display())]
+    OtherScene {
+        path: PathBuf,
+        first: PathBuf,
+        scene: String,
+        first_scene: String,
+    },
+    #[error("{} is {}×{} but {} is {}×{}", .path.display(), .size.0, .size.1, .first.display(), .first_size.0, .first_size.1)]
+    OtherSize {
+        path: PathBuf,
+        first: PathBuf,
+        size: (u32, u32),
+        first_size: (u32, u32),
+    },
+    /// The settings differ: `differences` are `key = a vs b` lines.
+    #[error("{} was rendered with other settings than {}: {}", .path.display(), .first.display(), .differences.join("; "))]
+    OtherSettings {
+        path: PathBuf,
+        first: PathBuf,
+        differences: Vec<String>,
+    },
+    #[error("{} is shard {shard} but {} is shard {first_shard}: shards of different splits overlap", .path.display(), .first.display())]
+    OtherSplit {
+        path: PathBuf,
+        first: PathBuf,
+        shard: Shard,
+        first_shard: Shard,
+    },
+    #[error("{} and {} are both shard {shard}: their samples overlap", .path.display(), .other.display())]
+    Overlap {
+        path: PathBuf,
+        other: PathBuf,
+        shard: Shard,
+    },
+    /// A shard that was stopped early or is short of samples (`why`), without
+    /// `--allow-partial`.
+    #[error("{} (shard {shard}) {why}; resume it with `lodestar render --resume {}`, or merge with --allow-partial", .path.display(), .path.display())]
+    Unfinished {
+        path: PathBuf,
+        shard: Shard,
+        why: String,
+    },
+    /// Shards of the split absent, without `--allow-partial`.
+    #[error("missing shard(s) {} of {count} (or merge what there is with --allow-partial)", .missing.iter().map(|i| format!("{i}/{count}")).collect::<Vec<_>>().join(", "))]
+    Missing { missing: Vec<u32>, count: u32 },
+    /// A pixel's merged statistics would overflow.
+    #[error("{}: {source}", .path.display())]
+    Pixel {
+        path: PathBuf,
+        #[source]
+        source: crate::film::SampleOverflow,
+    },
+    /// The shards' settings cannot be compared.
+    #[error(transparent)]
+    Config(#[from] crate::config::ConfigError),
+}
 
 /// One shard of a render's sample indices: those ≡ `index` (mod `count`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -38,12 +124,14 @@ impl Shard {
     pub const WHOLE: Shard = Shard { index: 0, count: 1 };
 
     /// `"I/N"` with 0 ≤ I < N; `""` is the whole render.
-    pub fn parse(text: &str) -> Result<Self, String> {
+    pub fn parse(text: &str) -> Result<Self, ShardError> {
         let text = text.trim();
         if text.is_empty() {
             return Ok(Self::WHOLE);
         }
-        let bad = || format!("expected \"I/N\" with 0 ≤ I < N (e.g. \"0/4\"), got \"{text}\"");
+        let bad = || ShardError::Spec {
+            text: text.to_string(),
+        };
         let (i, n) = text.split_once('/').ok_or_else(bad)?;
         let (index, count) = (
             i.trim().parse::<u32>().map_err(|_| bad())?,
@@ -57,19 +145,23 @@ impl Shard {
 
     /// Shard I of `count`, with I read from the environment variable `var` (a job
     /// scheduler's task index: `SLURM_ARRAY_TASK_ID`, `JOB_COMPLETION_INDEX`, …).
-    pub fn from_env(var: &str, count: u32) -> Result<Self, String> {
-        let value = std::env::var(var).map_err(|_| {
-            format!("--shard-index-env {var}: the environment variable {var} is not set")
+    pub fn from_env(var: &str, count: u32) -> Result<Self, ShardError> {
+        let value = std::env::var(var).map_err(|_| ShardError::EnvUnset {
+            var: var.to_string(),
         })?;
-        let index = value.trim().parse::<u32>().map_err(|_| {
-            format!("--shard-index-env {var}: {var} = \"{value}\" is not a shard index (0, 1, …)")
-        })?;
+        let index = value
+            .trim()
+            .parse::<u32>()
+            .map_err(|_| ShardError::EnvNotIndex {
+                var: var.to_string(),
+                value: value.clone(),
+            })?;
         if count == 0 || index >= count {
-            return Err(format!(
-                "--shard-index-env {var}: {var} = {index}, but shards are numbered 0 to {} of --shard-count {count} (Slurm: --array=0-{})",
-                count.saturating_sub(1),
-                count.saturating_sub(1)
-            ));
+            return Err(ShardError::EnvOutOfRange {
+                var: var.to_string(),
+                index,
+                count,
+            });
         }
         Ok(Self { index, count })
     }
@@ -173,9 +265,9 @@ struct Baseline {
 /// Reads the shard files at `paths`, checks that they are shards of one render (same scene,
 /// size and settings; one split; no shard twice; every shard present and finished — the last
 /// two waived by `allow_partial`) and merges their films. Nothing is written.
-pub fn merge(paths: &[PathBuf], allow_partial: bool) -> Result<Merged, String> {
+pub fn merge(paths: &[PathBuf], allow_partial: bool) -> Result<Merged, MergeError> {
     if paths.is_empty() {
-        return Err("merge: give the shard files to merge".into());
+        return Err(MergeError::NoFiles);
     }
     let mut shards: BTreeMap<u32, (PathBuf, Checkpoint)> = BTreeMap::new();
     let mut first: Option<Baseline> = None;
@@ -183,7 +275,11 @@ pub fn merge(paths: &[PathBuf], allow_partial: bool) -> Result<Merged, String> {
     for path in paths {
         let c = read_checkpoint(path)?;
         let shown = path.display();
-        let shard = Shard::parse(&c.config.render.shard).map_err(|e| format!("{shown}: {e}"))?;
+        let shard =
+            Shard::parse(&c.config.render.shard).map_err(|source| MergeError::BadShard {
+                path: path.clone(),
+                source,
+            })?;
         let size = (c.film.width, c.film.height);
         match &first {
             None => {
@@ -196,48 +292,56 @@ pub fn merge(paths: &[PathBuf], allow_partial: bool) -> Result<Merged, String> {
                 })
             }
             Some(b) => {
-                let p0 = b.path.display();
                 if c.scene != b.scene {
-                    return Err(format!(
-                        "{shown} is a shard of another scene than {p0} (scene fingerprints {} and {})",
-                        c.scene, b.scene
-                    ));
+                    return Err(MergeError::OtherScene {
+                        path: path.clone(),
+                        first: b.path.clone(),
+                        scene: c.scene.clone(),
+                        first_scene: b.scene.clone(),
+                    });
                 }
                 if size != b.size {
-                    return Err(format!(
-                        "{shown} is {}×{} but {p0} is {}×{}",
-                        size.0, size.1, b.size.0, b.size.1
-                    ));
+                    return Err(MergeError::OtherSize {
+                        path: path.clone(),
+                        first: b.path.clone(),
+                        size,
+                        first_size: b.size,
+                    });
                 }
-                let diff = b.settings.differences(&comparable(&c.config))?;
-                if !diff.is_empty() {
-                    return Err(format!(
-                        "{shown} was rendered with other settings than {p0}: {}",
-                        diff.join("; ")
-                    ));
+                let differences = b.settings.differences(&comparable(&c.config))?;
+                if !differences.is_empty() {
+                    return Err(MergeError::OtherSettings {
+                        path: path.clone(),
+                        first: b.path.clone(),
+                        differences,
+                    });
                 }
                 if shard.count != b.shard.count {
-                    return Err(format!(
-                        "{shown} is shard {shard} but {p0} is shard {}: shards of different splits overlap",
-                        b.shard
-                    ));
+                    return Err(MergeError::OtherSplit {
+                        path: path.clone(),
+                        first: b.path.clone(),
+                        shard,
+                        first_shard: b.shard,
+                    });
                 }
             }
         }
         if let Some((other, _)) = shards.get(&shard.index) {
-            return Err(format!(
-                "{shown} and {} are both shard {shard}: their samples overlap",
-                other.display()
-            ));
+            return Err(MergeError::Overlap {
+                path: path.clone(),
+                other: other.clone(),
+                shard,
+            });
         }
         if let Some(why) = unfinished(&c, shard) {
-            let line = format!("{shown} (shard {shard}) {why}");
             if !allow_partial {
-                return Err(format!(
-                    "{line}; resume it with `lodestar render --resume {shown}`, or merge with --allow-partial"
-                ));
+                return Err(MergeError::Unfinished {
+                    path: path.clone(),
+                    shard,
+                    why,
+                });
             }
-            partial.push(line);
+            partial.push(format!("{shown} (shard {shard}) {why}"));
         }
         shards.insert(shard.index, (path.clone(), c));
     }
@@ -247,31 +351,34 @@ pub fn merge(paths: &[PathBuf], allow_partial: bool) -> Result<Merged, String> {
         ..
     }) = first
     else {
-        return Err("merge: no shards".into());
+        return Err(MergeError::NoFiles);
     };
-    let missing: Vec<String> = (0..s0.count)
-        .filter(|i| !shards.contains_key(i))
-        .map(|i| format!("{i}/{}", s0.count))
-        .collect();
+    let missing: Vec<u32> = (0..s0.count).filter(|i| !shards.contains_key(i)).collect();
     if !missing.is_empty() {
-        let line = format!("missing shard(s) {}", missing.join(", "));
         if !allow_partial {
-            return Err(format!(
-                "{line} of {} (or merge what there is with --allow-partial)",
-                s0.count
-            ));
+            return Err(MergeError::Missing {
+                missing,
+                count: s0.count,
+            });
         }
-        partial.push(line);
+        let names: Vec<String> = missing
+            .iter()
+            .map(|i| format!("{i}/{}", s0.count))
+            .collect();
+        partial.push(format!("missing shard(s) {}", names.join(", ")));
     }
     let mut film = Film::new(w, h);
     let mut config = None;
     for (path, c) in shards.values() {
         for (a, b) in film.pixels.iter_mut().zip(&c.film.pixels) {
-            a.merge(b).map_err(|e| format!("{}: {e}", path.display()))?;
+            a.merge(b).map_err(|source| MergeError::Pixel {
+                path: path.clone(),
+                source,
+            })?;
         }
         config.get_or_insert_with(|| c.config.clone());
     }
-    let mut config = config.ok_or("merge: no shards")?;
+    let mut config = config.ok_or(MergeError::NoFiles)?;
     config.render.shard.clear();
     Ok(Merged {
         config,
@@ -292,6 +399,13 @@ mod tests {
         assert_eq!(Shard::parse(" 2/7 ").unwrap(), Shard { index: 2, count: 7 });
         for bad in ["7/7", "1/0", "a/3", "3", "-1/4", "1/2/3"] {
             let e = Shard::parse(bad).unwrap_err();
+            assert_eq!(
+                e,
+                ShardError::Spec {
+                    text: bad.to_string()
+                }
+            );
+            let e = e.to_string();
             assert!(e.contains("I/N") && e.contains(bad), "{e}");
         }
         // The shares of N shards cover spp exactly, for N dividing spp or not.

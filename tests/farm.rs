@@ -5,11 +5,11 @@
 mod common;
 
 use common::*;
-use lodestar::checkpoint;
+use lodestar::checkpoint::{self, CheckpointError, Defect};
 use lodestar::config::Config;
 use lodestar::film::Film;
 use lodestar::render::{self, Prepared, RenderControl};
-use lodestar::shard::{self, Shard};
+use lodestar::shard::{self, MergeError, Shard};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -181,7 +181,13 @@ fn merge_errors_are_clear() {
     other.scene.file = repo().join("scenes/materials.gltf").display().to_string();
     let other_prepared = render::prepare(&other).unwrap();
     render_shard(&other_prepared, &other, s(1, 3), &p("other_scene.ckpt"));
-    let e = err(&with(1, p("other_scene.ckpt")));
+    let m = err(&with(1, p("other_scene.ckpt")));
+    let e = m.to_string();
+    assert!(
+        matches!(&m, MergeError::OtherScene { path, first, .. }
+            if *path == p("other_scene.ckpt") && *first == p("0.ckpt")),
+        "{m:?}"
+    );
     assert!(
         e.contains("other_scene.ckpt") && e.contains("another scene"),
         "{e}"
@@ -194,33 +200,57 @@ fn merge_errors_are_clear() {
         s(1, 3),
         &p("seed.ckpt"),
     );
-    let e = err(&with(1, p("seed.ckpt")));
+    let m = err(&with(1, p("seed.ckpt")));
+    let e = m.to_string();
+    assert!(
+        matches!(&m, MergeError::OtherSettings { differences, .. }
+            if differences == &["render.seed = 5 vs 6".to_string()]),
+        "{m:?}"
+    );
     assert!(
         e.contains("seed.ckpt") && e.contains("render.seed = 5 vs 6"),
         "{e}"
     );
     render_shard(&prepared, &small(6, &[]), s(1, 3), &p("spp.ckpt"));
-    let e = err(&with(1, p("spp.ckpt")));
+    let m = err(&with(1, p("spp.ckpt")));
+    let e = m.to_string();
     assert!(e.contains("render.spp = 5 vs 6"), "{e}");
 
     // Overlap: a shard twice (under another name), or shards of another split.
     std::fs::copy(p("0.ckpt"), p("copy.ckpt")).unwrap();
     let mut v = good.to_vec();
     v.push(p("copy.ckpt"));
-    let e = err(&v);
+    let m = err(&v);
+    let e = m.to_string();
+    assert!(
+        matches!(&m, MergeError::Overlap { path, shard, .. }
+            if *path == p("copy.ckpt") && *shard == s(0, 3)),
+        "{m:?}"
+    );
     assert!(
         e.contains("copy.ckpt") && e.contains("both shard 0/3"),
         "{e}"
     );
     render_shard(&prepared, &config, s(1, 2), &p("half.ckpt"));
-    let e = err(&with(1, p("half.ckpt")));
+    let m = err(&with(1, p("half.ckpt")));
+    let e = m.to_string();
+    assert!(
+        matches!(&m, MergeError::OtherSplit { shard, first_shard, .. }
+            if *shard == s(1, 2) && *first_shard == s(0, 3)),
+        "{m:?}"
+    );
     assert!(
         e.contains("shard 1/2") && e.contains("different splits"),
         "{e}"
     );
 
     // Missing: named; with --allow-partial merged, and the sample count says so.
-    let e = err(&[p("0.ckpt"), p("2.ckpt")]);
+    let m = err(&[p("0.ckpt"), p("2.ckpt")]);
+    let e = m.to_string();
+    assert!(
+        matches!(&m, MergeError::Missing { missing, count: 3 } if missing == &[1]),
+        "{m:?}"
+    );
     assert!(e.contains("missing shard(s) 1/3"), "{e}");
     let m = shard::merge(&[p("0.ckpt"), p("2.ckpt")], true).unwrap();
     assert_eq!(m.partial, vec!["missing shard(s) 1/3".to_string()]);
@@ -229,13 +259,35 @@ fn merge_errors_are_clear() {
     // Truncated or corrupt shard files.
     let bytes = std::fs::read(p("1.ckpt")).unwrap();
     std::fs::write(p("cut.ckpt"), &bytes[..bytes.len() - 7]).unwrap();
-    let e = err(&with(1, p("cut.ckpt")));
+    let m = err(&with(1, p("cut.ckpt")));
+    let e = m.to_string();
+    assert!(
+        matches!(
+            &m,
+            MergeError::Checkpoint(CheckpointError::Invalid {
+                defect: Defect::BodySize { .. },
+                ..
+            })
+        ),
+        "{m:?}"
+    );
     assert!(e.contains("cut.ckpt") && e.contains("truncated"), "{e}");
     let mut flipped = bytes.clone();
     let k = flipped.len() - 500;
     flipped[k] ^= 1;
     std::fs::write(p("flip.ckpt"), &flipped).unwrap();
-    let e = err(&with(1, p("flip.ckpt")));
+    let m = err(&with(1, p("flip.ckpt")));
+    let e = m.to_string();
+    assert!(
+        matches!(
+            &m,
+            MergeError::Checkpoint(CheckpointError::Invalid {
+                defect: Defect::Crc { .. },
+                ..
+            })
+        ),
+        "{m:?}"
+    );
     assert!(e.contains("flip.ckpt") && e.contains("corrupt"), "{e}");
 
     // Unfinished: an interrupted shard (it would resume), merged only with --allow-partial.
@@ -252,7 +304,13 @@ fn merge_errors_are_clear() {
             ..RenderControl::quiet()
         },
     );
-    let e = err(&with(1, p("stopped.ckpt")));
+    let m = err(&with(1, p("stopped.ckpt")));
+    let e = m.to_string();
+    assert!(
+        matches!(&m, MergeError::Unfinished { path, shard, .. }
+            if *path == p("stopped.ckpt") && *shard == s(1, 3)),
+        "{m:?}"
+    );
     assert!(
         e.contains("stopped.ckpt") && e.contains("interrupted") && e.contains("--resume"),
         "{e}"

@@ -26,15 +26,22 @@ fn corpus(kind: &str) -> Vec<PathBuf> {
 
 /// Loads `path` as a scene; a scene that loads is prepared and rendered (1 spp, 4×4). Panics
 /// propagate; errors must name the file.
-fn exercise_gltf(path: &Path) -> Result<(), String> {
+fn exercise_gltf(path: &Path) -> Result<(), Box<dyn std::error::Error>> {
     let name = path.file_name().unwrap().to_string_lossy().to_string();
     let scene = match lodestar::scene::gltf::load(path, &Default::default()) {
         Ok(s) => s,
         Err(e) => {
-            assert!(e.contains(&name), "the error does not name {name}: {e}");
+            assert!(e.path == path, "the error does not name {name}: {e}");
+            assert!(
+                e.to_string().contains(&name),
+                "the error does not name {name}: {e}"
+            );
             // The loader's last-resort catch of a panic inside the gltf crate: a finding too.
-            assert!(!e.contains("the parser failed"), "{name}: {e}");
-            return Err(e);
+            assert!(
+                !matches!(e.kind, lodestar::scene::LoadErrorKind::ParserPanic),
+                "{name}: {e}"
+            );
+            return Err(e.into());
         }
     };
     let mut c = lodestar::config::Config::default();
@@ -48,12 +55,12 @@ fn exercise_gltf(path: &Path) -> Result<(), String> {
     // a panic all the same.
     if let Some(e) = r.error {
         assert!(!e.contains("render worker failed"), "{name}: {e}");
-        return Err(e);
+        return Err(e.into());
     }
     Ok(())
 }
 
-fn exercise_toml(text: &str) -> Result<(), String> {
+fn exercise_toml(text: &str) -> Result<(), lodestar::config::ConfigError> {
     let mut b = lodestar::config::ConfigBuilder::new();
     b.add_str(text, Path::new("fuzz.toml"))?;
     b.build().map(|_| ())

@@ -391,7 +391,9 @@ fn every_texture_slot_reads_its_transform() {
     }
     let mut bad = material;
     bad["normalTexture"]["extensions"]["KHR_texture_transform"]["scale"] = json!([1.0]);
-    let e = lodestar::scene::gltf::load(&make("bad", bad), &Default::default()).unwrap_err();
+    let e = lodestar::scene::gltf::load(&make("bad", bad), &Default::default())
+        .unwrap_err()
+        .to_string();
     assert!(
         e.contains("bad.gltf") && e.contains("normal map") && e.contains("scale"),
         "{e}"

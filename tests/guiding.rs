@@ -231,7 +231,7 @@ fn bad_guiding_settings_are_errors() {
     ] {
         let mut b = lodestar::config::ConfigBuilder::new();
         let e = b.set(set).err().or_else(|| b.build().err()).expect(set);
-        assert!(e.contains(key), "{set}: {e}");
+        assert!(e.to_string().contains(key), "{set}: {e}");
     }
 }
 

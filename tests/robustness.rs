@@ -363,7 +363,8 @@ fn loaders_never_panic_on_mutated_input() {
             std::panic::catch_unwind(|| lodestar::scene::gltf::load(&path, &Default::default()));
         let r = r.expect("the glTF loader panicked");
         if let Err(e) = r {
-            assert!(e.contains("m.gltf"), "{e}");
+            assert!(e.path.ends_with("m.gltf"), "{e}");
+            assert!(e.to_string().contains("m.gltf"), "{e}");
             errors += 1;
         }
         let mut t = toml.clone();

@@ -49,13 +49,22 @@ pub struct Errors {
     pub nonfinite_pixels: usize,
 }
 
-fn check_sizes(image: &[Vec3], reference: &[Vec3]) -> Result<(), String> {
+/// Why errors cannot be computed.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum MetricsError {
+    /// The image and the reference differ in pixel count (or are empty).
+    #[error("image has {image} pixels, reference {reference}")]
+    PixelCounts { image: usize, reference: usize },
+    #[error("the discarded fraction must be in [0, 1) (got {0})")]
+    Discard(f64),
+}
+
+fn check_sizes(image: &[Vec3], reference: &[Vec3]) -> Result<(), MetricsError> {
     if image.len() != reference.len() || image.is_empty() {
-        return Err(format!(
-            "image has {} pixels, reference {}",
-            image.len(),
-            reference.len()
-        ));
+        return Err(MetricsError::PixelCounts {
+            image: image.len(),
+            reference: reference.len(),
+        });
     }
     Ok(())
 }
@@ -108,7 +117,7 @@ pub fn pixel_rel_mse(v: Vec3, r: Vec3) -> f64 {
 }
 
 /// The per-pixel relMSE map (for false-colour images).
-pub fn rel_mse_map(image: &[Vec3], reference: &[Vec3]) -> Result<Vec<f64>, String> {
+pub fn rel_mse_map(image: &[Vec3], reference: &[Vec3]) -> Result<Vec<f64>, MetricsError> {
     check_sizes(image, reference)?;
     Ok(image
         .iter()
@@ -119,18 +128,20 @@ pub fn rel_mse_map(image: &[Vec3], reference: &[Vec3]) -> Result<Vec<f64>, Strin
 
 /// Computes the errors, discarding the default 0.1% for `rel_mse_trimmed`; the images must
 /// have the same number of pixels.
-pub fn compare(image: &[Vec3], reference: &[Vec3]) -> Result<Errors, String> {
+pub fn compare(image: &[Vec3], reference: &[Vec3]) -> Result<Errors, MetricsError> {
     compare_with(image, reference, DEFAULT_DISCARD)
 }
 
 /// Computes the errors with `discard` (in [0, 1)) as the fraction of largest per-pixel errors
 /// that `rel_mse_trimmed` leaves out.
-pub fn compare_with(image: &[Vec3], reference: &[Vec3], discard: f64) -> Result<Errors, String> {
+pub fn compare_with(
+    image: &[Vec3],
+    reference: &[Vec3],
+    discard: f64,
+) -> Result<Errors, MetricsError> {
     check_sizes(image, reference)?;
     if !(0.0..1.0).contains(&discard) {
-        return Err(format!(
-            "the discarded fraction must be in [0, 1) (got {discard})"
-        ));
+        return Err(MetricsError::Discard(discard));
     }
     let mut e = Errors {
         discard,

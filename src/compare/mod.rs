@@ -29,6 +29,98 @@ use report::{Metric, Verdict};
 use runs::{Budget, Run, Setup, Variant};
 use std::path::{Path, PathBuf};
 
+/// Why a comparison (or a reference render, or a metrics run) failed.
+#[derive(Debug, thiserror::Error)]
+pub enum CompareError {
+    #[error(transparent)]
+    Config(#[from] crate::config::ConfigError),
+    #[error(transparent)]
+    Output(#[from] crate::film::output::OutputError),
+    #[error(transparent)]
+    Prepare(#[from] render::PrepareError),
+    #[error(transparent)]
+    Write(#[from] render::WriteError),
+    #[error(transparent)]
+    Metrics(#[from] metrics::MetricsError),
+    /// Something about one variant (its settings or its run).
+    #[error("variant {variant}: {source}")]
+    Variant {
+        variant: String,
+        #[source]
+        source: Box<CompareError>,
+    },
+    #[error("cannot read the variants {}: {source}", .path.display())]
+    ReadVariants {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// An entry of a variants file is refused.
+    #[error("{}: {source}", .path.display())]
+    VariantsFile {
+        path: PathBuf,
+        #[source]
+        source: Box<CompareError>,
+    },
+    /// A test image and its reference differ in size.
+    #[error("{} is {}×{} but the reference {} is {}×{}", .image.display(), .size.0, .size.1, .reference.display(), .reference_size.0, .reference_size.1)]
+    SizeMismatch {
+        image: PathBuf,
+        size: (u32, u32),
+        reference: PathBuf,
+        reference_size: (u32, u32),
+    },
+    #[error("the reference {} has {count} NaN or infinite pixels", .path.display())]
+    NonFiniteReference { path: PathBuf, count: usize },
+    #[error("cannot create the output folder {}: {source}", .path.display())]
+    CreateDir {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("cannot write {}: {source}", .path.display())]
+    WriteFile {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// plotters failed drawing the plot `path`.
+    #[error("cannot draw {}: {message}", .path.display())]
+    Draw { path: PathBuf, message: String },
+    /// plotters failed writing the SVG `path`.
+    #[error("cannot write {}: {message}", .path.display())]
+    PlotWrite { path: PathBuf, message: String },
+    /// A plot of no data (no positive finite values).
+    #[error("nothing to plot in {}{}", .path.display(), if *.empty_errors { ": no positive finite errors" } else { "" })]
+    NothingToPlot { path: PathBuf, empty_errors: bool },
+    /// Any other refusal, in words: a malformed `--variant`, `--metric` or variants file, a
+    /// render's own failure, an interruption, a budget too small.
+    #[error("{0}")]
+    Invalid(String),
+}
+
+impl From<String> for CompareError {
+    fn from(message: String) -> Self {
+        Self::Invalid(message)
+    }
+}
+
+impl From<&str> for CompareError {
+    fn from(message: &str) -> Self {
+        Self::Invalid(message.to_string())
+    }
+}
+
+impl CompareError {
+    /// `self`, said of the variant `name`.
+    pub fn in_variant(self, name: &str) -> Self {
+        Self::Variant {
+            variant: name.to_string(),
+            source: Box::new(self),
+        }
+    }
+}
+
 /// A whole comparison.
 #[derive(Clone, Debug)]
 pub struct CompareOptions {
@@ -73,7 +165,7 @@ pub fn film_from_rgb(width: u32, height: u32, rgb: &[Vec3]) -> Film {
 }
 
 /// Reads an EXR's RGB as (width, height, pixels).
-fn read_rgb(path: &Path) -> Result<(u32, u32, Vec<Vec3>), String> {
+fn read_rgb(path: &Path) -> Result<(u32, u32, Vec<Vec3>), CompareError> {
     let (w, h, px) = crate::film::output::read_exr_rgb(path)?;
     Ok((w as u32, h as u32, px))
 }
@@ -83,15 +175,16 @@ pub fn metrics_of_files(
     test: &Path,
     reference: &Path,
     discard: f64,
-) -> Result<(u32, u32, Errors), String> {
+) -> Result<(u32, u32, Errors), CompareError> {
     let (w, h, img) = read_rgb(test)?;
     let (rw, rh, r) = read_rgb(reference)?;
     if (w, h) != (rw, rh) {
-        return Err(format!(
-            "{} is {w}×{h} but the reference {} is {rw}×{rh}",
-            test.display(),
-            reference.display()
-        ));
+        return Err(CompareError::SizeMismatch {
+            image: test.to_path_buf(),
+            size: (w, h),
+            reference: reference.to_path_buf(),
+            reference_size: (rw, rh),
+        });
     }
     Ok((w, h, metrics::compare_with(&img, &r, discard)?))
 }
@@ -134,14 +227,14 @@ pub fn metrics_line(e: &Errors) -> String {
 }
 
 /// Runs a comparison (see the module docs).
-pub fn run(opts: &CompareOptions) -> Result<Outcome, String> {
+pub fn run(opts: &CompareOptions) -> Result<Outcome, CompareError> {
     let (w, h, reference) = read_rgb(&opts.reference)?;
     let bad = reference.iter().filter(|p| !p.is_finite()).count();
     if bad > 0 {
-        return Err(format!(
-            "the reference {} has {bad} NaN or infinite pixels",
-            opts.reference.display()
-        ));
+        return Err(CompareError::NonFiniteReference {
+            path: opts.reference.clone(),
+            count: bad,
+        });
     }
     let variants = runs::assemble(opts.variants.clone())?;
     let setup = Setup {
@@ -158,8 +251,10 @@ pub fn run(opts: &CompareOptions) -> Result<Outcome, String> {
         .map(|v| runs::variant_config(&setup, v))
         .collect::<Result<Vec<_>, _>>()?;
     let dir = &opts.out_dir;
-    std::fs::create_dir_all(dir)
-        .map_err(|e| format!("cannot create the output folder {}: {e}", dir.display()))?;
+    std::fs::create_dir_all(dir).map_err(|source| CompareError::CreateDir {
+        path: dir.clone(),
+        source,
+    })?;
     crate::film::output::check_writable(&dir.join("results.csv"))?;
 
     let mut files = Vec::new();
@@ -250,8 +345,10 @@ pub fn run(opts: &CompareOptions) -> Result<Outcome, String> {
     files.push(ref_png);
 
     let csv = dir.join("results.csv");
-    std::fs::write(&csv, report::csv(&all))
-        .map_err(|e| format!("cannot write {}: {e}", csv.display()))?;
+    std::fs::write(&csv, report::csv(&all)).map_err(|source| CompareError::WriteFile {
+        path: csv.clone(),
+        source,
+    })?;
     files.push(csv);
 
     let metric = opts.metric;
@@ -334,8 +431,10 @@ pub fn run(opts: &CompareOptions) -> Result<Outcome, String> {
         map_range: range,
     });
     let report_path = dir.join("report.md");
-    std::fs::write(&report_path, md)
-        .map_err(|e| format!("cannot write {}: {e}", report_path.display()))?;
+    std::fs::write(&report_path, md).map_err(|source| CompareError::WriteFile {
+        path: report_path.clone(),
+        source,
+    })?;
     files.push(report_path.clone());
     Ok(Outcome {
         report: report_path,

@@ -8,6 +8,7 @@
 //! The false-colour maps of per-pixel error use a small built-in colormap (a 9-stop sampling
 //! of matplotlib's *inferno*, interpolated linearly in sRGB), on a log scale.
 
+use super::CompareError;
 use plotters::coord::Shift;
 use plotters::coord::combinators::{BindKeyPoints, LogCoord, WithKeyPoints};
 use plotters::coord::ranged1d::{IntoSegmentedCoord, SegmentValue};
@@ -90,25 +91,32 @@ macro_rules! on_both_backends {
         register_font();
         {
             let root = SVGBackend::new($svg, SIZE).into_drawing_area();
-            ($f)(&root).map_err(|e| format!("cannot draw {}: {e}", $svg.display()))?;
-            root.present()
-                .map_err(|e| format!("cannot write {}: {e}", $svg.display()))?;
+            ($f)(&root).map_err(|e| draw_error($svg, e))?;
+            root.present().map_err(|e| CompareError::PlotWrite {
+                path: $svg.to_path_buf(),
+                message: e.to_string(),
+            })?;
         }
         let mut buf = vec![255u8; (SIZE.0 * SIZE.1 * 3) as usize];
         {
             let root = BitMapBackend::with_buffer(&mut buf, SIZE).into_drawing_area();
-            ($f)(&root).map_err(|e| format!("cannot draw {}: {e}", $png.display()))?;
-            root.present()
-                .map_err(|e| format!("cannot draw {}: {e}", $png.display()))?;
+            ($f)(&root).map_err(|e| draw_error($png, e))?;
+            root.present().map_err(|e| draw_error($png, e))?;
         }
         save_rgb($png, SIZE.0, SIZE.1, buf)
     }};
 }
 
-fn save_rgb(path: &Path, w: u32, h: u32, bytes: Vec<u8>) -> Result<(), String> {
-    let img = image::RgbImage::from_raw(w, h, bytes).ok_or("internal error: PNG buffer size")?;
-    img.save_with_format(path, image::ImageFormat::Png)
-        .map_err(|e| format!("cannot write {}: {e}", path.display()))
+/// [`CompareError::Draw`] for the plot `path`.
+fn draw_error(path: &Path, e: impl std::fmt::Display) -> CompareError {
+    CompareError::Draw {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    }
+}
+
+fn save_rgb(path: &Path, w: u32, h: u32, bytes: Vec<u8>) -> Result<(), CompareError> {
+    Ok(crate::film::output::save_rgb_png(w, h, bytes, path)?)
 }
 
 type DrawResult<DB> = Result<(), DrawingAreaErrorKind<<DB as DrawingBackend>::ErrorType>>;
@@ -132,7 +140,7 @@ pub fn error_vs_time(
     title: &str,
     svg: &Path,
     png: &Path,
-) -> Result<(), String> {
+) -> Result<(), CompareError> {
     let clean: Vec<Series> = series
         .iter()
         .map(|s| Series {
@@ -142,10 +150,10 @@ pub fn error_vs_time(
         .collect();
     let all: Vec<(f64, f64)> = clean.iter().flat_map(|s| s.points.clone()).collect();
     if all.is_empty() {
-        return Err(format!(
-            "nothing to plot in {}: no positive finite errors",
-            svg.display()
-        ));
+        return Err(CompareError::NothingToPlot {
+            path: svg.to_path_buf(),
+            empty_errors: true,
+        });
     }
     let (mut x0, mut x1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
     for &(x, y) in &all {
@@ -279,9 +287,12 @@ pub fn bars(
     title: &str,
     svg: &Path,
     png: &Path,
-) -> Result<(), String> {
+) -> Result<(), CompareError> {
     if values.is_empty() {
-        return Err(format!("nothing to plot in {}", svg.display()));
+        return Err(CompareError::NothingToPlot {
+            path: svg.to_path_buf(),
+            empty_errors: false,
+        });
     }
     let (lo, hi) = bar_range(values);
     on_both_backends!(svg, png, |root| plot_bars(
@@ -402,7 +413,7 @@ pub fn false_colour_png(
     lo: f64,
     hi: f64,
     path: &Path,
-) -> Result<(), String> {
+) -> Result<(), CompareError> {
     let (l0, l1) = (lo.max(f64::MIN_POSITIVE).log10(), hi.log10());
     let span = (l1 - l0).max(1e-9);
     let mut bytes = Vec::with_capacity(values.len() * 3);

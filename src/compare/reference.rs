@@ -13,8 +13,9 @@
 //! own relMSE *plus* this figure (the two noises are independent), so it is the floor under any
 //! comparison made with it.
 
+use super::CompareError;
 use super::metrics::REL_MSE_EPSILON;
-use crate::config::{Config, ConfigBuilder, toml_string};
+use crate::config::{Config, ConfigBuilder, ConfigError, toml_string};
 use crate::film::Film;
 use crate::film::output::Aov;
 use crate::integrator::IntegratorKind;
@@ -52,11 +53,11 @@ pub fn error_json_path(reference: &Path) -> PathBuf {
 }
 
 /// The reference's config, and what of the user's layers it had to override.
-pub fn reference_config(opts: &ReferenceOptions) -> Result<(Config, Vec<String>), String> {
+pub fn reference_config(opts: &ReferenceOptions) -> Result<(Config, Vec<String>), CompareError> {
     if opts.spp == 0 {
         return Err("reference: --spp must be at least 1".into());
     }
-    let layers = |b: &mut ConfigBuilder| -> Result<(), String> {
+    let layers = |b: &mut ConfigBuilder| -> Result<(), ConfigError> {
         b.add_scene(&opts.scene)?;
         if let Some(c) = &opts.config_file {
             b.add_file(c)?;
@@ -120,7 +121,7 @@ pub fn read_estimate(reference: &Path) -> Option<f64> {
 }
 
 /// Renders and writes the reference.
-pub fn render_reference(opts: &ReferenceOptions) -> Result<ReferenceSummary, String> {
+pub fn render_reference(opts: &ReferenceOptions) -> Result<ReferenceSummary, CompareError> {
     let (config, overridden) = reference_config(opts)?;
     let exr = config.output_path();
     let json = error_json_path(&exr);
@@ -137,13 +138,14 @@ pub fn render_reference(opts: &ReferenceOptions) -> Result<ReferenceSummary, Str
         },
     );
     if let Some(e) = result.error {
-        return Err(e);
+        return Err(e.into());
     }
     if result.stats.interrupted {
         return Err(format!(
             "interrupted after {} of {} spp: no reference written",
             result.stats.spp, opts.spp
-        ));
+        )
+        .into());
     }
     debug_assert!(config.output.aovs.contains(&Aov::Variance));
     let written = render::write_outputs(&result, &config)?;
@@ -174,8 +176,10 @@ pub fn render_reference(opts: &ReferenceOptions) -> Result<ReferenceSummary, Str
         "mean_radiance": result.stats.mean_radiance,
     });
     let text = serde_json::to_string_pretty(&doc).map_err(|e| e.to_string())?;
-    std::fs::write(&json, text + "\n")
-        .map_err(|e| format!("cannot write {}: {e}", json.display()))?;
+    std::fs::write(&json, text + "\n").map_err(|source| CompareError::WriteFile {
+        path: json.clone(),
+        source,
+    })?;
     debug_assert!(written.iter().any(|w| Path::new(w) == png));
     Ok(ReferenceSummary {
         exr,

@@ -33,15 +33,13 @@ pub enum Metric {
 }
 
 impl Metric {
-    pub fn parse(s: &str) -> Result<Self, String> {
+    pub fn parse(s: &str) -> Result<Self, super::CompareError> {
         match s {
             "relmse" => Ok(Self::RelMse),
             "relmse_trimmed" => Ok(Self::RelMseTrimmed),
             "mse" => Ok(Self::Mse),
             "mape" => Ok(Self::Mape),
-            _ => Err(format!(
-                "--metric {s}: expected relmse, relmse_trimmed, mse or mape"
-            )),
+            _ => Err(format!("--metric {s}: expected relmse, relmse_trimmed, mse or mape").into()),
         }
     }
 

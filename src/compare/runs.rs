@@ -11,6 +11,7 @@
 //! image. The driver excludes the observer's time from the run's clock and budget; the time
 //! spent there is recorded too, so a report can show it.
 
+use super::CompareError;
 use super::metrics::{self, Errors};
 use crate::config::{Config, ConfigBuilder};
 use crate::film::Film;
@@ -38,7 +39,7 @@ impl Variant {
 
     /// Parses `NAME=key=value,key=value,…` (or a bare `NAME` for the defaults). Commas inside
     /// brackets, braces or quotes do not split, so `NAME=environment.color=[1, 2, 3]` works.
-    pub fn parse(spec: &str) -> Result<Self, String> {
+    pub fn parse(spec: &str) -> Result<Self, CompareError> {
         let (name, rest) = spec.split_once('=').unwrap_or((spec, ""));
         let name = name.trim();
         check_name(name).map_err(|e| format!("--variant {spec}: {e}"))?;
@@ -49,9 +50,9 @@ impl Variant {
             .collect::<Vec<_>>();
         for s in &sets {
             if !s.contains('=') {
-                return Err(format!(
-                    "--variant {spec}: `{s}` is not a section.key=value override"
-                ));
+                return Err(
+                    format!("--variant {spec}: `{s}` is not a section.key=value override").into(),
+                );
             }
         }
         Ok(Self {
@@ -151,14 +152,19 @@ struct VariantEntry {
 /// name = "nee"
 /// set = ["integrator.kind=\"nee\""]
 /// ```
-pub fn load_variants_file(path: &Path) -> Result<Vec<Variant>, String> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| format!("cannot read the variants {}: {e}", path.display()))?;
-    parse_variants_toml(&text).map_err(|e| format!("{}: {e}", path.display()))
+pub fn load_variants_file(path: &Path) -> Result<Vec<Variant>, CompareError> {
+    let text = std::fs::read_to_string(path).map_err(|source| CompareError::ReadVariants {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    parse_variants_toml(&text).map_err(|e| CompareError::VariantsFile {
+        path: path.to_path_buf(),
+        source: Box::new(e),
+    })
 }
 
 /// Parses the text of a variants TOML (see [`load_variants_file`]).
-pub fn parse_variants_toml(text: &str) -> Result<Vec<Variant>, String> {
+pub fn parse_variants_toml(text: &str) -> Result<Vec<Variant>, CompareError> {
     let f: VariantsFile = toml::from_str(text).map_err(|e| {
         e.to_string()
             .lines()
@@ -180,14 +186,15 @@ pub fn parse_variants_toml(text: &str) -> Result<Vec<Variant>, String> {
 }
 
 /// The standard variants followed by `extra`, with every name checked to be unique.
-pub fn assemble(extra: Vec<Variant>) -> Result<Vec<Variant>, String> {
+pub fn assemble(extra: Vec<Variant>) -> Result<Vec<Variant>, CompareError> {
     let mut all = standard_variants();
     for v in extra {
         if all.iter().any(|a| a.name == v.name) {
             return Err(format!(
                 "variant `{}` is given twice (bsdf and mis are always run: pick another name)",
                 v.name
-            ));
+            )
+            .into());
         }
         all.push(v);
     }
@@ -229,14 +236,15 @@ pub struct Setup {
 
 /// The config of one variant: defaults, scene, `--config`, the reference's resolution, the
 /// shared overrides, the variant's overrides, then the budget (which a variant may not change).
-pub fn variant_config(setup: &Setup, variant: &Variant) -> Result<Config, String> {
-    let ctx = |e: String| format!("variant {}: {e}", variant.name);
+pub fn variant_config(setup: &Setup, variant: &Variant) -> Result<Config, CompareError> {
+    let ctx = |e: CompareError| e.in_variant(&variant.name);
     for s in &variant.sets {
         let key = s.split('=').next().unwrap_or("").trim();
         if key == "render.spp" || key == "render.time" {
             return Err(ctx(format!(
                 "`{s}`: the budget is the comparison's (--time or --equal spp --spp), the same for every variant"
-            )));
+            )
+            .into()));
         }
     }
     let mut b = ConfigBuilder::new();
@@ -250,7 +258,7 @@ pub fn variant_config(setup: &Setup, variant: &Variant) -> Result<Config, String
         b.set(s)?;
     }
     for s in &variant.sets {
-        b.set(s).map_err(ctx)?;
+        b.set(s).map_err(|e| ctx(e.into()))?;
     }
     match setup.budget {
         Budget::Time(t) => {
@@ -262,12 +270,13 @@ pub fn variant_config(setup: &Setup, variant: &Variant) -> Result<Config, String
             b.set("render.time=0.0")?;
         }
     }
-    let c = b.build().map_err(ctx)?;
+    let c = b.build().map_err(|e| ctx(e.into()))?;
     if (c.render.width, c.render.height) != (setup.width, setup.height) {
         return Err(ctx(format!(
             "renders {}×{} but the reference is {}×{}: drop the width/height override",
             c.render.width, c.render.height, setup.width, setup.height
-        )));
+        )
+        .into()));
     }
     Ok(c)
 }
@@ -366,10 +375,10 @@ pub fn run_variant(
     reference: &[Vec3],
     discard: f64,
     cancel: &render::CancelToken,
-) -> Result<Run, String> {
+) -> Result<Run, CompareError> {
     let mut snapshots: Vec<Snapshot> = Vec::new();
     let mut observer_seconds = 0.0;
-    let mut failure: Option<String> = None;
+    let mut failure: Option<metrics::MetricsError> = None;
     let mut schedule = Schedule::new(budget);
     // Short passes resolve the early checkpoints; a few ms per pass of overhead at most.
     let max_pass_seconds = match budget {
@@ -405,12 +414,12 @@ pub fn run_variant(
             },
         )
     };
-    let ctx = |e: String| format!("variant {}: {e}", variant.name);
+    let ctx = |e: CompareError| e.in_variant(&variant.name);
     if let Some(e) = result.error {
-        return Err(ctx(e));
+        return Err(ctx(e.into()));
     }
     if let Some(e) = failure {
-        return Err(ctx(e));
+        return Err(ctx(e.into()));
     }
     if result.stats.interrupted {
         return Err(ctx("interrupted".into()));
@@ -420,7 +429,8 @@ pub fn run_variant(
             "not one sample per pixel fitted in the budget: give it more time".into(),
         ));
     }
-    let errors = metrics::compare_with(&result.film.estimate(), reference, discard).map_err(ctx)?;
+    let errors = metrics::compare_with(&result.film.estimate(), reference, discard)
+        .map_err(|e| ctx(e.into()))?;
     let last = Snapshot {
         seconds: result.stats.render_seconds,
         spp: result.stats.spp,
@@ -444,6 +454,7 @@ pub fn run_variant(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::config::ConfigError;
 
     #[test]
     fn parse_variant_specs() {
@@ -502,11 +513,22 @@ mod tests {
         assert_eq!(m.integrator.kind, crate::integrator::IntegratorKind::Mis);
         assert_eq!(prepare_key(&c), prepare_key(&m));
         let e = variant_config(&setup, &Variant::new("x", &["render.spp=4"])).unwrap_err();
-        assert!(e.contains("budget"), "{e}");
+        assert!(e.to_string().contains("budget"), "{e}");
         let e = variant_config(&setup, &Variant::new("x", &["render.width=8"])).unwrap_err();
-        assert!(e.contains("reference"), "{e}");
+        assert!(e.to_string().contains("reference"), "{e}");
         let e = variant_config(&setup, &Variant::new("y", &["integrator.kind=fast"])).unwrap_err();
-        assert!(e.starts_with("variant y:"), "{e}");
+        // The variant's own override is refused by the config, said of the variant.
+        match &e {
+            CompareError::Variant { variant, source } => {
+                assert_eq!(variant, "y");
+                assert!(
+                    matches!(**source, CompareError::Config(ConfigError::BadValue { .. })),
+                    "{source:?}"
+                );
+            }
+            other => panic!("{other:?}"),
+        }
+        assert!(e.to_string().starts_with("variant y:"), "{e}");
         let spp = Setup {
             budget: Budget::Spp(16),
             ..setup

@@ -21,6 +21,11 @@ const AOV_SCALE: f64 = 16_777_216.0;
 /// an `i64`).
 const AOV_LIMIT: f64 = 255.0;
 
+/// A merge of pixels that would hold 2³¹ samples or more (the film's exact sums hold fewer).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("more than 2³¹ samples in a pixel")]
+pub struct SampleOverflow;
+
 /// Statistics of one pixel.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct Pixel {
@@ -93,12 +98,12 @@ impl Pixel {
     /// Merges another pixel's statistics of other samples (a shard of the same pixel): exact
     /// for everything an image shows; the adaptive running state is combined by Chan et al.'s
     /// pairwise update (not bit-identical to one sequential run).
-    pub fn merge(&mut self, o: &Pixel) -> Result<(), String> {
+    pub fn merge(&mut self, o: &Pixel) -> Result<(), SampleOverflow> {
         let count = self
             .count
             .checked_add(o.count)
             .filter(|&c| c < 1 << 31)
-            .ok_or("more than 2³¹ samples in a pixel")?;
+            .ok_or(SampleOverflow)?;
         for c in 0..3 {
             self.sum[c].merge(&o.sum[c]);
             self.sum_sq[c].merge(&o.sum_sq[c]);

@@ -57,6 +57,78 @@ impl Tonemap {
     }
 }
 
+/// Why an output could not be written, or an EXR read. Every variant names the file.
+#[derive(Debug, thiserror::Error)]
+pub enum OutputError {
+    /// The output's file system entry could not be inspected (or its symlink read).
+    #[error("cannot write the output {}: {source}", .path.display())]
+    Inspect {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("cannot write the output {}: too many levels of symlinks", .path.display())]
+    SymlinkLoop { path: PathBuf },
+    #[error("cannot write the output {}: it is a directory (give a file name)", .path.display())]
+    Directory { path: PathBuf },
+    #[error("cannot write the output {}: it is not a regular file (a device, FIFO or socket); lodestar writes only regular files", .path.display())]
+    NotRegularFile { path: PathBuf },
+    /// The file the symlink `link` names is refused.
+    #[error("{source} (the symlink {} names it)", .link.display())]
+    ViaSymlink {
+        link: PathBuf,
+        #[source]
+        source: Box<OutputError>,
+    },
+    /// The output's folder does not take a file.
+    #[error("cannot write the output {}: {source}", .path.display())]
+    Unwritable {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// An output (`what` names its flag or setting) is refused.
+    #[error("{what}: {source}")]
+    Named {
+        what: String,
+        #[source]
+        source: Box<OutputError>,
+    },
+    /// Two outputs of one render name the same file.
+    #[error("{what} and {other} are the same file ({}): one would overwrite the other; give them different paths", .path.display())]
+    SameFile {
+        what: String,
+        other: String,
+        path: PathBuf,
+    },
+    /// Writing the file failed (nothing was put in its place).
+    #[error("cannot write {}: {source}", .path.display())]
+    Write {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("internal error: PNG buffer size")]
+    PngBuffer,
+    #[error("cannot read EXR {}: {source}", .path.display())]
+    ReadExr {
+        path: PathBuf,
+        #[source]
+        source: exr::error::Error,
+    },
+    #[error("{}: the EXR has no R, G and B channels", .path.display())]
+    NoRgbChannels { path: PathBuf },
+    #[error("{}: the EXR's header claims {width}×{height} pixels, above the limit of 32768×32768", .path.display())]
+    ExrTooLarge {
+        path: PathBuf,
+        width: u64,
+        height: u64,
+    },
+    /// Decoding the EXR would not fit in memory.
+    #[error(transparent)]
+    Memory(#[from] crate::memory::MemoryError),
+}
+
 /// A temporary path beside `path` for write-then-rename.
 fn temp_beside(path: &Path) -> PathBuf {
     let name = path
@@ -71,42 +143,46 @@ fn temp_beside(path: &Path) -> PathBuf {
 /// file (or the missing file in an existing folder) it names, so the link stays a link; a
 /// directory, a device, a FIFO or a socket (`/dev/null`, say) is refused — a temporary file
 /// renamed over it would replace it, so lodestar never writes there.
-pub fn output_target(path: &Path) -> Result<PathBuf, String> {
+pub fn output_target(path: &Path) -> Result<PathBuf, OutputError> {
     follow_output(path, 0)
 }
 
 /// [`output_target`] after `links` symlinks.
-fn follow_output(path: &Path, links: u32) -> Result<PathBuf, String> {
-    let shown = path.display();
+fn follow_output(path: &Path, links: u32) -> Result<PathBuf, OutputError> {
+    let inspect = |source| OutputError::Inspect {
+        path: path.to_path_buf(),
+        source,
+    };
     let meta = match std::fs::symlink_metadata(path) {
         Ok(m) => m,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(path.to_path_buf()),
-        Err(e) => return Err(format!("cannot write the output {shown}: {e}")),
+        Err(e) => return Err(inspect(e)),
     };
     if meta.file_type().is_symlink() {
-        let link = std::fs::read_link(path)
-            .map_err(|e| format!("cannot write the output {shown}: {e}"))?;
+        let link = std::fs::read_link(path).map_err(inspect)?;
         let resolved = match path.parent() {
             Some(dir) if link.is_relative() => dir.join(link),
             _ => link,
         };
         if links >= 32 {
-            return Err(format!(
-                "cannot write the output {shown}: too many levels of symlinks"
-            ));
+            return Err(OutputError::SymlinkLoop {
+                path: path.to_path_buf(),
+            });
         }
-        return follow_output(&resolved, links + 1)
-            .map_err(|e| format!("{e} (the symlink {shown} names it)"));
+        return follow_output(&resolved, links + 1).map_err(|e| OutputError::ViaSymlink {
+            link: path.to_path_buf(),
+            source: Box::new(e),
+        });
     }
     if meta.is_dir() {
-        return Err(format!(
-            "cannot write the output {shown}: it is a directory (give a file name)"
-        ));
+        return Err(OutputError::Directory {
+            path: path.to_path_buf(),
+        });
     }
     if !meta.is_file() {
-        return Err(format!(
-            "cannot write the output {shown}: it is not a regular file (a device, FIFO or socket); lodestar writes only regular files"
-        ));
+        return Err(OutputError::NotRegularFile {
+            path: path.to_path_buf(),
+        });
     }
     Ok(path.to_path_buf())
 }
@@ -138,11 +214,13 @@ pub fn write_atomically(
 
 /// Checks that `path` can be written — a regular file or a new one, in a folder that exists
 /// and takes files — before hours of rendering are spent on it.
-pub fn check_writable(path: &Path) -> Result<(), String> {
+pub fn check_writable(path: &Path) -> Result<(), OutputError> {
     let target = output_target(path)?;
     let tmp = temp_beside(&target);
-    std::fs::write(&tmp, b"")
-        .map_err(|e| format!("cannot write the output {}: {e}", path.display()))?;
+    std::fs::write(&tmp, b"").map_err(|source| OutputError::Unwritable {
+        path: path.to_path_buf(),
+        source,
+    })?;
     let _ = std::fs::remove_file(&tmp);
     Ok(())
 }
@@ -151,16 +229,20 @@ pub fn check_writable(path: &Path) -> Result<(), String> {
 /// and no two of them the same file (the EXR, its PNG preview, the stats, the spp map, the
 /// checkpoint), which would silently overwrite each other. `outputs` are (what, path) pairs,
 /// `what` naming the flag or setting for the message.
-pub fn check_outputs(outputs: &[(&str, PathBuf)]) -> Result<(), String> {
+pub fn check_outputs(outputs: &[(&str, PathBuf)]) -> Result<(), OutputError> {
     let mut seen: Vec<(&str, PathBuf)> = Vec::new();
     for (what, path) in outputs {
-        check_writable(path).map_err(|e| format!("{what}: {e}"))?;
+        check_writable(path).map_err(|e| OutputError::Named {
+            what: what.to_string(),
+            source: Box::new(e),
+        })?;
         let key = same_file_key(&output_target(path)?);
         if let Some((other, _)) = seen.iter().find(|(_, k)| *k == key) {
-            return Err(format!(
-                "{what} and {other} are the same file ({}): one would overwrite the other; give them different paths",
-                path.display()
-            ));
+            return Err(OutputError::SameFile {
+                what: what.to_string(),
+                other: other.to_string(),
+                path: path.clone(),
+            });
         }
         seen.push((what, key));
     }
@@ -187,7 +269,7 @@ pub fn write_exr(
     aovs: &[Aov],
     estimator: super::adaptive::ErrorEstimator,
     path: &Path,
-) -> Result<(), String> {
+) -> Result<(), OutputError> {
     use exr::prelude::*;
     let (w, h) = (film.width as usize, film.height as usize);
     let mut channels: Vec<AnyChannel<FlatSamples>> = Vec::new();
@@ -231,22 +313,37 @@ pub fn write_exr(
     write_atomically(path, |w| {
         image.write().to_buffered(w).map_err(std::io::Error::other)
     })
-    .map_err(|e| format!("cannot write {}: {e}", path.display()))
+    .map_err(|source| OutputError::Write {
+        path: path.to_path_buf(),
+        source,
+    })
 }
 
 /// Saves 8-bit RGB bytes as a PNG, atomically.
-fn save_rgb_png(width: u32, height: u32, bytes: Vec<u8>, path: &Path) -> Result<(), String> {
-    let img =
-        image::RgbImage::from_raw(width, height, bytes).ok_or("internal error: PNG buffer size")?;
+pub(crate) fn save_rgb_png(
+    width: u32,
+    height: u32,
+    bytes: Vec<u8>,
+    path: &Path,
+) -> Result<(), OutputError> {
+    let img = image::RgbImage::from_raw(width, height, bytes).ok_or(OutputError::PngBuffer)?;
     write_atomically(path, |w| {
         img.write_to(w, image::ImageFormat::Png)
             .map_err(std::io::Error::other)
     })
-    .map_err(|e| format!("cannot write {}: {e}", path.display()))
+    .map_err(|source| OutputError::Write {
+        path: path.to_path_buf(),
+        source,
+    })
 }
 
 /// Writes a tone-mapped 8-bit sRGB PNG preview.
-pub fn write_png(film: &Film, exposure: f32, tonemap: Tonemap, path: &Path) -> Result<(), String> {
+pub fn write_png(
+    film: &Film,
+    exposure: f32,
+    tonemap: Tonemap,
+    path: &Path,
+) -> Result<(), OutputError> {
     let scale = 2f32.powf(exposure);
     let mut bytes = Vec::with_capacity(film.pixels.len() * 3);
     for p in &film.pixels {
@@ -261,11 +358,13 @@ pub fn write_png(film: &Film, exposure: f32, tonemap: Tonemap, path: &Path) -> R
 
 /// Reads the RGB channels of an EXR (for references and environment maps):
 /// (width, height, row-major RGB).
-pub fn read_exr_rgb(path: &Path) -> Result<(usize, usize, Vec<Vec3>), String> {
+pub fn read_exr_rgb(path: &Path) -> Result<(usize, usize, Vec<Vec3>), OutputError> {
     use exr::prelude::*;
     check_exr_size(path)?;
-    let image = read_first_flat_layer_from_file(path)
-        .map_err(|e| format!("cannot read EXR {}: {e}", path.display()))?;
+    let image = read_first_flat_layer_from_file(path).map_err(|source| OutputError::ReadExr {
+        path: path.to_path_buf(),
+        source,
+    })?;
     let layer = &image.layer_data;
     let (w, h) = (layer.size.width(), layer.size.height());
     let find = |name: &str| {
@@ -276,10 +375,9 @@ pub fn read_exr_rgb(path: &Path) -> Result<(usize, usize, Vec<Vec3>), String> {
             .find(|c| c.name.to_string() == name)
     };
     let (Some(r), Some(g), Some(b)) = (find("R"), find("G"), find("B")) else {
-        return Err(format!(
-            "{}: the EXR has no R, G and B channels",
-            path.display()
-        ));
+        return Err(OutputError::NoRgbChannels {
+            path: path.to_path_buf(),
+        });
     };
     let rv: Vec<f32> = r.sample_data.values_as_f32().collect();
     let gv: Vec<f32> = g.sample_data.values_as_f32().collect();
@@ -293,9 +391,13 @@ pub const MAX_EXR_PIXELS: u64 = 32768 * 32768;
 
 /// Checks the size an EXR's header claims before its pixels are allocated: at most
 /// [`MAX_EXR_PIXELS`], and what decoding needs must fit in memory.
-pub fn check_exr_size(path: &Path) -> Result<(), String> {
-    let meta = exr::meta::MetaData::read_from_file(path, false)
-        .map_err(|e| format!("cannot read EXR {}: {e}", path.display()))?;
+pub fn check_exr_size(path: &Path) -> Result<(), OutputError> {
+    let meta = exr::meta::MetaData::read_from_file(path, false).map_err(|source| {
+        OutputError::ReadExr {
+            path: path.to_path_buf(),
+            source,
+        }
+    })?;
     for h in &meta.headers {
         let (w, hh) = (h.layer_size.width() as u64, h.layer_size.height() as u64);
         let pixels = w.saturating_mul(hh);
@@ -304,7 +406,11 @@ pub fn check_exr_size(path: &Path) -> Result<(), String> {
             path.display()
         );
         if pixels > MAX_EXR_PIXELS {
-            return Err(format!("{what}, above the limit of 32768×32768"));
+            return Err(OutputError::ExrTooLarge {
+                path: path.to_path_buf(),
+                width: w,
+                height: hh,
+            });
         }
         // Each channel decoded as f32, then copied into RGB: about 3 × 4 bytes per value.
         let channels = h.channels.list.len() as u64;
@@ -317,7 +423,7 @@ pub fn check_exr_size(path: &Path) -> Result<(), String> {
 /// linear scale from 0 to the maximum count), with a legend strip below the image: the ramp
 /// from 0 (left) to the maximum (right) with ticks at every quarter. Returns the maximum count,
 /// the legend's right end, for the caller to print.
-pub fn write_spp_map(film: &Film, path: &Path) -> Result<u32, String> {
+pub fn write_spp_map(film: &Film, path: &Path) -> Result<u32, OutputError> {
     let max_count = film.pixels.iter().map(|p| p.count).max().unwrap_or(0);
     let max = max_count.max(1) as f32;
     let (w, h) = (film.width, film.height);

@@ -23,7 +23,7 @@ pub mod prepare;
 mod progress;
 
 pub use learner::{Learner, LearnerStats, NoLearner};
-pub use prepare::{Prepared, prepare, prepare_scene};
+pub use prepare::{PrepareError, Prepared, prepare, prepare_scene};
 
 use crate::config::Config;
 use crate::film::Film;
@@ -209,7 +209,7 @@ fn start<L: Learner>(
 ) -> Result<(Film, crate::checkpoint::DriverState, rayon::ThreadPool), RenderResult> {
     let (w, h) = (config.render.width, config.render.height);
     if let Err(e) = crate::memory::check_film(w, h) {
-        return Err(failed(Film::new(0, 0), e));
+        return Err(failed(Film::new(0, 0), e.to_string()));
     }
     let resume = control.resume.take();
     let resumed = resume.as_ref().map(|r| r.1.clone()).unwrap_or_default();
@@ -541,7 +541,9 @@ fn write_checkpoint(
     scene: &str,
 ) -> Result<(), String> {
     match &control.checkpoint {
-        Some((path, _)) => crate::checkpoint::write(path, config, film, state, scene),
+        Some((path, _)) => {
+            crate::checkpoint::write(path, config, film, state, scene).map_err(|e| e.to_string())
+        }
         None => Ok(()),
     }
 }
@@ -641,14 +643,32 @@ pub fn trace_pixel_with<L: Learner, R: crate::integrator::PathRecorder>(
     pass::trace_sample(&input, size, (x, y), index, &ctx, &mut counts, recorder).radiance
 }
 
+/// Why a render's outputs were not written.
+#[derive(Debug, thiserror::Error)]
+pub enum WriteError {
+    /// Some pixel has no sample; `failure` is the render's own error, if it failed.
+    #[error("{}", .failure.as_deref().unwrap_or("no pass completed, so no pixel has a sample; nothing was written"))]
+    NothingRendered { failure: Option<String> },
+    #[error(transparent)]
+    Output(#[from] crate::film::output::OutputError),
+    #[error("cannot write the stats {}: {source}", .path.display())]
+    Stats {
+        path: std::path::PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{0}")]
+    StatsJson(#[source] serde_json::Error),
+}
+
 /// Writes the EXR, the PNG preview and the stats JSON that the config asks for.
 /// A film in which some pixel has no sample (no pass completed, or the render never started)
 /// is not written: it would put a black image over whatever the paths held.
-pub fn write_outputs(result: &RenderResult, config: &Config) -> Result<Vec<String>, String> {
+pub fn write_outputs(result: &RenderResult, config: &Config) -> Result<Vec<String>, WriteError> {
     if result.film.min_spp() == 0 {
-        return Err(result.error.clone().unwrap_or_else(|| {
-            "no pass completed, so no pixel has a sample; nothing was written".into()
-        }));
+        return Err(WriteError::NothingRendered {
+            failure: result.error.clone(),
+        });
     }
     let mut written = Vec::new();
     let exr = config.output_path();
@@ -691,13 +711,15 @@ pub fn write_outputs(result: &RenderResult, config: &Config) -> Result<Vec<Strin
 }
 
 /// The stats JSON (`output.stats`), if asked for: the path written.
-pub fn write_stats(result: &RenderResult, config: &Config) -> Result<Option<String>, String> {
+pub fn write_stats(result: &RenderResult, config: &Config) -> Result<Option<String>, WriteError> {
     if config.output.stats.is_empty() {
         return Ok(None);
     }
     let path = Path::new(&config.output.stats);
-    let json = serde_json::to_string_pretty(&result.stats).map_err(|e| e.to_string())?;
-    std::fs::write(path, json)
-        .map_err(|e| format!("cannot write the stats {}: {e}", path.display()))?;
+    let json = serde_json::to_string_pretty(&result.stats).map_err(WriteError::StatsJson)?;
+    std::fs::write(path, json).map_err(|source| WriteError::Stats {
+        path: path.to_path_buf(),
+        source,
+    })?;
     Ok(Some(path.display().to_string()))
 }

@@ -8,8 +8,29 @@ use crate::light::{LightSampler, LightSet};
 use crate::scene::gltf::LoadOptions;
 use crate::scene::{Camera, Environment, EnvironmentMap, Scene, Texture, Wrap};
 use glam::{Vec3, Vec4};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
+
+/// Why a scene cannot be prepared for rendering.
+#[derive(Debug, thiserror::Error)]
+pub enum PrepareError {
+    #[error("no scene file: give a .gltf/.glb or set scene.file in the TOML")]
+    NoSceneFile,
+    #[error(transparent)]
+    Load(#[from] crate::scene::LoadError),
+    /// `environment.map` cannot be read.
+    #[error("environment.map: {0}")]
+    EnvironmentMap(#[source] crate::film::output::OutputError),
+    #[error("environment.map {}: the image is empty", .path.display())]
+    EmptyEnvironmentMap { path: PathBuf },
+    /// `camera.position` alone, at the scene's centre (which `camera.target` defaults to).
+    #[error(
+        "camera.position is the centre of the scene, which camera.target defaults to: give camera.target or camera.rotation"
+    )]
+    CameraAtCentre,
+    #[error("scene.camera: {0}")]
+    Camera(#[source] crate::scene::NoSuchCamera),
+}
 
 /// A scene ready to render.
 pub struct Prepared {
@@ -42,17 +63,16 @@ impl Prepared {
 }
 
 /// Loads the environment the config describes.
-fn load_environment(config: &Config) -> Result<Option<Environment>, String> {
+fn load_environment(config: &Config) -> Result<Option<Environment>, PrepareError> {
     let e = &config.environment;
     if !e.map.is_empty() {
         let path = Path::new(&e.map);
         let (w, h, px) =
-            crate::film::output::read_exr_rgb(path).map_err(|m| format!("environment.map: {m}"))?;
+            crate::film::output::read_exr_rgb(path).map_err(PrepareError::EnvironmentMap)?;
         if w == 0 || h == 0 {
-            return Err(format!(
-                "environment.map {}: the image is empty",
-                path.display()
-            ));
+            return Err(PrepareError::EmptyEnvironmentMap {
+                path: path.to_path_buf(),
+            });
         }
         let bad = px
             .iter()
@@ -97,9 +117,9 @@ fn load_environment(config: &Config) -> Result<Option<Environment>, String> {
 }
 
 /// Loads the scene, builds the BVH and the light structures.
-pub fn prepare(config: &Config) -> Result<Prepared, String> {
+pub fn prepare(config: &Config) -> Result<Prepared, PrepareError> {
     if config.scene.file.is_empty() {
-        return Err("no scene file: give a .gltf/.glb or set scene.file in the TOML".into());
+        return Err(PrepareError::NoSceneFile);
     }
     let start = Instant::now();
     let options = LoadOptions {
@@ -118,7 +138,7 @@ pub fn prepare_scene(
     mut scene: Scene,
     config: &Config,
     load_time: Duration,
-) -> Result<Prepared, String> {
+) -> Result<Prepared, PrepareError> {
     let camera = match config.camera.resolve() {
         // `[camera]` overrides the file's cameras.
         Some(u) => {
@@ -137,17 +157,13 @@ pub fn prepare_scene(
                 .length()
                     < 1e-6
             {
-                return Err(
-                    "camera.position is the centre of the scene, which camera.target \
-                     defaults to: give camera.target or camera.rotation"
-                        .into(),
-                );
+                return Err(PrepareError::CameraAtCentre);
             }
             scene.user_camera(position, target, up, rotation, u.yfov)
         }
         None => scene
             .select_camera(&config.scene.camera)
-            .map_err(|e| format!("scene.camera: {e}"))?,
+            .map_err(PrepareError::Camera)?,
     };
     let accel = Accel::build(&mut scene.mesh);
     let lights = LightSet::build(&scene);

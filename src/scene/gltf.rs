@@ -8,7 +8,7 @@ use super::texture::{Texture, Wrap, srgb_to_linear};
 use super::{Camera, LoadReport, PunctualLight, Scene};
 use glam::{DMat4, DVec3, Mat3, Mat4, Vec2, Vec3, Vec4};
 use std::collections::HashMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// The extensions lodestar implements; a file may require these. Any other extension the file
 /// uses is ignored, with a warning naming it.
@@ -48,18 +48,112 @@ impl Default for LoadOptions {
 /// The largest emitted radiance accepted (per channel, after `emissiveStrength`).
 pub const MAX_EMISSION: f32 = 1e30;
 
-/// Loads a glTF scene. Errors are one-line messages naming `path` and the object at fault.
-pub fn load(path: &Path, options: &LoadOptions) -> Result<Scene, String> {
-    let shown = path.display().to_string();
+/// A glTF file that cannot be loaded: the file, and what is wrong with it. Shown as one line,
+/// `FILE: what`.
+#[derive(Debug, thiserror::Error)]
+#[error("{}: {kind}", .path.display())]
+pub struct LoadError {
+    /// The glTF (`.gltf`/`.glb`) file.
+    pub path: PathBuf,
+    pub kind: LoadErrorKind,
+}
+
+/// What is wrong with a glTF file ([`LoadError`]).
+#[derive(Debug, thiserror::Error)]
+pub enum LoadErrorKind {
+    #[error("cannot read the file: {0}")]
+    Read(#[source] std::io::Error),
+    #[error("not a valid glTF 2.0 file: {0}")]
+    NotGltf(#[source] gltf::Error),
+    /// Extensions the file requires that lodestar does not implement.
+    #[error("the file requires extensions lodestar does not support: {} (supported: {})", .0.join(", "), SUPPORTED_EXTENSIONS.join(", "))]
+    UnsupportedExtensions(Vec<String>),
+    /// An external buffer file (`uri` as the glTF spells it) that cannot be read.
+    #[error("buffer {index} ('{uri}'): {source}")]
+    Buffer {
+        index: usize,
+        uri: String,
+        #[source]
+        source: BufferError,
+    },
+    /// A data-URI or GLB-chunk buffer the gltf crate cannot decode.
+    #[error("cannot load buffer {index}: {source}")]
+    EmbeddedBuffer {
+        index: usize,
+        #[source]
+        source: gltf::Error,
+    },
+    /// A buffer shorter than its `byteLength`.
+    #[error("{}: holds {len} bytes but its byteLength is {byte_length}", buffer_label(*.index, .uri.as_deref()))]
+    ShortBuffer {
+        index: usize,
+        uri: Option<String>,
+        len: usize,
+        byte_length: usize,
+    },
+    /// A panic inside the gltf crate, caught.
+    #[error("malformed glTF (the parser failed on inconsistent data)")]
+    ParserPanic,
+    /// Any other fault, in words naming the object at fault (mesh, accessor, material,
+    /// texture, node, camera, light) and what was expected of it.
+    #[error("{0}")]
+    Invalid(String),
+}
+
+impl From<String> for LoadErrorKind {
+    fn from(message: String) -> Self {
+        Self::Invalid(message)
+    }
+}
+
+impl From<&str> for LoadErrorKind {
+    fn from(message: &str) -> Self {
+        Self::Invalid(message.to_string())
+    }
+}
+
+/// Why an external file that a buffer (or image) URI names is not read.
+#[derive(Debug, thiserror::Error)]
+pub enum BufferError {
+    #[error("only relative file paths, file: and data: URIs are supported")]
+    Scheme,
+    #[error("malformed percent-escape in the URI")]
+    BadEscape,
+    /// The file (resolved against the glTF's folder) cannot be read.
+    #[error("cannot read {}: {source}", .file.display())]
+    Read {
+        file: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{} is not a regular file (a directory, device, FIFO or socket); buffers are read only from regular files", .file.display())]
+    NotRegularFile { file: PathBuf },
+    #[error("{} is outside the glTF's folder {}; set scene.allow_external_paths = true to allow it", .file.display(), .folder.display())]
+    OutsideFolder { file: PathBuf, folder: PathBuf },
+}
+
+/// `buffer I`, or `buffer I ('URI')` for an external one.
+fn buffer_label(index: usize, uri: Option<&str>) -> String {
+    match uri {
+        Some(uri) => format!("buffer {index} ('{uri}')"),
+        None => format!("buffer {index}"),
+    }
+}
+
+/// Loads a glTF scene. Errors name `path` and the object at fault.
+pub fn load(path: &Path, options: &LoadOptions) -> Result<Scene, LoadError> {
     // The gltf crate indexes buffers it has validated, but a crafted file can still reach a
     // panic inside it; turn any such panic into an error instead of losing the process.
     let result = std::panic::catch_unwind(|| load_inner(path, options));
-    match result {
-        Ok(r) => r.map_err(|e| format!("{shown}: {e}")),
-        Err(_) => Err(format!(
-            "{shown}: malformed glTF (the parser failed on inconsistent data)"
-        )),
-    }
+    let kind = match result {
+        Ok(Ok(scene)) => return Ok(scene),
+        Ok(Err(kind)) => kind,
+        Err(_) => LoadErrorKind::ParserPanic,
+    };
+    Err(LoadError {
+        path: path.to_path_buf(),
+        kind,
+    })
 }
 
 /// Checks what the gltf crate (1.4) would panic on instead of reporting, found by
@@ -111,32 +205,39 @@ fn read_buffers(
     base: &Path,
     mut blob: Option<Vec<u8>>,
     allow_external: bool,
-) -> Result<Vec<gltf::buffer::Data>, String> {
+) -> Result<Vec<gltf::buffer::Data>, LoadErrorKind> {
     let mut out = Vec::new();
     for buffer in doc.buffers() {
         let length = buffer.length();
-        let label = match buffer.source() {
-            gltf::buffer::Source::Uri(uri) if !uri.starts_with("data:") => {
-                format!("buffer {} ('{uri}')", buffer.index())
-            }
-            _ => format!("buffer {}", buffer.index()),
+        let index = buffer.index();
+        let external = match buffer.source() {
+            gltf::buffer::Source::Uri(uri) if !uri.starts_with("data:") => Some(uri.to_string()),
+            _ => None,
         };
-        let data = match buffer.source() {
-            gltf::buffer::Source::Uri(uri) if !uri.starts_with("data:") => {
-                let path = external_file(base, uri, allow_external)
-                    .map_err(|e| format!("{label}: {e}"))?;
-                let mut bytes = read_at_most(&path, length).map_err(|e| format!("{label}: {e}"))?;
+        let data = match (buffer.source(), &external) {
+            (_, Some(uri)) => {
+                let in_buffer = |source| LoadErrorKind::Buffer {
+                    index,
+                    uri: uri.clone(),
+                    source,
+                };
+                let path = external_file(base, uri, allow_external).map_err(in_buffer)?;
+                let mut bytes = read_at_most(&path, length).map_err(in_buffer)?;
                 bytes.resize(bytes.len().next_multiple_of(4), 0);
                 gltf::buffer::Data(bytes)
             }
-            source => gltf::buffer::Data::from_source_and_blob(source, Some(base), &mut blob)
-                .map_err(|e| format!("cannot load {label}: {e}"))?,
+            (source, None) => {
+                gltf::buffer::Data::from_source_and_blob(source, Some(base), &mut blob)
+                    .map_err(|source| LoadErrorKind::EmbeddedBuffer { index, source })?
+            }
         };
         if data.len() < length {
-            return Err(format!(
-                "{label}: holds {} bytes but its byteLength is {length}",
-                data.len()
-            ));
+            return Err(LoadErrorKind::ShortBuffer {
+                index,
+                uri: external,
+                len: data.len(),
+                byte_length: length,
+            });
         }
         out.push(data);
     }
@@ -146,27 +247,22 @@ fn read_buffers(
 /// The file an external glTF URI names, relative to the asset's folder `base`: `file:` URIs
 /// and percent-escapes are understood; other schemes are refused; outside `base` only if
 /// `allow_external`.
-fn external_file(
-    base: &Path,
-    uri: &str,
-    allow_external: bool,
-) -> Result<std::path::PathBuf, String> {
+fn external_file(base: &Path, uri: &str, allow_external: bool) -> Result<PathBuf, BufferError> {
     let rest = if let Some(r) = uri.strip_prefix("file://").or(uri.strip_prefix("file:")) {
         r
     } else if uri.contains(':') && !Path::new(uri).is_absolute() {
-        return Err("only relative file paths, file: and data: URIs are supported".into());
+        return Err(BufferError::Scheme);
     } else {
         uri
     };
-    let decoded = percent_decode(rest).ok_or("malformed percent-escape in the URI")?;
+    let decoded = percent_decode(rest).ok_or(BufferError::BadEscape)?;
     let path = base.join(&decoded);
-    let meta =
-        std::fs::metadata(&path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+    let meta = std::fs::metadata(&path).map_err(|source| BufferError::Read {
+        file: path.clone(),
+        source,
+    })?;
     if !meta.is_file() {
-        return Err(format!(
-            "{} is not a regular file (a directory, device, FIFO or socket); buffers are read only from regular files",
-            path.display()
-        ));
+        return Err(BufferError::NotRegularFile { file: path });
     }
     if !allow_external {
         let inside = match (std::fs::canonicalize(base), std::fs::canonicalize(&path)) {
@@ -174,11 +270,10 @@ fn external_file(
             _ => false,
         };
         if !inside {
-            return Err(format!(
-                "{} is outside the glTF's folder {}; set scene.allow_external_paths = true to allow it",
-                path.display(),
-                base.display()
-            ));
+            return Err(BufferError::OutsideFolder {
+                file: path,
+                folder: base.to_path_buf(),
+            });
         }
     }
     Ok(path)
@@ -204,35 +299,34 @@ fn percent_decode(s: &str) -> Option<String> {
 }
 
 /// Reads at most `limit` bytes of the file at `path`.
-fn read_at_most(path: &Path, limit: usize) -> Result<Vec<u8>, String> {
+fn read_at_most(path: &Path, limit: usize) -> Result<Vec<u8>, BufferError> {
     use std::io::Read;
-    let shown = path.display();
-    let file = std::fs::File::open(path).map_err(|e| format!("cannot read {shown}: {e}"))?;
+    let failed = |source| BufferError::Read {
+        file: path.to_path_buf(),
+        source,
+    };
+    let file = std::fs::File::open(path).map_err(failed)?;
     let mut bytes = Vec::new();
     file.take(limit as u64)
         .read_to_end(&mut bytes)
-        .map_err(|e| format!("cannot read {shown}: {e}"))?;
+        .map_err(failed)?;
     Ok(bytes)
 }
 
-fn load_inner(path: &Path, options: &LoadOptions) -> Result<Scene, String> {
-    let bytes = std::fs::read(path).map_err(|e| format!("cannot read the file: {e}"))?;
-    let invalid = |e: gltf::Error| format!("not a valid glTF 2.0 file: {e}");
+fn load_inner(path: &Path, options: &LoadOptions) -> Result<Scene, LoadErrorKind> {
+    let bytes = std::fs::read(path).map_err(LoadErrorKind::Read)?;
+    let invalid = LoadErrorKind::NotGltf;
     let raw = gltf::Gltf::from_slice_without_validation(&bytes).map_err(invalid)?;
     precheck(raw.document.as_json())?;
     let mut root = raw.document.into_json();
-    let unsupported: Vec<&str> = root
+    let unsupported: Vec<String> = root
         .extensions_required
         .iter()
-        .map(String::as_str)
-        .filter(|e| !SUPPORTED_EXTENSIONS.contains(e))
+        .filter(|e| !SUPPORTED_EXTENSIONS.contains(&e.as_str()))
+        .cloned()
         .collect();
     if !unsupported.is_empty() {
-        return Err(format!(
-            "the file requires extensions lodestar does not support: {} (supported: {})",
-            unsupported.join(", "),
-            SUPPORTED_EXTENSIONS.join(", ")
-        ));
+        return Err(LoadErrorKind::UnsupportedExtensions(unsupported));
     }
     let ignored: Vec<String> = root
         .extensions_used
@@ -302,7 +396,8 @@ fn load_inner(path: &Path, options: &LoadOptions) -> Result<Scene, String> {
                 return Err(format!(
                     "node {} has a non-finite transform",
                     describe(node.index(), node.name())
-                ));
+                )
+                .into());
             }
             for child in node.children() {
                 stack.push((child, world, depth + 1));
@@ -372,7 +467,8 @@ fn load_inner(path: &Path, options: &LoadOptions) -> Result<Scene, String> {
                     if !(yfov > 0.0 && yfov < std::f32::consts::PI) {
                         return Err(format!(
                             "camera '{name}' has yfov {yfov}: expected radians in (0, π)"
-                        ));
+                        )
+                        .into());
                     }
                     cameras.push(Camera::from_transform(name, world, yfov));
                 }
@@ -384,7 +480,8 @@ fn load_inner(path: &Path, options: &LoadOptions) -> Result<Scene, String> {
                             "camera '{name}' has xmag {} and ymag {}: expected positive \
                              half-width and half-height of the view",
                             mag.x, mag.y
-                        ));
+                        )
+                        .into());
                     }
                     cameras.push(Camera::from_transform(name, world, 0.0).with_orthographic(mag));
                 }

@@ -16,6 +16,28 @@ pub use material::{AlphaMode, Material, MaterialSample, TextureRef};
 pub use mesh::{Mesh, Triangle};
 pub use texture::{Texture, Wrap};
 
+pub use gltf::{BufferError, LoadError, LoadErrorKind};
+
+/// A `scene.camera` that names no camera of the scene; `cameras` are the scene's camera names
+/// in file order.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("no camera named or numbered '{selector}'; the scene has {}", camera_list(.cameras))]
+pub struct NoSuchCamera {
+    pub selector: String,
+    pub cameras: Vec<String>,
+}
+
+/// `0: 'a', 1: 'b'`, or `no cameras`.
+fn camera_list(names: &[String]) -> String {
+    if names.is_empty() {
+        return "no cameras".into();
+    }
+    let numbered: Vec<String> = (names.iter().enumerate())
+        .map(|(i, n)| format!("{i}: '{n}'"))
+        .collect();
+    numbered.join(", ")
+}
+
 use glam::Vec3;
 
 /// A punctual light in radiometric units (KHR_lights_punctual, converted at load).
@@ -109,7 +131,7 @@ impl Scene {
 
     /// Picks a camera by name or index (`""` = the first one), or frames the scene bounds when
     /// the file has no camera.
-    pub fn select_camera(&self, selector: &str) -> Result<Camera, String> {
+    pub fn select_camera(&self, selector: &str) -> Result<Camera, NoSuchCamera> {
         if selector.is_empty() {
             return Ok(self
                 .cameras
@@ -125,20 +147,10 @@ impl Scene {
         {
             return Ok(c.clone());
         }
-        let names: Vec<String> = self
-            .cameras
-            .iter()
-            .enumerate()
-            .map(|(i, c)| format!("{i}: '{}'", c.name))
-            .collect();
-        Err(format!(
-            "no camera named or numbered '{selector}'; the scene has {}",
-            if names.is_empty() {
-                "no cameras".to_string()
-            } else {
-                names.join(", ")
-            }
-        ))
+        Err(NoSuchCamera {
+            selector: selector.to_string(),
+            cameras: self.cameras.iter().map(|c| c.name.clone()).collect(),
+        })
     }
 
     /// A camera of the user's own at `position` (file world space), looking at `target` (the
