@@ -201,8 +201,17 @@ mod tests {
         assert!((e.rel_mse - expect).abs() < 1e-6, "{}", e.rel_mse);
         assert!((e.mse - 0.01).abs() < 1e-6);
         assert!((e.mean_ratio - 1.2).abs() < 1e-6);
-        assert!(compare(&v, &r[..1]).is_err());
-        assert!(compare(&[], &[]).is_err());
+        assert_eq!(
+            compare(&v, &r[..1]).unwrap_err(),
+            MetricsError::PixelCounts {
+                image: v.len(),
+                reference: 1
+            }
+        );
+        assert_eq!(
+            compare(&[], &[]).unwrap_err().to_string(),
+            "image has 0 pixels, reference 0"
+        );
     }
 
     #[test]
@@ -288,7 +297,10 @@ mod tests {
         assert!(e.rel_mse.is_nan());
         assert_eq!(e.nonfinite_pixels, 1);
         assert_eq!(e.rel_mse_trimmed, 0.0);
-        assert!(compare_with(&v, &r, 1.0).is_err());
+        assert_eq!(
+            compare_with(&v, &r, 1.0).unwrap_err(),
+            MetricsError::Discard(1.0)
+        );
         assert!(compare_with(&v, &r, -0.1).is_err());
     }
 }

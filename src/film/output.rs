@@ -517,6 +517,55 @@ mod tests {
         );
     }
 
+    /// Refused outputs come back as variants naming the path (and, through a symlink or for
+    /// a named flag, what led there); the text is unchanged.
+    #[test]
+    fn output_errors_name_the_path() {
+        let dir = tempfile::tempdir().unwrap();
+        let e = check_writable(dir.path()).unwrap_err();
+        assert!(
+            matches!(&e, OutputError::Directory { path } if path == dir.path()),
+            "{e:?}"
+        );
+        assert_eq!(
+            e.to_string(),
+            format!(
+                "cannot write the output {}: it is a directory (give a file name)",
+                dir.path().display()
+            )
+        );
+        let link = dir.path().join("link.exr");
+        std::os::unix::fs::symlink(dir.path(), &link).unwrap();
+        let e = check_writable(&link).unwrap_err();
+        match &e {
+            OutputError::ViaSymlink { link: l, source } => {
+                assert_eq!(l, &link);
+                assert!(
+                    matches!(**source, OutputError::Directory { .. }),
+                    "{source:?}"
+                );
+            }
+            other => panic!("{other:?}"),
+        }
+        assert!(
+            e.to_string()
+                .ends_with(&format!("(the symlink {} names it)", link.display()))
+        );
+        let a = dir.path().join("a.exr");
+        let e = check_outputs(&[("--out", a.clone()), ("--stats", a.clone())]).unwrap_err();
+        assert!(
+            matches!(&e, OutputError::SameFile { what, other, path } if what == "--stats" && other == "--out" && *path == a),
+            "{e:?}"
+        );
+        let e = check_outputs(&[("--out", dir.path().join("missing/x.exr"))]).unwrap_err();
+        assert!(
+            matches!(&e, OutputError::Named { what, source } if what == "--out" && matches!(**source, OutputError::Unwritable { .. })),
+            "{e:?}"
+        );
+        let e = read_exr_rgb(&dir.path().join("none.exr")).unwrap_err();
+        assert!(matches!(e, OutputError::ReadExr { .. }), "{e:?}");
+    }
+
     /// A write that succeeds replaces the file; one that fails leaves the old one — and no
     /// temporary file either way.
     #[test]

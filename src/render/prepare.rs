@@ -177,3 +177,39 @@ pub fn prepare_scene(
         load_time,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A `scene.camera` the scene lacks, and a config without a scene file, are their own
+    /// variants; the camera's lists the scene's cameras.
+    #[test]
+    fn prepare_errors_are_typed() {
+        let mut config = Config::default();
+        config.scene.camera = "overview".into();
+        let scene = crate::scene::procedural::mixed_lights_scene(1);
+        let cameras: Vec<String> = scene.cameras.iter().map(|c| c.name.clone()).collect();
+        let e = match prepare_scene(scene, &config, Duration::ZERO) {
+            Err(e) => e,
+            Ok(_) => panic!("a camera the scene lacks must be refused"),
+        };
+        match &e {
+            PrepareError::Camera(c) => {
+                assert_eq!(c.selector, "overview");
+                assert_eq!(c.cameras, cameras);
+            }
+            other => panic!("{other:?}"),
+        }
+        assert!(
+            e.to_string().starts_with(
+                "scene.camera: no camera named or numbered 'overview'; the scene has "
+            ),
+            "{e}"
+        );
+        assert!(matches!(
+            prepare(&Config::default()),
+            Err(PrepareError::NoSceneFile)
+        ));
+    }
+}

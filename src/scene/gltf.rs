@@ -1477,6 +1477,116 @@ where
 mod tests {
     use super::*;
 
+    /// A one-triangle glTF whose buffer is the external file `uri`, `byte_length` long.
+    fn external_buffer_gltf(uri: &str, byte_length: usize) -> String {
+        format!(
+            r#"{{"asset": {{"version": "2.0"}},
+  "scenes": [{{"nodes": [0]}}], "nodes": [{{"mesh": 0}}],
+  "meshes": [{{"primitives": [{{"attributes": {{"POSITION": 0}}}}]}}],
+  "buffers": [{{"byteLength": {byte_length}, "uri": "{uri}"}}],
+  "bufferViews": [{{"buffer": 0, "byteLength": 36}}],
+  "accessors": [{{"bufferView": 0, "componentType": 5126, "count": 3, "type": "VEC3", "min": [0,0,0], "max": [1,1,0]}}]}}"#
+        )
+    }
+
+    /// Faults of the file itself and of its external buffers come back as their own variants,
+    /// carrying the glTF's path, the buffer's index and URI and the file it resolved to; the
+    /// text is the one-line message users see.
+    #[test]
+    fn load_errors_are_typed_and_name_the_files() {
+        let root = tempfile::tempdir().unwrap();
+        let dir = root.path().join("scene");
+        std::fs::create_dir(&dir).unwrap();
+        let scene = dir.join("s.gltf");
+
+        // A buffer file that is not there.
+        std::fs::write(&scene, external_buffer_gltf("gone.bin", 36)).unwrap();
+        let e = load(&scene, &LoadOptions::default()).unwrap_err();
+        assert_eq!(e.path, scene);
+        match &e.kind {
+            LoadErrorKind::Buffer {
+                index: 0,
+                uri,
+                source: BufferError::Read { file, source },
+            } => {
+                assert_eq!(uri, "gone.bin");
+                assert_eq!(file, &dir.join("gone.bin"));
+                assert_eq!(source.kind(), std::io::ErrorKind::NotFound);
+            }
+            other => panic!("a missing buffer file gave {other:?}"),
+        }
+        let text = e.to_string();
+        assert!(
+            text.starts_with(&format!(
+                "{}: buffer 0 ('gone.bin'): cannot read ",
+                scene.display()
+            )) && text.contains("gone.bin"),
+            "{text}"
+        );
+
+        // A buffer file shorter than its byteLength.
+        std::fs::write(dir.join("short.bin"), [0u8; 12]).unwrap();
+        std::fs::write(&scene, external_buffer_gltf("short.bin", 36)).unwrap();
+        let e = load(&scene, &LoadOptions::default()).unwrap_err();
+        assert!(
+            matches!(&e.kind, LoadErrorKind::ShortBuffer { index: 0, uri: Some(u), len: 12, byte_length: 36 } if u == "short.bin"),
+            "{e:?}"
+        );
+        assert!(
+            e.to_string()
+                .ends_with("buffer 0 ('short.bin'): holds 12 bytes but its byteLength is 36"),
+            "{e}"
+        );
+
+        // A buffer outside the glTF's folder, and a URI scheme that is not a file.
+        std::fs::write(&scene, external_buffer_gltf("../outside.bin", 36)).unwrap();
+        std::fs::write(root.path().join("outside.bin"), [0u8; 36]).unwrap();
+        let e = load(&scene, &LoadOptions::default()).unwrap_err();
+        assert!(
+            matches!(&e.kind, LoadErrorKind::Buffer { source: BufferError::OutsideFolder { folder, .. }, .. } if *folder == dir),
+            "{e:?}"
+        );
+        let allowed = LoadOptions {
+            allow_external_paths: true,
+            ..LoadOptions::default()
+        };
+        assert!(load(&scene, &allowed).is_ok());
+        std::fs::write(
+            &scene,
+            external_buffer_gltf("https://example.com/a.bin", 36),
+        )
+        .unwrap();
+        let e = load(&scene, &LoadOptions::default()).unwrap_err();
+        assert!(
+            matches!(
+                &e.kind,
+                LoadErrorKind::Buffer {
+                    source: BufferError::Scheme,
+                    ..
+                }
+            ),
+            "{e:?}"
+        );
+
+        // The glTF itself missing, not JSON, or requiring an unknown extension.
+        let e = load(&dir.join("none.gltf"), &LoadOptions::default()).unwrap_err();
+        assert!(matches!(e.kind, LoadErrorKind::Read(_)), "{e:?}");
+        std::fs::write(&scene, "{ not json").unwrap();
+        let e = load(&scene, &LoadOptions::default()).unwrap_err();
+        assert!(matches!(e.kind, LoadErrorKind::NotGltf(_)), "{e:?}");
+        assert!(e.to_string().contains("not a valid glTF 2.0 file"), "{e}");
+        std::fs::write(
+            &scene,
+            r#"{"asset": {"version": "2.0"}, "extensionsUsed": ["EXT_magic"], "extensionsRequired": ["EXT_magic"]}"#,
+        )
+        .unwrap();
+        let e = load(&scene, &LoadOptions::default()).unwrap_err();
+        assert!(
+            matches!(&e.kind, LoadErrorKind::UnsupportedExtensions(x) if x == &["EXT_magic".to_string()]),
+            "{e:?}"
+        );
+    }
+
     /// Four quads' worth of vertices in one POSITION accessor, indexed by four primitives (as
     /// exporters write one buffer per mesh), under two nodes with different transforms.
     #[test]
