@@ -26,6 +26,17 @@
 //! | [`checkpoint`] | the saved render state (checkpoints and shards), with a CRC-32 of its body |
 //! | [`shard`] | render farms: shards of a render's sample indices, and their exact merge |
 //! | [`compare`] | error metrics, reference renders, equal-time comparisons, plots, reports |
+//!
+//! ## Errors
+//!
+//! Every module that reads input returns its own error type (`thiserror`), whose variants carry
+//! the facts — the file, the key or object, what was expected, the io or parse error as the
+//! `source` — and whose text is the one-line message the command line prints:
+//! [`config::ConfigError`], [`scene::LoadError`] (with [`scene::LoadErrorKind`]),
+//! [`scene::NoSuchCamera`], [`checkpoint::CheckpointError`], [`shard::ShardError`],
+//! [`shard::MergeError`], [`film::output::OutputError`], [`memory::MemoryError`],
+//! [`render::PrepareError`], [`render::WriteError`] and [`compare::CompareError`]. Errors
+//! of a module below are wrapped (or passed through unchanged), never flattened to text.
 
 // `!(x > 0.0)` is deliberate throughout: unlike `x <= 0.0` it also rejects NaN, which is how
 // invalid values are stopped at their source.
