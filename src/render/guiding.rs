@@ -453,3 +453,33 @@ pub fn filtered_luminance(film: &Film) -> Vec<f32> {
     }
     out
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use glam::Vec3;
+
+    /// V̄ and C̄ give the gain √(C̄/V̄): every pixel's samples 1 and 3 (mean 2, sample variance
+    /// 2 per sample) over Ĩ = 2 and ε = 0.01 give V̄ = 2 / 4.01; with C̄ = 4, gain = √(8.02).
+    #[test]
+    fn image_efficiency_is_cost_over_relative_variance() {
+        let mut film = Film::new(4, 4);
+        for p in film.pixels.iter_mut() {
+            p.add(Vec3::splat(1.0), Vec3::ONE, Vec3::Z, 1.0);
+            p.add(Vec3::splat(3.0), Vec3::ONE, Vec3::Z, 1.0);
+        }
+        let estimate = vec![2.0; 16];
+        let (gain, eps) = image_efficiency(&film, &estimate, 4.0);
+        assert!((eps - 0.01).abs() < 1e-7);
+        let expected = (4.0f64 / (2.0 / 4.01)).sqrt() as f32;
+        assert!(
+            (gain - expected).abs() < 1e-4 * expected,
+            "{gain} vs {expected}"
+        );
+        // Nothing to tell from a film without variance.
+        assert_eq!(
+            image_efficiency(&Film::new(4, 4), &estimate, 4.0),
+            (0.0, 0.0)
+        );
+    }
+}
