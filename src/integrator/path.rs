@@ -607,7 +607,8 @@ impl<'a> PathTracer<'a> {
             Decision::Stop => {}
             Decision::Continue { survival } => st.beta /= survival,
             Decision::Split { n, q } => {
-                let room = if acc.tree_vertices >= MAX_TREE_VERTICES {
+                let cap = MAX_TREE_VERTICES.min(self.termination.tree_vertex_budget());
+                let room = if acc.tree_vertices >= cap {
                     0
                 } else {
                     MAX_TREE_PATHS - acc.paths

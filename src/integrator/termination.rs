@@ -213,8 +213,16 @@ pub enum Termination {
         fallback_depth: u32,
         gain: f32,
         epsilon: f32,
+        /// A camera sample's tree splits no more past this many vertices: a small multiple
+        /// of the mean cost of a camera sample (set with `gain`), so a misjudged factor
+        /// cannot multiply the time per sample (the path loop's fixed caps still apply).
+        tree_vertices: u32,
     },
 }
+
+/// Efficiency-aware splitting stops in a camera sample's tree past this many times the mean
+/// vertices of a camera sample.
+pub const EFFICIENCY_TREE_BUDGET: f32 = 4.0;
 
 /// Children one vertex may split into, at most (the cap the path loop's tree caps add to).
 pub const MAX_SPLIT: u32 = 8;
@@ -242,15 +250,40 @@ impl Termination {
                 fallback_depth: start_depth,
                 gain: 0.0,
                 epsilon: 0.0,
+                tree_vertices: u32::MAX,
             },
         }
     }
 
-    /// Sets the image-level factors of the efficiency-aware policy (no-op for others).
-    pub fn set_efficiency(&mut self, image_gain: f32, image_epsilon: f32) {
-        if let Termination::Efficiency { gain, epsilon, .. } = self {
+    /// Sets the image-level factors of the efficiency-aware policy (no-op for others): the
+    /// gain, ε and the mean vertices of a camera sample (which bounds its split trees to
+    /// [`EFFICIENCY_TREE_BUDGET`] times that).
+    pub fn set_efficiency(&mut self, image_gain: f32, image_epsilon: f32, mean_vertices: f32) {
+        if let Termination::Efficiency {
+            gain,
+            epsilon,
+            tree_vertices,
+            ..
+        } = self
+        {
             *gain = image_gain;
             *epsilon = image_epsilon;
+            *tree_vertices = if mean_vertices > 0.0 && mean_vertices.is_finite() {
+                (EFFICIENCY_TREE_BUDGET * mean_vertices)
+                    .ceil()
+                    .clamp(2.0, 1e9) as u32
+            } else {
+                u32::MAX
+            };
+        }
+    }
+
+    /// Vertices past which a camera sample's tree splits no more under this policy.
+    #[inline]
+    pub fn tree_vertex_budget(&self) -> u32 {
+        match self {
+            Termination::Efficiency { tree_vertices, .. } => *tree_vertices,
+            _ => u32::MAX,
         }
     }
 
@@ -308,6 +341,7 @@ impl Termination {
                 fallback_depth,
                 gain,
                 epsilon,
+                ..
             } if ctx.depth >= start_depth => {
                 let w = crate::color::luminance(ctx.throughput);
                 match (ctx.pixel_estimate, ctx.adjoint) {
@@ -563,14 +597,14 @@ mod tests {
         assert_eq!(t.at_vertex(&c, 0.05), throughput_roulette(&c, 0.05));
         assert_eq!(t.at_vertex(&c, 0.5), throughput_roulette(&c, 0.5));
         // q = 0.1 · 2 · 1 / √(0.25 + 0) = 0.4.
-        t.set_efficiency(1.0, 0.0);
+        t.set_efficiency(1.0, 0.0, 0.0);
         assert_eq!(t.at_vertex(&c, 0.3), Decision::Continue { survival: 0.4 });
         assert_eq!(t.at_vertex(&c, 0.45), Decision::Stop);
         // gain 10: q = 4, a split into ⌊4 + u⌋.
-        t.set_efficiency(10.0, 0.0);
+        t.set_efficiency(10.0, 0.0, 0.0);
         assert_eq!(t.at_vertex(&c, 0.5), Decision::Split { n: 4, q: 4.0 });
         // ε enters the denominator: √(0.25 + 0.75) = 1, q = 2.
-        t.set_efficiency(1.0, 0.75);
+        t.set_efficiency(1.0, 0.75, 0.0);
         let heavy = TerminationContext {
             throughput: Vec3::splat(1.0),
             ..c
@@ -582,5 +616,23 @@ mod tests {
             t.at_vertex(&first, 0.99),
             Decision::Continue { survival: 1.0 }
         );
+    }
+
+    /// The efficiency policy bounds a camera sample's split tree to a multiple of the mean
+    /// vertices of a camera sample; other policies leave it to the path loop's fixed caps.
+    #[test]
+    fn efficiency_tree_budget_follows_the_mean_cost() {
+        let mut t = Termination::new(RouletteKind::Efficiency, 5, 5.0, true);
+        assert_eq!(t.tree_vertex_budget(), u32::MAX);
+        t.set_efficiency(1.0, 0.01, 3.2);
+        assert_eq!(
+            t.tree_vertex_budget(),
+            (EFFICIENCY_TREE_BUDGET * 3.2).ceil() as u32
+        );
+        t.set_efficiency(1.0, 0.01, 0.0);
+        assert_eq!(t.tree_vertex_budget(), u32::MAX);
+        let mut w = Termination::new(RouletteKind::Adjoint, 5, 5.0, true);
+        w.set_efficiency(1.0, 0.01, 3.2);
+        assert_eq!(w.tree_vertex_budget(), u32::MAX);
     }
 }

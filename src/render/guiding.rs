@@ -111,6 +111,8 @@ pub struct GuidingLearner {
     efficiency: bool,
     gain: f32,
     epsilon: f32,
+    /// Mean vertices of a camera sample in the last training pass (0 before one).
+    mean_vertices: f32,
     /// The filtered pixel estimate (luminance), empty until the first pass.
     estimate: Vec<f32>,
     probability: f32,
@@ -167,6 +169,7 @@ impl GuidingLearner {
             efficiency: config.roulette() == crate::integrator::RouletteKind::Efficiency,
             gain: 0.0,
             epsilon: 0.0,
+            mean_vertices: 0.0,
             estimate: Vec::new(),
             probability: 1.0 - g.bsdf_fraction,
             min_roughness: g.min_roughness,
@@ -228,7 +231,9 @@ impl Learner for GuidingLearner {
                 },
             });
         }
-        tracer.termination.set_efficiency(self.gain, self.epsilon);
+        tracer
+            .termination
+            .set_efficiency(self.gain, self.epsilon, self.mean_vertices);
     }
 
     fn pixel_estimate(&self, pixel: u32) -> Option<f32> {
@@ -256,6 +261,7 @@ impl Learner for GuidingLearner {
         if self.efficiency && kept > 0 {
             // A camera sample costs its vertices plus one for the camera ray and the film.
             let cost = 1.0 + vertices as f64 / kept as f64;
+            self.mean_vertices = (vertices as f64 / kept as f64) as f32;
             (self.gain, self.epsilon) = image_efficiency(film, &self.estimate, cost);
         }
         let mut samples = Vec::with_capacity(n);
@@ -310,6 +316,7 @@ impl Learner for GuidingLearner {
             training_samples: self.training_samples,
             gain: self.gain,
             epsilon: self.epsilon,
+            mean_vertices: self.mean_vertices,
         })
         .ok()
     }
@@ -326,6 +333,7 @@ impl Learner for GuidingLearner {
         self.training_samples = s.training_samples;
         self.gain = s.gain;
         self.epsilon = s.epsilon;
+        self.mean_vertices = s.mean_vertices;
         Ok(())
     }
 
@@ -366,6 +374,8 @@ struct LearnerState {
     gain: f32,
     #[serde(default)]
     epsilon: f32,
+    #[serde(default)]
+    mean_vertices: f32,
 }
 
 /// A report of the guiding learner's state as a checkpoint holds it (`lodestar info
