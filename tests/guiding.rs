@@ -150,31 +150,34 @@ fn closed_furnace_is_exact_with_guiding_and_adjoint_roulette() {
 /// 3 threads (the field is merged in row order and trained on a fixed schedule).
 #[test]
 fn guided_render_is_independent_of_the_thread_count() {
-    let mut films = Vec::new();
-    for threads in ["1", "2", "3"] {
-        let t = format!("render.threads={threads}");
-        let c = shared(
-            "cornell",
-            &[
-                "render.width=48",
-                "render.height=32",
-                "render.spp=24",
-                "integrator.max_depth=8",
-                "guiding.enabled=true",
-                "integrator.rr=\"adjoint\"",
-                "guiding.split_threshold=1000",
-                &t,
-            ],
-        );
-        films.push(render(&c).0);
-    }
-    for f in &films[1..] {
-        let same = f
-            .pixels
-            .iter()
-            .zip(&films[0].pixels)
-            .all(|(a, b)| a.sum == b.sum && a.count == b.count);
-        assert!(same, "a guided render depends on the thread count");
+    for rr in ["integrator.rr=\"adjoint\"", "integrator.rr=\"efficiency\""] {
+        let mut films = Vec::new();
+        for threads in ["1", "2", "3"] {
+            let t = format!("render.threads={threads}");
+            let c = shared(
+                "cornell",
+                &[
+                    "render.width=48",
+                    "render.height=32",
+                    "render.spp=24",
+                    "integrator.max_depth=8",
+                    "guiding.enabled=true",
+                    rr,
+                    "integrator.splitting=true",
+                    "guiding.split_threshold=1000",
+                    &t,
+                ],
+            );
+            films.push(render(&c).0);
+        }
+        for f in &films[1..] {
+            let same = f
+                .pixels
+                .iter()
+                .zip(&films[0].pixels)
+                .all(|(a, b)| a.sum == b.sum && a.count == b.count);
+            assert!(same, "a guided render ({rr}) depends on the thread count");
+        }
     }
 }
 
@@ -183,6 +186,12 @@ fn guided_render_is_independent_of_the_thread_count() {
 /// estimate and the schedule's position are in the checkpoint.
 #[test]
 fn guided_resume_is_bit_identical() {
+    for rr in ["integrator.rr=\"adjoint\"", "integrator.rr=\"efficiency\""] {
+        guided_resume_is_bit_identical_with(rr);
+    }
+}
+
+fn guided_resume_is_bit_identical_with(rr: &str) {
     let d = tempfile::tempdir().unwrap();
     let scene = shared_scenes().join("cornell/cornell.gltf");
     let args = [
@@ -193,7 +202,9 @@ fn guided_resume_is_bit_identical() {
         "--guiding",
         "on",
         "--set",
-        "integrator.rr=\"adjoint\"",
+        rr,
+        "--set",
+        "integrator.splitting=true",
         "--set",
         "guiding.split_threshold=500",
         "--set",
@@ -205,7 +216,7 @@ fn guided_resume_is_bit_identical() {
     let differing = f.iter().zip(&r).filter(|(a, b)| a != b).count();
     assert_eq!(
         differing, 0,
-        "{differing} values of the resumed guided render differ"
+        "{differing} values of the resumed guided render ({rr}) differ"
     );
     assert_ne!(exr_bits(&part), f);
 }

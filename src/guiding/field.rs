@@ -162,6 +162,10 @@ pub struct Region {
     cost_sum: f64,
     #[serde(default)]
     outgoing_count: f64,
+    /// [`Region::roulette_factors`] as of the last update (derived; rebuilt after a
+    /// checkpoint is read), so a vertex does no division or square root for it.
+    #[serde(skip)]
+    roulette: Option<(f32, f32)>,
     /// The learned guide selection probability, once judged (see [`Region::selection`]).
     #[serde(default)]
     selection: Option<f32>,
@@ -245,6 +249,7 @@ impl Region {
             outgoing_sq: 0.0,
             cost_sum: 0.0,
             outgoing_count: 0.0,
+            roulette: None,
             selection: None,
             product_bins: Vec::new(),
             products: Vec::new(),
@@ -428,10 +433,16 @@ impl Region {
     /// √(Var[L_o] / E[C])), the root second moment and the root variance of the
     /// (albedo-normalised) radiance leaving a vertex towards the previous one, each over the
     /// root of the cost (vertices) of the path tree from it — Rath et al. 2022's M₂/C and V/C.
-    /// `None` below `min_samples` samples or where no light left.
+    /// `None` below `min_samples` samples (inherited share included) or where no light left.
+    /// Computed once per update.
+    #[inline]
     pub fn roulette_factors(&self, min_samples: f64) -> Option<(f32, f32)> {
+        self.roulette.filter(|_| self.outgoing_count >= min_samples)
+    }
+
+    fn compute_roulette_factors(&self) -> Option<(f32, f32)> {
         let n = self.outgoing_count;
-        if n < min_samples || !(self.cost_sum > 0.0) {
+        if !(n > 0.0) || !(self.cost_sum > 0.0) {
             return None;
         }
         let (m1, m2, c) = (
@@ -514,6 +525,7 @@ impl Region {
         c.outgoing_sq = self.outgoing_sq * INHERITED_RADIANCE;
         c.cost_sum = self.cost_sum * INHERITED_RADIANCE;
         c.outgoing_count = self.outgoing_count * INHERITED_RADIANCE;
+        c.roulette = c.compute_roulette_factors();
         c.selection = self.selection;
         c.product_bins = self.product_bins.clone();
         c.products = self.products.clone();
@@ -551,6 +563,7 @@ impl Region {
         if directional {
             fit_step(&mut self.mixture, &mut self.stats, &samples, fit);
         }
+        self.roulette = self.compute_roulette_factors();
     }
 }
 
@@ -672,12 +685,13 @@ impl GuidingField {
         }
     }
 
-    /// Recomputes the regions' cached guide products (not stored in checkpoints) from their
-    /// mixtures, after deserialisation.
+    /// Recomputes the regions' cached guide products and roulette factors (not stored in
+    /// checkpoints) from their mixtures and moments, after deserialisation.
     pub fn rebuild_caches(&mut self) {
-        self.regions
-            .par_iter_mut()
-            .for_each(|r| r.rebuild_products());
+        self.regions.par_iter_mut().for_each(|r| {
+            r.rebuild_products();
+            r.roulette = r.compute_roulette_factors();
+        });
     }
 
     pub fn update(&mut self, samples: &[TrainingSample]) {

@@ -112,14 +112,8 @@ impl WeightWindow {
                 Decision::Stop
             };
         }
-        if splitting && w > self.upper && max_split > 1 {
-            let q = (w / self.upper).min(max_split as f32);
-            let n = ((q + u) as u32).clamp(1, max_split);
-            return if n == 1 && q < 1.0 + f32::EPSILON {
-                Decision::Continue { survival: 1.0 }
-            } else {
-                Decision::Split { n, q }
-            };
+        if splitting && w > self.upper {
+            return decide_factor(w / self.upper, u, true, max_split);
         }
         Decision::Continue { survival: 1.0 }
     }
