@@ -58,7 +58,7 @@ pub struct Bsdf {
     /// Thin-walled transmission (no refraction) rather than a solid interface.
     thin: bool,
     /// The diffuse lobe's own shading normal (world space) when it differs from the frame's:
-    /// the frame's normal is bent for the specular lobes only (see `with_diffuse_normal`).
+    /// the frame's normal is bent for the specular lobes only (see `set_diffuse_normal`).
     diffuse_normal: Option<Vec3>,
     /// Lobe selection probabilities: diffuse, specular, glass.
     p: [f32; 3],
@@ -75,6 +75,7 @@ fn mirror_z(v: Vec3) -> Vec3 {
 impl Bsdf {
     /// Builds the BSDF for material parameters `m` in shading frame `frame`, with geometric
     /// normal `ng`, for light leaving towards `wo` (world space).
+    #[inline(always)]
     pub fn new(m: &MaterialSample, frame: Frame, ng: Vec3, wo_world: Vec3) -> Self {
         let metallic = m.metallic;
         let t = m.transmission;
@@ -129,10 +130,16 @@ impl Bsdf {
     /// diffuse lobe keeps the normal the mesh or normal map gives it (as Cycles' Principled
     /// BSDF does). Without this, strongly normal-mapped rims of glossy materials came out
     /// 20–29% brighter than Cycles renders them.
-    pub fn with_diffuse_normal(mut self, n: Vec3) -> Self {
+    #[inline]
+    pub fn set_diffuse_normal(&mut self, n: Vec3) {
         if n != self.frame.n {
             self.diffuse_normal = Some(n);
         }
+    }
+
+    /// [`Self::set_diffuse_normal`], by value.
+    pub fn with_diffuse_normal(mut self, n: Vec3) -> Self {
+        self.set_diffuse_normal(n);
         self
     }
 

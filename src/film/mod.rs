@@ -223,12 +223,6 @@ impl Film {
         let s: DVec3 = self.pixels.iter().map(|p| p.mean().as_dvec3()).sum();
         (s / self.pixels.len().max(1) as f64).as_vec3()
     }
-
-    /// One row, mutable.
-    pub fn row_mut(&mut self, y: u32) -> &mut [Pixel] {
-        let w = self.width as usize;
-        &mut self.pixels[y as usize * w..(y as usize + 1) * w]
-    }
 }
 
 #[cfg(test)]

@@ -413,7 +413,9 @@ impl<'a> PathTracer<'a> {
         let m = material.evaluate(&sh.uv, &scene.textures);
         let (ng, ns, ns_diffuse) = orient_normals(&m, &sh, wo);
         let frame = Frame::from_normal(ns);
-        let bsdf = Bsdf::new(&m, frame, ng, wo).with_diffuse_normal(ns_diffuse);
+        let mut bsdf = Bsdf::new(&m, frame, ng, wo);
+        // In place: the BSDF is a few hundred bytes, and a by-value builder copied it twice.
+        bsdf.set_diffuse_normal(ns_diffuse);
         if st.depth == 0 {
             out.albedo = bsdf.albedo();
         }
@@ -852,7 +854,7 @@ fn record_vertex<R: PathRecorder>(
 /// Orients the frame. Opaque surfaces shade on the side the ray came from; glass keeps the
 /// outward normal so the BSDF knows inside from outside. Returns the geometric normal, the
 /// shading normal of the specular lobes and that of the diffuse lobe.
-#[inline]
+#[inline(always)]
 fn orient_normals(m: &crate::scene::MaterialSample, sh: &Shading, wo: Vec3) -> (Vec3, Vec3, Vec3) {
     let (mut ng, mut ns) = (sh.ng, sh.ns);
     if m.transmission <= 0.0 && !sh.front {

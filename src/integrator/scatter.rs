@@ -254,7 +254,7 @@ impl<'b> Scatter<'b> {
     /// Samples the next direction from `u_lobe` (strategy and lobe choice) and `u` (direction).
     /// Unguided, this is exactly the BSDF's sample. Guided, `u_lobe` first chooses between the
     /// guide (below α) and the BSDF and is then rescaled to [0, 1) for the chosen strategy.
-    #[inline]
+    #[inline(always)]
     pub fn sample(&self, wo: Vec3, u_lobe: f32, u: Vec2) -> Option<ScatterSample> {
         let Some(g) = &self.guide else {
             return self.bsdf.sample(wo, u_lobe, u).map(|s| plain(s, false));

@@ -290,6 +290,8 @@ pub fn render_with<L: Learner>(
     let mut checkpoint_error: Option<String> = None;
     let mut last_checkpoint = Instant::now();
     let base = prepared.tracer(config);
+    // The pass renders into this second film; the two swap when a pass completes.
+    let mut back = film.clone();
     let stop_reason = loop {
         if control.cancel.is_cancelled() {
             break StopReason::Interrupted;
@@ -320,7 +322,7 @@ pub fn render_with<L: Learner>(
             pass: passes,
             shard,
         };
-        let out = match pass::run_pass(&pool, &film, &plan, &input, &*learner, &abort) {
+        let out = match pass::run_pass(&pool, &film, &mut back, &plan, &input, &*learner, &abort) {
             Ok(out) => out,
             Err(failure) => {
                 let (reason, e) = stop_for(failure, &control.cancel, &film);
@@ -328,9 +330,7 @@ pub fn render_with<L: Learner>(
                 break reason;
             }
         };
-        for (y, row) in out.rows.iter().enumerate() {
-            film.row_mut(y as u32).copy_from_slice(row);
-        }
+        std::mem::swap(&mut film, &mut back);
         counts.add(&out.counts);
         passes += 1;
         planner.completed(&film, total, pass_start.elapsed().as_secs_f64(), learning);

@@ -1,20 +1,22 @@
-//! One pass: every row of the film rendered in parallel into copies of the rows, with one
-//! learner recorder per row. The copies replace the film only when the whole pass finished,
-//! so an interrupted, timed-out or failed pass is dropped cleanly, never half-counted.
+//! One pass: every row of the film rendered in parallel into the same row of a second film
+//! (the back buffer: the row is copied there, then the pass's samples are added), with one
+//! learner recorder per row. The driver swaps the two films only when the whole pass
+//! finished, so an interrupted, timed-out or failed pass is dropped cleanly, never
+//! half-counted. The back buffer lives as long as the render: a pass allocates nothing and
+//! copies each row once, in parallel, just before its samples are added to it (the pixels
+//! are then warm in the cache).
 
 use super::learner::Learner;
 use super::plan::PassPlan;
-use crate::film::{Film, Pixel};
+use crate::film::Film;
 use crate::integrator::{PathContext, PathRecorder, PathTracer, RayCounts, SampleResult};
 use crate::sampling::SampleStream;
 use crate::scene::Camera;
 use glam::Vec2;
 use rayon::prelude::*;
 
-/// What a completed pass produced.
+/// What a completed pass produced (its pixels are in the back buffer).
 pub struct PassOutput<R> {
-    /// The rendered rows, in order.
-    pub rows: Vec<Vec<Pixel>>,
     pub counts: RayCounts,
     /// The learner's recorders, one per row, in row order.
     pub recorders: Vec<R>,
@@ -38,26 +40,37 @@ pub struct PassInput<'a> {
     pub shard: crate::shard::Shard,
 }
 
-/// Renders one pass of `plan` over `film` on `pool`; `abort` is polled per row.
+/// Renders one pass of `plan` over `film` on `pool` into `back` (a film of the same size,
+/// whose old contents are overwritten row by row); `abort` is polled per row. On success
+/// `back` holds `film` plus this pass's samples; on failure its contents are unspecified.
 pub fn run_pass<L: Learner>(
     pool: &rayon::ThreadPool,
     film: &Film,
+    back: &mut Film,
     plan: &PassPlan,
     input: &PassInput,
     learner: &L,
     abort: &(dyn Fn() -> bool + Sync),
 ) -> Result<PassOutput<L::Recorder>, PassFailure> {
     let (w, h) = (film.width, film.height);
-    let rows: Vec<u32> = (0..h).collect();
+    assert_eq!(
+        (back.width, back.height),
+        (w, h),
+        "back buffer of another size"
+    );
     let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
         pool.install(|| {
-            rows.par_iter()
-                .map(|&y| {
+            back.pixels
+                .par_chunks_mut(w as usize)
+                .zip(film.pixels.par_chunks(w as usize))
+                .enumerate()
+                .map(|(y, (row, old))| {
+                    let y = y as u32;
                     if abort() {
                         return None;
                     }
                     let start = (y * w) as usize;
-                    let mut row: Vec<Pixel> = film.pixels[start..start + w as usize].to_vec();
+                    row.copy_from_slice(old);
                     let mut counts = RayCounts::default();
                     let mut recorder = learner.recorder(y);
                     for (x, px) in row.iter_mut().enumerate() {
@@ -81,7 +94,7 @@ pub fn run_pass<L: Learner>(
                             px.add(r.radiance, r.albedo, r.normal, r.depth);
                         }
                     }
-                    Some((row, counts, recorder))
+                    Some((counts, recorder))
                 })
                 .collect::<Vec<_>>()
         })
@@ -96,13 +109,11 @@ pub fn run_pass<L: Learner>(
         )
     })?;
     let mut out = PassOutput {
-        rows: Vec::with_capacity(rows_out.len()),
         counts: RayCounts::default(),
         recorders: Vec::with_capacity(rows_out.len()),
     };
     for r in rows_out {
-        let (row, counts, recorder) = r.ok_or(PassFailure::Aborted)?;
-        out.rows.push(row);
+        let (counts, recorder) = r.ok_or(PassFailure::Aborted)?;
         out.counts.add(&counts);
         out.recorders.push(recorder);
     }

@@ -214,7 +214,7 @@ impl Material {
     }
 
     /// Resolves the parameters at a surface point with TEXCOORD sets `uvs`.
-    #[inline]
+    #[inline(always)]
     pub fn evaluate(&self, uvs: &[Vec2; 2], textures: &[Texture]) -> MaterialSample {
         let mut base = self.base_color;
         if let Some(t) = self.base_color_texture {
