@@ -306,7 +306,13 @@ pub fn write_exr(
     let layer = Layer::new(
         (w, h),
         LayerAttributes::named("lodestar"),
-        Encoding::FAST_LOSSLESS,
+        // Increasing tile order: the file's bytes are then a function of the pixels (the
+        // default, unspecified order writes tiles as the parallel compressor finishes them,
+        // so two identical renders gave different files).
+        Encoding {
+            line_order: exr::meta::attribute::LineOrder::Increasing,
+            ..Encoding::FAST_LOSSLESS
+        },
         AnyChannels::sort(SmallVec::from_vec(channels)),
     );
     let image = Image::from_layer(layer);
@@ -514,6 +520,33 @@ mod tests {
             img.get_pixel(63, 32 + strip - 1).0,
             [0, 0, 0],
             "a tick at the maximum"
+        );
+    }
+
+    /// An EXR's bytes are a function of the film: tiles in increasing order, whatever order
+    /// the parallel compressor finishes them in (before, a 512² render written twice gave
+    /// different files three times out of three).
+    #[test]
+    fn exr_bytes_are_deterministic() {
+        let mut film = Film::new(512, 300);
+        for (i, p) in film.pixels.iter_mut().enumerate() {
+            let v = ((i * 2654435761) % 1000) as f32 / 100.0;
+            p.add(Vec3::new(v, 0.5 * v, 0.1), Vec3::ONE, Vec3::Z, 1.0);
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let est = super::super::adaptive::ErrorEstimator::Variance;
+        let bytes: Vec<Vec<u8>> = (0..4)
+            .map(|k| {
+                let path = dir.path().join(format!("{k}.exr"));
+                write_exr(&film, &[Aov::Variance, Aov::Albedo], est, &path).unwrap();
+                std::fs::read(&path).unwrap()
+            })
+            .collect();
+        assert!(bytes.iter().all(|b| *b == bytes[0]));
+        let meta = exr::meta::MetaData::read_from_file(dir.path().join("0.exr"), false).unwrap();
+        assert_eq!(
+            meta.headers[0].line_order,
+            exr::meta::attribute::LineOrder::Increasing
         );
     }
 
