@@ -192,7 +192,12 @@ impl VmfMixture {
 
     /// A single uniform lobe (κ = 0): the density 1/(4π).
     pub fn uniform() -> Self {
-        Self::new_fibonacci(1, 0.0)
+        // `new_fibonacci(1, 0.0)` without its trigonometry (the path loop makes one per
+        // guided camera sample): the one point of that set is +x.
+        let mut m = Self::empty();
+        m.len = 1;
+        m.set(0, Vec3::X, 0.0, 1.0);
+        m
     }
 
     /// A mixture from explicit lobes: means are normalised, κ clamped to [0, [`KAPPA_MAX`]],
@@ -1033,6 +1038,13 @@ mod tests {
             let total = integrate_sphere(|w| m.pdf(w), 32, 64);
             assert!((total - 1.0).abs() < 1e-3, "fibonacci {k}: {total}");
         }
+    }
+
+    #[test]
+    fn uniform_is_the_one_point_fibonacci_set() {
+        let (a, b) = (VmfMixture::uniform(), VmfMixture::new_fibonacci(1, 0.0));
+        assert_eq!(a.len(), 1);
+        assert_eq!(format!("{a:?}"), format!("{b:?}"));
     }
 
     #[test]
