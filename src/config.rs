@@ -143,6 +143,11 @@ pub struct GuidingConfig {
     /// Vertices whose BSDF has no diffuse part and a GGX roughness below this are not guided
     /// (a narrow lobe is better sampled by the BSDF).
     pub min_roughness: f32,
+    /// Try the learned technique against the plain path tracer in one training pass (half
+    /// the pixels each) and switch it off for the rest of the render if the plain tracer's
+    /// relative variance × cost per sample is lower. `false` keeps the technique whatever it
+    /// costs (for comparing techniques as they are).
+    pub verify: bool,
 }
 
 impl Default for GuidingConfig {
@@ -156,6 +161,7 @@ impl Default for GuidingConfig {
             training_passes: 8,
             max_samples_per_pass: 1_000_000,
             min_roughness: 0.1,
+            verify: true,
         }
     }
 }

@@ -700,11 +700,31 @@ fn run_render(args: &RenderArgs) -> Result<(), CliError> {
             100.0 * l.update_seconds / s.render_seconds.max(1e-9),
             100.0 * l.guided_share
         );
-        if let Some(p) = l.stopped_after {
-            eprintln!(
-                "{}: training stopped after pass {p}: it no longer paid (regions the paths visit do not guide, or paths rarely reach a vertex where roulette decides)",
-                l.name
-            );
+        match (l.trial, l.stopped_after) {
+            (Some(t), _) if !t.kept => eprintln!(
+                "{}: switched off after the trial in pass {}: the plain path tracer was more efficient (relative variance × seconds per sample {} vs {}); the plain tracer rendered the rest",
+                l.name,
+                t.pass,
+                trial_figure(t.technique),
+                trial_figure(t.plain)
+            ),
+            (trial, stopped) => {
+                if let Some(t) = trial {
+                    eprintln!(
+                        "{}: kept after the trial in pass {} (relative variance × seconds per sample {} vs the plain tracer's {})",
+                        l.name,
+                        t.pass,
+                        trial_figure(t.technique),
+                        trial_figure(t.plain)
+                    );
+                }
+                if let Some(p) = stopped {
+                    eprintln!(
+                        "{}: training stopped after pass {p}: it no longer paid (regions the paths visit do not guide, or paths rarely reach a vertex where roulette decides)",
+                        l.name
+                    );
+                }
+            }
         }
     }
     if s.invalid_samples > 0 {
@@ -1115,4 +1135,9 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+/// A trial's relative variance × seconds per sample, or why there is none.
+fn trial_figure(v: Option<f64>) -> String {
+    v.map_or_else(|| "(too few pixels)".into(), |v| format!("{v:.3e}"))
 }

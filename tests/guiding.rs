@@ -361,6 +361,31 @@ fn training_stops_early_where_the_guide_does_not_pay() {
     assert_eq!(f.learner.unwrap().stopped_after, None);
 }
 
+/// Under a time budget the technique is tried against the plain path tracer in one pass and
+/// kept where it pays (the indirect room, where guiding is several times more efficient);
+/// a sample-budget render has no trial (it stays a function of seed and sample count).
+#[test]
+fn the_trial_keeps_guiding_where_it_pays_and_only_under_a_time_budget() {
+    let base = [
+        "render.width=96",
+        "render.height=96",
+        "integrator.max_depth=18",
+        "guiding.enabled=true",
+    ];
+    let mut timed = base.to_vec();
+    timed.extend_from_slice(&["render.spp=0", "render.time=4"]);
+    let (_, room) = render(&shared("indirect_room", &timed));
+    let l = room.learner.expect("a learner ran");
+    let t = l.trial.expect("a trial ran");
+    assert!(t.kept, "{t:?}");
+    assert!(t.technique.unwrap() < t.plain.unwrap(), "{t:?}");
+    assert!(l.stopped_after.is_none());
+    let mut fixed = base.to_vec();
+    fixed.push("render.spp=32");
+    let (_, room) = render(&shared("indirect_room", &fixed));
+    assert_eq!(room.learner.unwrap().trial, None);
+}
+
 /// `lodestar info --checkpoint`: the report of a guided render's field names its regions,
 /// their learned selection probabilities (one count per region) and the training passes.
 #[test]

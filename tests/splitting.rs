@@ -191,6 +191,7 @@ fn recorded_incident_radiance_adds_up_to_the_sample() {
                     pixel,
                     pass: 0,
                     pixel_estimate: with_window.then_some(0.2),
+                    plain: false,
                 };
                 let mut counts = Default::default();
                 let r = tracer.li(

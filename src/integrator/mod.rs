@@ -34,6 +34,9 @@ pub struct PathContext {
     pub pass: u32,
     /// The pixel's estimated value (luminance) from earlier passes, if a learner provides one.
     pub pixel_estimate: Option<f32>,
+    /// Render this pixel with the plain tracer (the learner's trial of its technique against
+    /// the plain path tracer, [`PathTracer::plain_termination`]).
+    pub plain: bool,
 }
 
 /// One scattering vertex of a path, as a recorder sees it.
@@ -129,6 +132,8 @@ pub trait PathRecorder {
     fn ray_hit(&mut self, _id: VertexId, _t: f32, _le: Vec3, _c: Vec3) {}
     /// The camera sample is done; `radiance` is its estimate.
     fn end_path(&mut self, radiance: Vec3);
+    /// The camera samples that follow are pixel `pixel`'s (`ctx` its path context).
+    fn begin_pixel(&mut self, _ctx: &PathContext) {}
 }
 
 /// The recorder of a render without learning: does nothing, costs nothing.

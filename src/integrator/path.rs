@@ -66,6 +66,10 @@ pub struct PathTracer<'a> {
     pub adjoint: Option<f32>,
     /// Path guiding's field, when a learner has trained one.
     pub guide: Option<super::scatter::GuideField<'a>>,
+    /// The plain path tracer's termination, for pixels whose context says `plain`: they are
+    /// traced without guide or adjoint under this policy (a learner's trial, see
+    /// `render::guiding`). None: every pixel uses this tracer as it is.
+    pub plain_termination: Option<Termination>,
     test_alpha: bool,
 }
 
@@ -158,6 +162,7 @@ impl<'a> PathTracer<'a> {
             termination,
             adjoint: None,
             guide: None,
+            plain_termination: None,
             test_alpha,
         }
     }
@@ -308,6 +313,18 @@ impl<'a> PathTracer<'a> {
         counts: &mut RayCounts,
         recorder: &mut R,
     ) -> SampleResult {
+        if ctx.plain
+            && let Some(termination) = self.plain_termination
+        {
+            let plain = PathTracer {
+                termination,
+                adjoint: None,
+                guide: None,
+                plain_termination: None,
+                ..self.clone()
+            };
+            return plain.li(ray, ctx, stream, counts, recorder);
+        }
         let mut out = SampleResult::default();
         let mut acc = Accumulator {
             radiance: Vec3::ZERO,

@@ -48,8 +48,11 @@ pub trait VertexSink {
         true
     }
     fn take(&mut self, v: &RecordedVertex);
-    /// The camera sample whose vertices were just handed over is complete.
-    fn end_sample(&mut self) {}
+    /// The camera sample whose vertices were just handed over is complete; `radiance` is its
+    /// estimate (whether or not the sink kept its vertices).
+    fn end_sample(&mut self, _radiance: Vec3) {}
+    /// The camera samples that follow are pixel `ctx.pixel`'s.
+    fn begin_pixel(&mut self, _ctx: &super::PathContext) {}
 }
 
 /// Collects the path tree of the current camera sample and hands each vertex to its sink
@@ -126,7 +129,7 @@ impl<S: VertexSink> PathRecorder for IncidentRecorder<S> {
         self.spread(parent, c);
     }
 
-    fn end_path(&mut self, _radiance: Vec3) {
+    fn end_path(&mut self, radiance: Vec3) {
         // Children come after their parents: one backward sweep sums the tree sizes.
         for i in (0..self.current.len()).rev() {
             if let Some(p) = self.current[i].parent {
@@ -137,9 +140,13 @@ impl<S: VertexSink> PathRecorder for IncidentRecorder<S> {
         for v in &self.current {
             self.sink.take(v);
         }
-        self.sink.end_sample();
+        self.sink.end_sample(radiance);
         self.current.clear();
         self.active = self.sink.wants_current();
+    }
+
+    fn begin_pixel(&mut self, ctx: &super::PathContext) {
+        self.sink.begin_pixel(ctx);
     }
 }
 

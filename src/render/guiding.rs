@@ -14,7 +14,7 @@
 //! luminance after each training pass, box-filtered over 3×3 pixels so one noisy pixel does not
 //! drive the window (Vorba & Křivánek 2016 use a pre-pass image likewise).
 
-use super::learner::{Learner, LearnerStats};
+use super::learner::{Learner, LearnerStats, TrialOutcome};
 use crate::config::Config;
 use crate::film::Film;
 use crate::guiding::{FieldParams, GuidingField, StrategyRecord, TrainingSample};
@@ -36,10 +36,60 @@ pub struct GuidingSink {
     kept_samples: u64,
     kept_vertices: u64,
     decision_vertices: u64,
+    /// The trial's statistics per half (0: the learned technique, 1: the plain tracer) and
+    /// the current pixel's.
+    trial: [TrialHalf; 2],
+    pixel: PixelMoments,
+    /// Time each pixel (the trial pass only).
+    timing: bool,
+}
+
+/// One pixel's samples in the current pass: count, sum and sum of squares of the luminance,
+/// its estimate from earlier passes, which half of the trial it is in and when it started
+/// (trial passes only).
+#[derive(Clone, Copy, Default)]
+struct PixelMoments {
+    n: u32,
+    s1: f64,
+    s2: f64,
+    estimate: Option<f32>,
+    plain: bool,
+    started: Option<Instant>,
+}
+
+/// What a trial pass measured in one half of the pixels: the sum over pixels of the relative
+/// per-sample variance of the pass's own samples (over Ĩ² + ε, relMSE's normalisation), the
+/// pixels it summed, and the camera samples with the worker-thread seconds they took.
+#[derive(Clone, Copy, Debug, Default)]
+struct TrialHalf {
+    relative_variance: f64,
+    pixels: u64,
+    samples: u64,
+    seconds: f64,
+}
+
+impl TrialHalf {
+    fn add(&mut self, o: &TrialHalf) {
+        self.relative_variance += o.relative_variance;
+        self.pixels += o.pixels;
+        self.samples += o.samples;
+        self.seconds += o.seconds;
+    }
+
+    /// Relative variance per camera sample times seconds per camera sample, plus `extra`
+    /// seconds per sample (the technique's training): lower is better. None without enough
+    /// pixels to tell.
+    fn inefficiency(&self, extra: f64) -> Option<f64> {
+        if self.pixels < TRIAL_MIN_PIXELS || self.samples == 0 {
+            return None;
+        }
+        let variance = self.relative_variance / self.pixels as f64;
+        Some(variance * (self.seconds / self.samples as f64 + extra))
+    }
 }
 
 impl GuidingSink {
-    fn new(keep: f32, key: u64) -> Self {
+    fn new(keep: f32, key: u64, timing: bool) -> Self {
         let mut s = Self {
             samples: Vec::new(),
             keep,
@@ -49,9 +99,29 @@ impl GuidingSink {
             kept_samples: 0,
             kept_vertices: 0,
             decision_vertices: 0,
+            trial: [TrialHalf::default(); 2],
+            pixel: PixelMoments::default(),
+            timing,
         };
         s.keep_current = s.draw();
         s
+    }
+
+    /// Adds the current pixel's relative variance to its half of the trial.
+    fn flush_pixel(&mut self) {
+        let p = self.pixel;
+        if p.n >= 2 {
+            let n = f64::from(p.n);
+            let var = ((p.s2 - p.s1 * p.s1 / n) / (n - 1.0)).max(0.0);
+            let e = p.estimate.map_or(p.s1 / n, f64::from);
+            let r = var / (e * e + crate::compare::metrics::REL_MSE_EPSILON);
+            if r.is_finite() {
+                let h = &mut self.trial[p.plain as usize];
+                h.relative_variance += r;
+                h.pixels += 1;
+            }
+        }
+        self.pixel = PixelMoments::default();
     }
 
     /// A deterministic keep decision for camera sample `counter` of this row.
@@ -93,10 +163,39 @@ impl VertexSink for GuidingSink {
             });
         }
     }
-    fn end_sample(&mut self) {
+    fn begin_pixel(&mut self, ctx: &crate::integrator::PathContext) {
+        self.start_pixel(ctx);
+    }
+    fn end_sample(&mut self, radiance: glam::Vec3) {
+        if let Some(t) = self.pixel.started {
+            // This sample's time: since the pixel's previous sample ended (or it began).
+            let now = Instant::now();
+            let h = &mut self.trial[self.pixel.plain as usize];
+            h.seconds += (now - t).as_secs_f64();
+            h.samples += 1;
+            self.pixel.started = Some(now);
+        }
+        let l = f64::from(crate::color::luminance(radiance));
+        if l.is_finite() {
+            self.pixel.n += 1;
+            self.pixel.s1 += l;
+            self.pixel.s2 += l * l;
+        }
         self.kept_samples += self.keep_current as u64;
         self.counter += 1;
         self.keep_current = self.draw();
+    }
+}
+
+impl GuidingSink {
+    /// Starts pixel `ctx.pixel` (the trial statistics are per pixel).
+    fn start_pixel(&mut self, ctx: &crate::integrator::PathContext) {
+        self.flush_pixel();
+        self.pixel.estimate = ctx.pixel_estimate;
+        self.pixel.plain = ctx.plain;
+        if self.timing {
+            self.pixel.started = Some(Instant::now());
+        }
     }
 }
 
@@ -132,7 +231,22 @@ pub struct GuidingLearner {
     split_threshold: usize,
     /// Training stopped early after this many passes (see `after_pass`).
     stopped_after: Option<u32>,
+    /// Try the technique against the plain path tracer (`guiding.verify`), and the plain
+    /// tracer's termination policy; the trial's outcome once decided.
+    verify: bool,
+    plain_termination: crate::integrator::Termination,
+    trial: Option<TrialOutcome>,
+    /// Worker threads, and the seconds of the last update (the trial charges the technique
+    /// that training time per camera sample, in thread-seconds).
+    threads: usize,
+    last_update_seconds: f64,
 }
+
+/// Training passes done (1 + 2 + 4 = 7 spp) before the trial pass, which is then the next
+/// one (once the field has seen [`STOP_MIN_REGIONS`] regions' worth of samples).
+const TRIAL_MIN_PASSES: u32 = 3;
+/// Pixels a half of the trial needs (with two or more samples) to be judged.
+const TRIAL_MIN_PIXELS: u64 = 256;
 
 /// Passes (1 + 2 + 4 + 8 = 15 spp) before training may stop for lack of guided regions, and
 /// the share of a pass's vertices in guided regions below which it does.
@@ -191,7 +305,35 @@ impl GuidingLearner {
             learn_selection: g.selection == crate::config::GuideSelection::Learned,
             stopped_after: None,
             split_threshold: g.split_threshold,
+            // The trial judges by time, so it runs only where the render already depends
+            // on the machine's speed: under a time budget. A sample-budget render stays a
+            // function of the seed and the sample count.
+            verify: g.verify && config.render.time > 0.0,
+            threads: super::worker_threads(config.render.threads),
+            last_update_seconds: 0.0,
+            plain_termination: crate::integrator::Termination::new(
+                crate::integrator::RouletteKind::Throughput,
+                config.integrator.rr_depth,
+                config.integrator.rr_window,
+                false,
+            ),
+            trial: None,
         }
+    }
+
+    /// Is the coming pass the trial? (Once, while learning, after [`TRIAL_MIN_PASSES`]
+    /// passes and enough training samples.)
+    fn trial_due(&self) -> bool {
+        self.verify
+            && self.trial.is_none()
+            && self.is_learning()
+            && self.passes >= TRIAL_MIN_PASSES
+            && self.training_samples >= STOP_MIN_REGIONS * self.split_threshold as u64
+    }
+
+    /// Has the trial switched the technique off?
+    fn plain_won(&self) -> bool {
+        self.trial.is_some_and(|t| !t.kept)
     }
 
     pub fn field(&self) -> &GuidingField {
@@ -214,10 +356,17 @@ impl Learner for GuidingLearner {
 
     fn recorder(&self, row: u32) -> Self::Recorder {
         let key = mix64(self.seed ^ mix64((self.passes as u64) << 32 | row as u64));
-        IncidentRecorder::new(GuidingSink::new(self.keep, key))
+        IncidentRecorder::new(GuidingSink::new(self.keep, key, self.trial_due()))
     }
 
     fn configure<'a>(&'a self, tracer: &mut PathTracer<'a>) {
+        if self.plain_won() {
+            tracer.termination = self.plain_termination;
+            return;
+        }
+        if self.trial_due() {
+            tracer.plain_termination = Some(self.plain_termination);
+        }
         if self.field.updates() > 0 {
             tracer.guide = Some(GuideField {
                 field: &self.field,
@@ -236,6 +385,10 @@ impl Learner for GuidingLearner {
             .set_efficiency(self.gain, self.epsilon, self.mean_vertices);
     }
 
+    fn pixel_plain(&self, pixel: u32) -> bool {
+        self.trial_due() && mix64(self.seed ^ mix64(u64::from(pixel) | 1 << 40)) & 1 == 1
+    }
+
     fn pixel_estimate(&self, pixel: u32) -> Option<f32> {
         self.estimate
             .get(pixel as usize)
@@ -243,11 +396,42 @@ impl Learner for GuidingLearner {
             .filter(|&e| e > 0.0)
     }
 
-    fn after_pass(&mut self, film: &Film, recorders: Vec<Self::Recorder>, _spp: u32) {
+    fn after_pass(&mut self, film: &Film, mut recorders: Vec<Self::Recorder>, _spp: u32) {
         if !self.is_learning() {
             return;
         }
         let t0 = Instant::now();
+        if self.trial_due() {
+            let mut halves = [TrialHalf::default(); 2];
+            for r in &mut recorders {
+                r.sink.flush_pixel();
+                halves[0].add(&r.sink.trial[0]);
+                halves[1].add(&r.sink.trial[1]);
+            }
+            let training = self.last_update_seconds * self.threads as f64
+                / (halves[0].samples + halves[1].samples).max(1) as f64;
+            let (technique, plain) = (
+                halves[0].inefficiency(training),
+                halves[1].inefficiency(0.0),
+            );
+            let kept = match (technique, plain) {
+                (Some(t), Some(p)) => t <= p,
+                _ => true,
+            };
+            self.trial = Some(TrialOutcome {
+                pass: self.passes + 1,
+                technique,
+                plain,
+                kept,
+            });
+            if !kept {
+                // The plain path tracer renders the rest: nothing more to learn.
+                self.passes += 1;
+                self.stopped_after = Some(self.passes);
+                self.update_seconds += t0.elapsed().as_secs_f64();
+                return;
+            }
+        }
         if self.adjoint {
             self.estimate = filtered_luminance(film);
         }
@@ -298,7 +482,8 @@ impl Learner for GuidingLearner {
         {
             self.stopped_after = Some(self.passes);
         }
-        self.update_seconds += t0.elapsed().as_secs_f64();
+        self.last_update_seconds = t0.elapsed().as_secs_f64();
+        self.update_seconds += self.last_update_seconds;
     }
 
     fn is_learning(&self) -> bool {
@@ -317,6 +502,7 @@ impl Learner for GuidingLearner {
             gain: self.gain,
             epsilon: self.epsilon,
             mean_vertices: self.mean_vertices,
+            trial: self.trial,
         })
         .ok()
     }
@@ -334,6 +520,7 @@ impl Learner for GuidingLearner {
         self.gain = s.gain;
         self.epsilon = s.epsilon;
         self.mean_vertices = s.mean_vertices;
+        self.trial = s.trial;
         Ok(())
     }
 
@@ -355,6 +542,7 @@ impl Learner for GuidingLearner {
             memory_bytes: self.field.memory_bytes(),
             guided_share: 0.0,
             stopped_after: self.stopped_after,
+            trial: self.trial,
         })
     }
 }
@@ -376,6 +564,8 @@ struct LearnerState {
     epsilon: f32,
     #[serde(default)]
     mean_vertices: f32,
+    #[serde(default)]
+    trial: Option<TrialOutcome>,
 }
 
 /// A report of the guiding learner's state as a checkpoint holds it (`lodestar info
@@ -491,5 +681,88 @@ mod tests {
             image_efficiency(&Film::new(4, 4), &estimate, 4.0),
             (0.0, 0.0)
         );
+    }
+
+    /// The trial sink: a pixel's relative variance is its samples' sample variance over
+    /// Ĩ² + ε, added to its half (the plain half for a plain pixel), with every sample
+    /// counted and timed; pixels with one sample tell nothing.
+    #[test]
+    fn trial_sink_measures_each_half() {
+        let mut sink = GuidingSink::new(1.0, 7, true);
+        let ctx = |pixel, plain| crate::integrator::PathContext {
+            pixel,
+            pass: 3,
+            pixel_estimate: Some(2.0),
+            plain,
+        };
+        sink.begin_pixel(&ctx(0, false));
+        for l in [1.0, 3.0] {
+            sink.end_sample(Vec3::splat(l));
+        }
+        sink.begin_pixel(&ctx(1, true));
+        for l in [2.0, 2.0, 2.0] {
+            sink.end_sample(Vec3::splat(l));
+        }
+        sink.begin_pixel(&ctx(2, true));
+        sink.end_sample(Vec3::splat(5.0));
+        sink.flush_pixel();
+        let [t, p] = sink.trial;
+        assert!((t.relative_variance - 2.0 / 4.01).abs() < 1e-9, "{t:?}");
+        assert_eq!((t.pixels, t.samples), (1, 2));
+        assert_eq!((p.relative_variance, p.pixels, p.samples), (0.0, 1, 4));
+        assert!(t.seconds > 0.0 && p.seconds > 0.0);
+    }
+
+    /// Relative variance × seconds per sample decides; the technique carries its training
+    /// cost per sample; a half with too few pixels cannot be judged.
+    #[test]
+    fn trial_judges_variance_times_time() {
+        let half = |relative_variance: f64, seconds: f64| TrialHalf {
+            relative_variance,
+            pixels: 1000,
+            samples: 8000,
+            seconds,
+        };
+        // Half the variance at 1.5× the time per sample: better.
+        let (t, p) = (half(100.0, 1.5), half(200.0, 1.0));
+        assert!(t.inefficiency(0.0).unwrap() < p.inefficiency(0.0).unwrap());
+        // …but not once training adds 2× a plain sample's time.
+        let plain_sample = 1.0 / 8000.0;
+        assert!(t.inefficiency(2.0 * plain_sample).unwrap() > p.inefficiency(0.0).unwrap());
+        let few = TrialHalf {
+            pixels: TRIAL_MIN_PIXELS - 1,
+            ..half(1.0, 1.0)
+        };
+        assert_eq!(few.inefficiency(0.0), None);
+    }
+
+    /// Only a time-budgeted render has a trial, in one pass, with half the pixels plain.
+    #[test]
+    fn trial_pass_renders_half_the_pixels_plain() {
+        let mut config = Config::default();
+        config.guiding.enabled = true;
+        let bounds = (Vec3::ZERO, Vec3::ONE);
+        let mut timed = config.clone();
+        timed.render.time = 10.0;
+        for (c, trial) in [(&config, false), (&timed, true)] {
+            let mut l = GuidingLearner::new(c, bounds);
+            assert!(!l.trial_due());
+            l.passes = TRIAL_MIN_PASSES;
+            l.training_samples = STOP_MIN_REGIONS * l.split_threshold as u64;
+            assert_eq!(l.trial_due(), trial);
+            let plain = (0..65536).filter(|&p| l.pixel_plain(p)).count();
+            if trial {
+                assert!((plain as f64 / 65536.0 - 0.5).abs() < 0.01, "{plain}");
+            } else {
+                assert_eq!(plain, 0);
+            }
+            l.trial = Some(TrialOutcome {
+                pass: 4,
+                technique: Some(2.0),
+                plain: Some(1.0),
+                kept: false,
+            });
+            assert!(!l.trial_due() && !l.pixel_plain(1) && l.plain_won());
+        }
     }
 }

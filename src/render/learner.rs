@@ -26,6 +26,23 @@ pub struct LearnerStats {
     /// Training stopped after this many passes because the learned structure no longer paid
     /// (None: it trained on its full schedule, or still does).
     pub stopped_after: Option<u32>,
+    /// The trial of the learned technique against the plain path tracer, once decided.
+    pub trial: Option<TrialOutcome>,
+}
+
+/// A learner's trial of its technique against the plain path tracer: in one training pass
+/// half the pixels (chosen by a hash of the pixel index) render plain, and each half's
+/// relative variance times cost per camera sample is measured from that pass's own samples.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TrialOutcome {
+    /// The pass (1-based) the trial ran in.
+    pub pass: u32,
+    /// Relative variance × cost per camera sample of the technique's half and of the plain
+    /// half (None: too few pixels to tell).
+    pub technique: Option<f64>,
+    pub plain: Option<f64>,
+    /// Did the technique stay on? (Off: the plain path tracer renders the rest.)
+    pub kept: bool,
 }
 
 /// A technique that learns between passes.
@@ -45,6 +62,12 @@ pub trait Learner: Sync {
     /// The pixel's estimated luminance for the path context, if this learner keeps one.
     fn pixel_estimate(&self, _pixel: u32) -> Option<f32> {
         None
+    }
+
+    /// Does `pixel` render with the plain path tracer in the coming pass (a trial of the
+    /// learned technique against it)?
+    fn pixel_plain(&self, _pixel: u32) -> bool {
+        false
     }
 
     /// Updates from a completed pass: the film after it and the pass's recorders, in row

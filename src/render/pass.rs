@@ -79,7 +79,9 @@ pub fn run_pass<L: Learner>(
                             pixel,
                             pass: input.pass,
                             pixel_estimate: learner.pixel_estimate(pixel),
+                            plain: learner.pixel_plain(pixel),
                         };
+                        recorder.begin_pixel(&ctx);
                         for _ in 0..plan.samples_of(start + x) {
                             let index = input.shard.sample_index(px.next_index());
                             let r = trace_sample(
