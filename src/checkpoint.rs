@@ -129,6 +129,11 @@ struct Header {
     body_crc32: String,
     /// The render's settings as TOML text.
     config: String,
+    /// Rays traced per pixel ([`Pixel::rays`], adaptive sampling's cost measure), row-major;
+    /// empty when no pixel traced any (older checkpoints: the costs restart from zero, which
+    /// the allocation reads as "mean cost").
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    rays: Vec<u64>,
 }
 
 /// Everything a checkpoint holds.
@@ -180,6 +185,11 @@ pub fn write(
         scene: scene.to_string(),
         body_crc32: format!("{:08x}", crc32fast::hash(&body)),
         config: config.to_toml_string()?,
+        rays: if film.pixels.iter().any(|p| p.rays > 0) {
+            film.pixels.iter().map(|p| p.rays).collect()
+        } else {
+            Vec::new()
+        },
     };
     let header = serde_json::to_string(&header).map_err(|source| CheckpointError::WriteHeader {
         path: path.to_path_buf(),
@@ -267,6 +277,12 @@ pub fn read_checkpoint(path: &Path) -> Result<Checkpoint, CheckpointError> {
         *p = read_pixel(&body[i * PIXEL_BYTES..(i + 1) * PIXEL_BYTES])
             .ok_or_else(|| bad(Defect::ImpossibleSum(i)))?;
     }
+    // Per-pixel ray counts (adaptive cost state): kept only when they match the film.
+    if header.rays.len() == film.pixels.len() {
+        for (p, &r) in film.pixels.iter_mut().zip(&header.rays) {
+            p.rays = r;
+        }
+    }
     Ok(Checkpoint {
         config,
         film,
@@ -313,6 +329,7 @@ fn read_pixel(r: &[u8]) -> Option<Pixel> {
         invalid,
         albedo: [aov[0], aov[1], aov[2]],
         normal: [aov[3], aov[4], aov[5]],
+        rays: 0,
     })
 }
 
@@ -325,6 +342,7 @@ mod tests {
     fn film() -> Film {
         let mut f = Film::new(3, 2);
         f.pixels[4].add(Vec3::new(0.5, 0.25, 1.0), Vec3::ONE, Vec3::Z, 2.0);
+        f.pixels[4].rays = 5;
         f
     }
 
@@ -348,6 +366,9 @@ mod tests {
         let (a, b) = (&c.film.pixels[4], &film().pixels[4]);
         assert_eq!((a.sum, a.sum_sq, a.depth), (b.sum, b.sum_sq, b.depth));
         assert_eq!((a.albedo, a.normal, a.count), (b.albedo, b.normal, 1));
+        // The adaptive cost state (rays per pixel) too.
+        let rays: Vec<u64> = c.film.pixels.iter().map(|p| p.rays).collect();
+        assert_eq!(rays, [0, 0, 0, 0, 5, 0]);
     }
 
     /// Issue 17 item 9: a checkpoint whose pixel body was changed (one byte flipped anywhere

@@ -181,6 +181,14 @@ pub struct AdaptiveConfig {
     /// Samples per active pixel (on average) between error estimates.
     pub step: u32,
     pub estimator: crate::film::adaptive::ErrorEstimator,
+    /// Cost-aware allocation (nᵢ ∝ σᵢ/√cᵢ, cᵢ the pixel's rays per sample): `auto` (on under a
+    /// time budget, where it minimises the error for the time; off under a sample budget,
+    /// where nᵢ ∝ σᵢ minimises it for the samples), `on` or `off`.
+    pub cost: crate::film::adaptive::CostMode,
+    /// Under a time budget with `min_spp = 0`, the uniform warm-up is at most this share of the
+    /// spp the budget is expected to reach (never below 16 spp, never above the automatic
+    /// `min_spp`); 0 turns the scaling off.
+    pub warmup_share: f32,
 }
 
 impl Default for AdaptiveConfig {
@@ -191,6 +199,8 @@ impl Default for AdaptiveConfig {
             min_spp: 0,
             step: 4,
             estimator: crate::film::adaptive::ErrorEstimator::Variance,
+            cost: crate::film::adaptive::CostMode::Auto,
+            warmup_share: 0.25,
         }
     }
 }
@@ -207,6 +217,8 @@ impl AdaptiveConfig {
             },
             step: self.step.max(1),
             estimator: self.estimator,
+            // `auto` is resolved by the planner, which knows whether a time budget applies.
+            cost_aware: self.cost == crate::film::adaptive::CostMode::On,
         }
     }
 }
@@ -758,6 +770,15 @@ impl Config {
         }
         if a.step == 0 {
             return Err(invalid("adaptive.step", "adaptive.step must be ≥ 1"));
+        }
+        if !(a.warmup_share.is_finite() && (0.0..=1.0).contains(&a.warmup_share)) {
+            return Err(invalid(
+                "adaptive.warmup_share",
+                format!(
+                    "adaptive.warmup_share must be in [0, 1] (got {})",
+                    a.warmup_share
+                ),
+            ));
         }
         let aovs = &self.output.aovs;
         if let Some((i, a)) = aovs

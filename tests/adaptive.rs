@@ -6,7 +6,7 @@ use glam::Vec3;
 use lodestar::compare::metrics;
 use lodestar::config::Config;
 use lodestar::film::Film;
-use lodestar::film::adaptive::ErrorEstimator;
+use lodestar::film::adaptive::{CostMode, ErrorEstimator};
 use lodestar::scene::{Camera, Environment, Material, Mesh, Scene};
 
 /// A bright, a dark and a noisy region: a constant environment seen directly (bright,
@@ -145,21 +145,135 @@ fn converged_pixels_stop_and_dilation_keeps_neighbours_sampling() {
     );
 }
 
+/// Also with the cost-aware allocation: its cost measure is rays per sample, a function of
+/// the seed and the sample indices, never of the clock or the thread count.
 #[test]
 fn adaptive_render_is_deterministic_across_threads() {
-    let mut a = config(32, true, ErrorEstimator::Variance);
-    a.render.threads = 1;
-    let mut b = a.clone();
-    b.render.threads = 2;
-    let fa = render_scene(three_regions(), &a);
-    let fb = render_scene(three_regions(), &b);
-    for (p, q) in fa.pixels.iter().zip(&fb.pixels) {
-        assert_eq!(p.count, q.count);
-        assert_eq!(
-            p.sum().to_array().map(f64::to_bits),
-            q.sum().to_array().map(f64::to_bits)
-        );
+    for cost in [CostMode::Off, CostMode::On] {
+        let mut a = config(32, true, ErrorEstimator::Variance);
+        a.adaptive.cost = cost;
+        a.render.threads = 1;
+        let mut b = a.clone();
+        b.render.threads = 2;
+        let fa = render_scene(three_regions(), &a);
+        let fb = render_scene(three_regions(), &b);
+        for (p, q) in fa.pixels.iter().zip(&fb.pixels) {
+            assert_eq!((p.count, p.rays), (q.count, q.rays));
+            assert_eq!(
+                p.sum().to_array().map(f64::to_bits),
+                q.sum().to_array().map(f64::to_bits)
+            );
+        }
     }
+}
+
+/// The cost-aware allocation gives cheap pixels more samples where noise is alike: on the
+/// three-region scene at equal samples, the rays it spends are fewer than the plain
+/// allocation's and the error no worse than 10% above it (it trades error per sample for
+/// error per ray).
+#[test]
+fn cost_aware_allocation_spends_fewer_rays() {
+    let mut plain = config(64, true, ErrorEstimator::Variance);
+    plain.adaptive.cost = CostMode::Off;
+    let mut aware = plain.clone();
+    aware.adaptive.cost = CostMode::On;
+    let rays = |f: &Film| f.pixels.iter().map(|p| p.rays).sum::<u64>();
+    let (fp, fa) = (
+        render_scene(three_regions(), &plain),
+        render_scene(three_regions(), &aware),
+    );
+    let reference = render_scene(three_regions(), &{
+        let mut c = config(4096, false, ErrorEstimator::Variance);
+        c.render.seed = 99;
+        c
+    });
+    let (ep, ea) = (rel_mse(&fp, &reference), rel_mse(&fa, &reference));
+    eprintln!(
+        "plain: {} rays, relMSE {ep:.3e}; cost-aware: {} rays, relMSE {ea:.3e}",
+        rays(&fp),
+        rays(&fa)
+    );
+    assert_eq!(fp.total_samples(), fa.total_samples());
+    assert!(rays(&fa) < rays(&fp), "{} vs {}", rays(&fa), rays(&fp));
+    assert!(ea < 1.1 * ep, "{ea} vs {ep}");
+}
+
+/// Heavy tails (issue 13): pixels whose samples are 25 with probability 0.04 and 0 otherwise
+/// (mean 1, relative deviation 4.9 per sample), the rare value also costing ten times the
+/// rays. After an 8-sample warm-up 72% of the pixels have drawn only zeros, so their own error
+/// estimate is 0; they must not stop on it (the decision pools the 24 neighbours' samples,
+/// the pixel left out; under 2% stop, at the borders, where fewer neighbours pool — own
+/// estimates would stop 72%). And the adaptive run's image mean, stopping and cost-aware allocation
+/// included, stays within 4 standard errors of the true mean 1 (the pixel's own values never
+/// steer its sample count, so stopping adds no bias).
+#[test]
+fn heavy_tailed_pixels_do_not_stop_on_lucky_samples_and_stopping_is_unbiased() {
+    use lodestar::film::adaptive::{Adaptive, plan};
+    use lodestar::sampling::rng::{mix64, to_unit_f32};
+    let (w, h) = (64u32, 64u32);
+    let draw = |pixel: usize, index: u32| -> (f32, u64) {
+        let u = to_unit_f32(mix64(
+            0x5eed ^ ((pixel as u64) << 32) ^ index as u64 ^ 0x9e37_79b9_7f4a_7c15,
+        ));
+        if u < 0.04 { (25.0, 20) } else { (0.0, 2) }
+    };
+    let mut film = Film::new(w, h);
+    let add = |film: &mut Film, i: usize, k: u32| {
+        for _ in 0..k {
+            let p = &mut film.pixels[i];
+            let (v, rays) = draw(i, p.next_index());
+            p.add(Vec3::splat(v), Vec3::ONE, Vec3::Z, 1.0);
+            p.rays += rays;
+        }
+    };
+    let a = Adaptive {
+        threshold: 0.25,
+        min_spp: 8,
+        step: 8,
+        estimator: ErrorEstimator::Variance,
+        cost_aware: true,
+    };
+    for i in 0..film.pixels.len() {
+        add(&mut film, i, a.min_spp);
+    }
+    let lucky = film.pixels.iter().filter(|p| p.lum_mean == 0.0).count();
+    let first = plan(&film, &a, a.step as u64 * film.pixels.len() as u64, 0, 7);
+    eprintln!(
+        "{lucky} of {} pixels drew only zeros; converged after the warm-up: {:.4}",
+        film.pixels.len(),
+        first.converged_share
+    );
+    assert!(lucky > film.pixels.len() / 2, "{lucky}");
+    assert!(
+        first.converged_share < 0.02,
+        "pixels stopped on lucky samples: {}",
+        first.converged_share
+    );
+    let mut active = film.pixels.len() as u64;
+    let mut passes = 1;
+    while passes < 1000 && film.total_samples() < 400 * film.pixels.len() as u64 {
+        let p = plan(&film, &a, a.step as u64 * active, passes, 7);
+        if p.active == 0 {
+            break;
+        }
+        active = p.active as u64;
+        for (i, &n) in p.samples.iter().enumerate() {
+            add(&mut film, i, n);
+        }
+        passes += 1;
+    }
+    let means: Vec<f64> = film.pixels.iter().map(|p| p.mean().x as f64).collect();
+    let n = means.len() as f64;
+    let mean = means.iter().sum::<f64>() / n;
+    let se = (means.iter().map(|m| (m - mean).powi(2)).sum::<f64>() / (n - 1.0) / n).sqrt();
+    let counts: Vec<u32> = film.pixels.iter().map(|p| p.count).collect();
+    let (lo, hi) = (counts.iter().min().unwrap(), counts.iter().max().unwrap());
+    eprintln!(
+        "{passes} passes, spp {lo}..{hi} (mean {:.1}), image mean {mean:.4} ± {se:.4}",
+        film.total_samples() as f64 / n
+    );
+    assert!(lo < hi, "the allocation varies per pixel");
+    assert!((mean - 1.0).abs() < 4.0 * se, "biased: {mean} ± {se}");
 }
 
 /// The time budget is honoured (a behaviour with a generous bound, not a benchmark): `--time 3`
@@ -194,25 +308,33 @@ fn time_budget_is_honoured() {
 
 /// Adaptive stopping's bias stays small even where single samples are heavy-tailed: on the
 /// shared indirect_room scene (lit only indirectly, fireflies) the image mean is within 2% of
-/// the reference at 64 spp.
+/// the reference at 64 spp, and at a short budget (24 spp after a 16-spp warm-up, cost-aware:
+/// what an 8-second render does).
 #[test]
 fn stopping_bias_is_bounded_on_a_heavy_tailed_scene() {
     let dir = shared_scenes().join("indirect_room");
-    let mut c = config_for(
-        &dir.join("indirect_room.gltf"),
-        &[
-            "render.width=128",
-            "render.height=128",
-            "render.spp=64",
-            "integrator.max_depth=18",
-        ],
-    );
-    c.adaptive.enabled = true;
-    let film = render_config(&c);
     let (_, _, reference) =
         lodestar::film::output::read_exr_rgb(&dir.join("reference.exr")).unwrap();
     let ref_mean: Vec3 = reference.iter().copied().sum::<Vec3>() / reference.len() as f32;
-    let ratio = film.mean() / ref_mean;
-    eprintln!("indirect_room adaptive mean ratio {ratio}");
-    assert!((ratio - Vec3::ONE).abs().max_element() < 0.02, "{ratio}");
+    for (spp, extra) in [
+        ("render.spp=64", &[][..]),
+        (
+            "render.spp=24",
+            &["adaptive.min_spp=16", "adaptive.cost=\"on\""][..],
+        ),
+    ] {
+        let mut args = vec![
+            "render.width=128",
+            "render.height=128",
+            spp,
+            "integrator.max_depth=18",
+        ];
+        args.extend_from_slice(extra);
+        let mut c = config_for(&dir.join("indirect_room.gltf"), &args);
+        c.adaptive.enabled = true;
+        let film = render_config(&c);
+        let ratio = film.mean() / ref_mean;
+        eprintln!("indirect_room adaptive {spp} {extra:?}: mean ratio {ratio}");
+        assert!((ratio - Vec3::ONE).abs().max_element() < 0.02, "{ratio}");
+    }
 }

@@ -1,5 +1,5 @@
 //! Per-pixel, variance-driven adaptive sampling: an error estimate per pixel, a stop rule with
-//! a dilated active mask, and the allocation of each pass's samples in proportion to error.
+//! a dilated active mask, and the allocation of each pass's samples by error and cost.
 //!
 //! Error estimators (`adaptive.estimator`):
 //!
@@ -10,25 +10,34 @@
 //!   from all samples (I), normalised by the square root of the intensity, as Cycles does after
 //!   Dammertz et al. 2010: e = Σ_c |I_c − A_c| / (10⁻⁴ + √(Σ_c I_c)).
 //!
-//! Decisions use the error averaged over a 5×5 box around each pixel (see
-//! [`smoothed_errors`]), which keeps the stopping bias small. A pixel has converged when it has
-//! at least `min_spp` samples and that error is below `threshold`. The
+//! Decisions use the root mean square of the errors over the 5×5 box around each pixel *with
+//! the pixel itself left out* (see [`smoothed_errors`], [`box_leave_one_out`]). A pixel has
+//! converged when it has at least `min_spp` samples and that error is below `threshold`. The
 //! active set (not converged) is dilated by one pixel, so a pixel next to a noisy one keeps
 //! sampling, and it is recomputed from every pixel's current estimate before each pass, so a
 //! pixel whose neighbourhood turns noisy again (a late firefly) becomes active again.
 //!
-//! Allocation (variance-driven): σ̂ᵢ = max(eᵢ, threshold)·√nᵢ estimates the relative standard
-//! deviation of one sample of pixel i. The allocation that minimises the summed relative
-//! variance Σσᵢ²/nᵢ for a fixed total is nᵢ ∝ σᵢ, so a pass of B samples first gives every
-//! active pixel one sample (defensive mixing), then shares the rest in proportion to each
-//! pixel's deficit against its target total (Σn + B)·σ̂ᵢ/Σσ̂, with stochastic rounding by a
-//! deterministic hash, capped at 8 × `step` per pixel and pass. Measured against "error-
-//! proportional increments" and uniform sampling in the closing note of issue 4.
+//! Allocation (issue 13): with σᵢ the relative standard deviation of one sample of pixel i
+//! (normalised by √(μᵢ² + 0.01), relMSE's own ε: [`per_sample_deviations`], pooled over the
+//! same leave-one-out box) and cᵢ its cost per sample, the allocation minimising the expected
+//! relMSE Σσᵢ²/nᵢ for a fixed total cost Σnᵢcᵢ is nᵢ ∝ σᵢ/√cᵢ (Lagrange); for a fixed sample
+//! count it is nᵢ ∝ σᵢ. `adaptive.cost` chooses (`auto`: cost-aware under a time budget).
+//! The cost measure is the pixel's rays (camera, extension, shadow) per sample plus one ray
+//! for the sample's own overhead ([`relative_costs`], [`Pixel::rays`], counted by the pass
+//! loop, pooled over the box with the pixel left out): deterministic for a seed whatever the
+//! thread count, and carried in checkpoints. A pass of B samples first gives every active
+//! pixel one sample (defensive mixing), then shares the rest in proportion to each pixel's
+//! deficit against its target total (Σn + B)·wᵢ/Σw, wᵢ = σᵢ/√cᵢ (or σᵢ), with stochastic
+//! rounding by a deterministic hash, capped at 8 × `step` per pixel and pass.
 //!
-//! Bias: stopping a pixel when its *estimated* error is low correlates the stopping time with
-//! the estimate, which biases the pixel slightly (towards values whose samples happened to
-//! agree). With `min_spp` large enough for the variance estimate to be stable the effect is
-//! small; `tests/adaptive.rs` bounds it on a test scene.
+//! Bias: stopping (or allocating) on a pixel's *own* estimated error correlates its sample
+//! count with its values and biases it (towards values whose samples happened to agree: a
+//! pixel that drew no firefly yet stops, one that did is diluted). Leaving the pixel out of
+//! every figure its own count depends on (error, σ, cost) removes that correlation to first
+//! order: its count then depends on its neighbours' samples only. The root mean square
+//! (not the mean) keeps a heavy-tailed region from stopping while most of its pixels have been
+//! lucky. `tests/adaptive.rs` checks both on synthetic heavy-tailed pixels and bounds the bias
+//! on the shared indirect_room scene.
 
 use super::{Film, Pixel};
 use serde::{Deserialize, Serialize};
@@ -51,6 +60,8 @@ pub struct Adaptive {
     pub min_spp: u32,
     pub step: u32,
     pub estimator: ErrorEstimator,
+    /// Allocate by σᵢ/√cᵢ (cost-aware) rather than σᵢ.
+    pub cost_aware: bool,
 }
 
 /// The automatic `min_spp`: enough samples for the error estimate to be trusted, growing as
@@ -114,36 +125,147 @@ pub fn errors(film: &Film, estimator: ErrorEstimator) -> Vec<f32> {
 /// Radius of the box filter over per-pixel errors.
 pub const SMOOTHING_RADIUS: usize = 2;
 
-/// Per-pixel errors averaged over a (2r+1)² box. Deciding a pixel's samples from its
-/// neighbourhood rather than its own few samples is what keeps the stopping bias small: with
-/// the raw estimate, a pixel that happened to draw a firefly gets many more samples (diluting
-/// it) while its neighbours that did not keep few, and the image darkens (measured: −12% on the
-/// indirect_room scene at 64 spp with the raw two-buffer estimate, −1% after smoothing).
-pub fn smoothed_errors(film: &Film, estimator: ErrorEstimator) -> Vec<f32> {
-    let (w, h) = (film.width as usize, film.height as usize);
-    let raw: Vec<f64> = errors(film, estimator)
-        .iter()
-        .map(|&e| e.min(1e3) as f64)
-        .collect();
-    // Separable box filter with window clipped at the borders.
-    let r = SMOOTHING_RADIUS;
+/// Ray-equivalents a sample costs beyond its rays (camera sample generation, film update):
+/// the constant term of the cost measure cᵢ = rays per sample + this.
+pub const SAMPLE_OVERHEAD_RAYS: f64 = 1.0;
+
+/// The `adaptive.cost` setting.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CostMode {
+    /// On under a time budget, off under a sample budget.
+    Auto,
+    On,
+    Off,
+}
+
+/// The mean of `values` over the (2r+1)² box around each pixel (clipped at the borders)
+/// *leaving the pixel itself out* (its own value where the box holds no other pixel).
+///
+/// Leaving the pixel out is what makes the decisions sound: a pixel's sample count then
+/// depends on its neighbours' samples, not on its own, so the stopping time and the
+/// allocation are (to first order) independent of the values they average and add no bias;
+/// and a pixel whose own few samples were lucky (no firefly drawn yet) is judged by the 24
+/// neighbours' samples, which a heavy tail is 24 times likelier to have shown.
+pub fn box_leave_one_out(values: &[f64], width: usize, height: usize, r: usize) -> Vec<f64> {
+    let (w, h) = (width, height);
     let mut tmp = vec![0.0f64; w * h];
     for y in 0..h {
         for x in 0..w {
             let (x0, x1) = (x.saturating_sub(r), (x + r + 1).min(w));
-            let s: f64 = raw[y * w + x0..y * w + x1].iter().sum();
-            tmp[y * w + x] = s / (x1 - x0) as f64;
+            tmp[y * w + x] = values[y * w + x0..y * w + x1].iter().sum();
         }
     }
-    let mut out = vec![0.0f32; w * h];
+    let mut out = vec![0.0f64; w * h];
     for y in 0..h {
         let (y0, y1) = (y.saturating_sub(r), (y + r + 1).min(h));
         for x in 0..w {
+            let (x0, x1) = (x.saturating_sub(r), (x + r + 1).min(w));
+            let k = (x1 - x0) * (y1 - y0);
+            let v = values[y * w + x];
+            if k <= 1 {
+                out[y * w + x] = v;
+                continue;
+            }
             let s: f64 = (y0..y1).map(|yy| tmp[yy * w + x]).sum();
-            out[y * w + x] = (s / (y1 - y0) as f64) as f32;
+            out[y * w + x] = ((s - v) / (k - 1) as f64).max(0.0);
         }
     }
     out
+}
+
+/// Per-pixel errors for decisions: the root mean square of the errors of the pixels in the
+/// 5×5 box around each one, the pixel itself left out ([`box_leave_one_out`]).
+///
+/// Why a neighbourhood: with the raw estimate a pixel that happened to draw a firefly gets many
+/// more samples (diluting it) while its neighbours that did not keep few, and the image darkens
+/// (measured: −12% on the indirect_room scene at 64 spp with the raw two-buffer estimate, −1%
+/// after smoothing). Why the root mean square (the error of the pooled variance) rather than
+/// the mean: one neighbour that has drawn a firefly weighs 1/√24 rather than 1/24, so a
+/// heavy-tailed region is not declared converged while most of its pixels have been lucky.
+pub fn smoothed_errors(film: &Film, estimator: ErrorEstimator) -> Vec<f32> {
+    let (w, h) = (film.width as usize, film.height as usize);
+    let sq: Vec<f64> = errors(film, estimator)
+        .iter()
+        .map(|&e| {
+            let e = e.min(1e3) as f64;
+            e * e
+        })
+        .collect();
+    box_leave_one_out(&sq, w, h, SMOOTHING_RADIUS)
+        .iter()
+        .map(|&v| v.sqrt() as f32)
+        .collect()
+}
+
+/// ε of the allocation's normalisation: the relMSE's own (`compare::metrics`: (v − r)² /
+/// (r² + 0.01)), so that the allocation minimises the error the project measures. Pixels
+/// darker than 0.1 are weighed by absolute error; the stop rule keeps [`VARIANCE_EPSILON`].
+pub const ALLOCATION_EPSILON: f64 = 1e-2;
+
+/// The relative standard deviation of one sample of each pixel, σᵢ/√(μᵢ² + ε) with
+/// ε = [`ALLOCATION_EPSILON`], pooled over the 5×5 box around it with the pixel left out
+/// ([`box_leave_one_out`] of the per-sample relative variances). A per-sample figure does not
+/// shrink with the neighbours' sample counts, so pooling it is sound where they differ.
+/// `two_buffer` has no per-sample variance: its error² × n stands in.
+pub fn per_sample_deviations(film: &Film, estimator: ErrorEstimator) -> Vec<f64> {
+    let (w, h) = (film.width as usize, film.height as usize);
+    let v: Vec<f64> = film
+        .pixels
+        .iter()
+        .map(|p| {
+            if p.count < 2 {
+                return 1e6;
+            }
+            let n = p.count as f64;
+            let rel = match estimator {
+                ErrorEstimator::Variance => {
+                    (p.lum_m2 / (n - 1.0)).max(0.0) / (p.lum_mean * p.lum_mean + ALLOCATION_EPSILON)
+                }
+                ErrorEstimator::TwoBuffer => {
+                    let e = pixel_error(p, estimator) as f64;
+                    e * e * n
+                }
+            };
+            if rel.is_finite() { rel.min(1e6) } else { 1e6 }
+        })
+        .collect();
+    box_leave_one_out(&v, w, h, SMOOTHING_RADIUS)
+        .iter()
+        .map(|&x| x.sqrt())
+        .collect()
+}
+
+/// Relative cost per sample of each pixel, cᵢ / mean(c): rays per sample
+/// ([`Pixel::rays_per_sample`]) plus [`SAMPLE_OVERHEAD_RAYS`], averaged over the 5×5 box with
+/// the pixel left out (as the errors are, so that a pixel's own path lengths do not steer its
+/// sample count). Pixels without samples count at the mean.
+pub fn relative_costs(film: &Film) -> Vec<f64> {
+    let (w, h) = (film.width as usize, film.height as usize);
+    let raw: Vec<f64> = film
+        .pixels
+        .iter()
+        .map(|p| {
+            if p.count + p.invalid == 0 {
+                0.0
+            } else {
+                p.rays_per_sample() + SAMPLE_OVERHEAD_RAYS
+            }
+        })
+        .collect();
+    let known: Vec<f64> = raw.iter().copied().filter(|&c| c > 0.0).collect();
+    if known.is_empty() {
+        return vec![1.0; w * h];
+    }
+    let mean = known.iter().sum::<f64>() / known.len() as f64;
+    let filled: Vec<f64> = raw
+        .iter()
+        .map(|&c| if c > 0.0 { c } else { mean })
+        .collect();
+    box_leave_one_out(&filled, w, h, SMOOTHING_RADIUS)
+        .iter()
+        .map(|&c| (c / mean).max(1e-3))
+        .collect()
 }
 
 /// Plans the next pass: the active set, then `budget` samples allocated over it.
@@ -180,14 +302,24 @@ pub fn plan(film: &Film, a: &Adaptive, budget: u64, pass: u32, seed: u64) -> Pla
     // σ̂ᵢ = eᵢ·√nᵢ estimates the relative standard deviation of one sample; the allocation
     // minimising Σσᵢ²/nᵢ is nᵢ ∝ σᵢ, so each active pixel's target total is its share of all
     // samples after this pass, and the pass fills the deficits.
+    // Cost-aware: the allocation minimising Σσᵢ²/nᵢ for a fixed total cost Σnᵢcᵢ is
+    // nᵢ ∝ σᵢ/√cᵢ (Lagrange), so the weights are divided by √cᵢ.
     let floor = if a.threshold > 0.0 { a.threshold } else { 1e-6 };
+    let costs = a.cost_aware.then(|| relative_costs(film));
+    let per_sample = per_sample_deviations(film, a.estimator);
     let sigma: Vec<f64> = (0..w * h)
         .map(|i| {
             if !active[i] {
                 return 0.0;
             }
             let n = film.pixels[i].count.max(1) as f64;
-            err[i].clamp(floor, 1e3) as f64 * n.sqrt()
+            // σ̂ᵢ at least `threshold`·√nᵢ (a pixel's estimated error never counts below the
+            // target, so no active pixel's weight is zero).
+            let s = per_sample[i].min(1e3).max(floor as f64 * n.sqrt());
+            match &costs {
+                Some(c) => s / c[i].sqrt(),
+                None => s,
+            }
         })
         .collect();
     let n_active = active.iter().filter(|&&a| a).count() as u64;
@@ -310,6 +442,7 @@ mod tests {
             min_spp: 4,
             step: 4,
             estimator: ErrorEstimator::Variance,
+            cost_aware: false,
         };
         for budget in (1..800u64).step_by(7) {
             for pass in 0..3 {
@@ -335,6 +468,7 @@ mod tests {
             min_spp: 16,
             step: 4,
             estimator: ErrorEstimator::Variance,
+            cost_aware: false,
         };
         let plan = plan(&film, &a, 100, 0, 1);
         // The noisy pixel's error reaches two pixels through the 5×5 smoothing; dilation adds
@@ -352,11 +486,71 @@ mod tests {
             plan.samples
         );
         assert_eq!(plan.active, 4);
+        // Pixel 0 itself is judged by its (noiseless) neighbours, the pixel left out, so it
+        // counts as converged; it samples on as a neighbour of pixels 1 and 2 (dilation).
         assert!(
-            (plan.converged_share - 9.0 / 12.0).abs() < 1e-6,
+            (plan.converged_share - 10.0 / 12.0).abs() < 1e-6,
             "{}",
             plan.converged_share
         );
         assert!(plan.total <= 100);
+    }
+
+    #[test]
+    fn the_box_leaves_the_pixel_out() {
+        // 5×1: pixel 2's box holds pixels 0..=4; left out, it is the mean of the others.
+        let v = [1.0, 2.0, 100.0, 4.0, 5.0];
+        let out = box_leave_one_out(&v, 5, 1, 2);
+        assert!((out[2] - 3.0).abs() < 1e-12, "{out:?}");
+        assert!((out[0] - (2.0 + 100.0) / 2.0).abs() < 1e-12, "{out:?}");
+        // A lone pixel keeps its own value.
+        assert_eq!(box_leave_one_out(&[7.0], 1, 1, 2), vec![7.0]);
+    }
+
+    /// nᵢ ∝ σᵢ/√cᵢ: two halves of equal noise, the right one four times as costly per sample,
+    /// get samples in the ratio 2 : 1 (cost-aware) and 1 : 1 (not).
+    #[test]
+    fn cost_aware_allocation_favours_cheap_pixels() {
+        let (w, h) = (32u32, 8u32);
+        let mut film = Film::new(w, h);
+        for (i, p) in film.pixels.iter_mut().enumerate() {
+            let vals: Vec<f32> = (0..16)
+                .map(|k| ((i * 31 + k * 17) % 11) as f32 * 0.2)
+                .collect();
+            *p = pixel(&vals);
+            let right = (i as u32 % w) >= w / 2;
+            // Rays per sample: 1 (left) and 5 (right); with the 1-ray overhead, costs 2 and 6.
+            p.rays = if right { 5 * 16 } else { 16 };
+        }
+        let mut a = Adaptive {
+            threshold: 0.0,
+            min_spp: 4,
+            step: 16,
+            estimator: ErrorEstimator::Variance,
+            cost_aware: true,
+        };
+        let sums = |p: &Plan| {
+            let (mut l, mut r) = (0u64, 0u64);
+            for (i, &n) in p.samples.iter().enumerate() {
+                // Columns away from the cost edge (the box smooths costs across it).
+                let x = i as u32 % w;
+                if x < w / 2 - 3 {
+                    l += n as u64;
+                } else if x >= w / 2 + 3 {
+                    r += n as u64;
+                }
+            }
+            l as f64 / r as f64
+        };
+        let budget = 16 * (w * h) as u64;
+        let aware = sums(&plan(&film, &a, budget, 0, 3));
+        a.cost_aware = false;
+        let plain = sums(&plan(&film, &a, budget, 0, 3));
+        // σ is equal in expectation only: allow for the pixels' own sample noise.
+        assert!(
+            (aware / plain - 3f64.sqrt()).abs() < 0.25,
+            "{aware} vs {plain}"
+        );
+        assert!((plain - 1.0).abs() < 0.2, "{plain}");
     }
 }

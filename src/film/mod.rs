@@ -46,6 +46,10 @@ pub struct Pixel {
     pub albedo: [i64; 3],
     pub normal: [i64; 3],
     pub depth: ExactSum,
+    /// Rays traced (camera, extension and shadow) for this pixel's samples, valid and
+    /// invalid: adaptive sampling's cost per sample. Adaptive state, no image shows it; a
+    /// function of the seed and the sample indices, so deterministic whatever the threads.
+    pub rays: u64,
 }
 
 /// A first-hit AOV component in fixed point (NaN counts as 0).
@@ -121,7 +125,19 @@ impl Pixel {
         }
         self.count = count;
         self.invalid += o.invalid;
+        self.rays += o.rays;
         Ok(())
+    }
+
+    /// Rays per sample (valid and invalid samples both cost rays), 0 before any sample.
+    #[inline]
+    pub fn rays_per_sample(&self) -> f64 {
+        let n = self.count as u64 + self.invalid as u64;
+        if n == 0 {
+            0.0
+        } else {
+            self.rays as f64 / n as f64
+        }
     }
 
     /// The radiance sum per channel.

@@ -329,7 +329,9 @@ pub fn render_with<L: Learner>(
             }
         };
         for (y, row) in out.rows.iter().enumerate() {
-            film.row_mut(y as u32).copy_from_slice(row);
+            if let Some(row) = row {
+                film.row_mut(y as u32).copy_from_slice(row);
+            }
         }
         counts.add(&out.counts);
         passes += 1;

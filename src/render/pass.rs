@@ -13,8 +13,9 @@ use rayon::prelude::*;
 
 /// What a completed pass produced.
 pub struct PassOutput<R> {
-    /// The rendered rows, in order.
-    pub rows: Vec<Vec<Pixel>>,
+    /// The rendered rows, in order; `None` for a row the plan gave no sample (unchanged, so
+    /// not copied: adaptive passes late in a render touch few rows).
+    pub rows: Vec<Option<Vec<Pixel>>>,
     pub counts: RayCounts,
     /// The learner's recorders, one per row, in row order.
     pub recorders: Vec<R>,
@@ -51,15 +52,23 @@ pub fn run_pass<L: Learner>(
     let rows: Vec<u32> = (0..h).collect();
     let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
         pool.install(|| {
+            // One row per task: adaptive passes give rows very different amounts of work (the
+            // active pixels are scattered), and single-row tasks let the threads share it out.
             rows.par_iter()
+                .with_max_len(1)
                 .map(|&y| {
                     if abort() {
                         return None;
                     }
                     let start = (y * w) as usize;
-                    let mut row: Vec<Pixel> = film.pixels[start..start + w as usize].to_vec();
-                    let mut counts = RayCounts::default();
                     let mut recorder = learner.recorder(y);
+                    let mut counts = RayCounts::default();
+                    if let PassPlan::PerPixel(v) = plan
+                        && v[start..start + w as usize].iter().all(|&n| n == 0)
+                    {
+                        return Some((None, counts, recorder));
+                    }
+                    let mut row: Vec<Pixel> = film.pixels[start..start + w as usize].to_vec();
                     for (x, px) in row.iter_mut().enumerate() {
                         let pixel = start as u32 + x as u32;
                         let ctx = PathContext {
@@ -69,6 +78,7 @@ pub fn run_pass<L: Learner>(
                         };
                         for _ in 0..plan.samples_of(start + x) {
                             let index = input.shard.sample_index(px.next_index());
+                            let rays_before = counts.total();
                             let r = trace_sample(
                                 input,
                                 (w, h),
@@ -79,9 +89,10 @@ pub fn run_pass<L: Learner>(
                                 &mut recorder,
                             );
                             px.add(r.radiance, r.albedo, r.normal, r.depth);
+                            px.rays += counts.total() - rays_before;
                         }
                     }
-                    Some((row, counts, recorder))
+                    Some((Some(row), counts, recorder))
                 })
                 .collect::<Vec<_>>()
         })

@@ -57,6 +57,23 @@ pub struct Planner {
     /// pass counted in `adaptive_passes`) only when the pass completes, so a dropped pass
     /// (interrupted, or over its deadline) leaves the state a checkpoint saves untouched.
     pending_active: usize,
+    /// Scale the warm-up with a time budget: the largest share of the expected spp it may
+    /// take (0: the warm-up is `min_spp`, as under a sample budget).
+    warmup_share: f64,
+    /// The `min_spp` the warm-up may not exceed (the configured or automatic one).
+    max_warmup: u32,
+}
+
+/// The fewest samples per pixel a scaled warm-up gives (the error estimate of fewer is too
+/// rough to allocate by, even judged over a neighbourhood).
+pub const MIN_WARMUP_SPP: u32 = 16;
+
+/// The warm-up of a time-budgeted adaptive render: `share` of the spp the budget is expected to
+/// reach (`done` plus what the remaining seconds buy at the measured rate), within
+/// [[`MIN_WARMUP_SPP`], `max`].
+pub fn scaled_warmup(share: f64, done: u32, expected_more: f64, max: u32) -> u32 {
+    let expected = done as f64 + expected_more.max(0.0);
+    ((share * expected).round().min(u32::MAX as f64) as u32).clamp(MIN_WARMUP_SPP.min(max), max)
 }
 
 impl Planner {
@@ -70,6 +87,22 @@ impl Planner {
         seed: u64,
         adaptive: Option<Adaptive>,
         resumed: &crate::checkpoint::DriverState,
+    ) -> Self {
+        Self::with_warmup(film, target, timed, max_pass, seed, adaptive, resumed, 0.0)
+    }
+
+    /// [`Planner::new`] with the warm-up scaled to the time budget (`warmup_share` > 0: at
+    /// most that share of the spp the budget is expected to reach; only with `timed`).
+    #[allow(clippy::too_many_arguments)]
+    pub fn with_warmup(
+        film: &Film,
+        target: u32,
+        timed: bool,
+        max_pass: f64,
+        seed: u64,
+        adaptive: Option<Adaptive>,
+        resumed: &crate::checkpoint::DriverState,
+        warmup_share: f64,
     ) -> Self {
         let (passes, last_active) = (resumed.passes, resumed.last_active);
         let n_pixels = film.width as u64 * film.height as u64;
@@ -99,6 +132,8 @@ impl Planner {
             adaptive_time: Duration::ZERO,
             adaptive_pass: false,
             pending_active: 0,
+            warmup_share: if timed { warmup_share.max(0.0) } else { 0.0 },
+            max_warmup: adaptive.map_or(0, |a| a.min_spp),
         }
     }
 
@@ -114,7 +149,17 @@ impl Planner {
             return Err(StopReason::SampleBudget);
         }
         // Adaptive renders start with uniform passes up to min_spp (time-sized like any uniform
-        // pass), then plan by error.
+        // pass), then plan by error. Under a time budget the warm-up (and with it the stop
+        // rule's min_spp) scales with the spp the budget is expected to reach, re-estimated
+        // after every warm-up pass and fixed when the adaptive passes begin.
+        if let (Some(a), Some(rem), Some(sps)) =
+            (self.adaptive.as_mut(), remaining, self.seconds_per_sample)
+            && self.warmup_share > 0.0
+            && self.done < a.min_spp
+        {
+            let more = rem / (sps * self.n_pixels as f64).max(1e-12);
+            a.min_spp = scaled_warmup(self.warmup_share, self.done, more, self.max_warmup);
+        }
         let warmup = self.adaptive.map(|a| a.min_spp.min(self.target));
         let mode = match (self.adaptive, warmup) {
             (Some(a), Some(wt)) if self.done >= wt => Some(a),
@@ -185,15 +230,31 @@ impl Planner {
         } else {
             0.5
         };
-        let adaptive = config.adaptive.enabled.then(|| config.adaptive.resolve());
-        Self::new(
+        let timed = config.render.time > 0.0;
+        let adaptive = config.adaptive.enabled.then(|| {
+            let mut a = config.adaptive.resolve();
+            a.cost_aware = match config.adaptive.cost {
+                crate::film::adaptive::CostMode::Auto => timed,
+                crate::film::adaptive::CostMode::On => true,
+                crate::film::adaptive::CostMode::Off => false,
+            };
+            a
+        });
+        // Only the automatic min_spp scales (a configured one is the user's floor).
+        let share = if config.adaptive.min_spp == 0 {
+            config.adaptive.warmup_share as f64
+        } else {
+            0.0
+        };
+        Self::with_warmup(
             film,
             target,
-            config.render.time > 0.0,
+            timed,
             max_pass,
             config.render.seed,
             adaptive,
             resumed,
+            share,
         )
     }
 
@@ -269,6 +330,7 @@ mod tests {
             min_spp: 4,
             step: 4,
             estimator: ErrorEstimator::Variance,
+            cost_aware: false,
         };
         let fresh = crate::checkpoint::DriverState::default();
         let mut planner = Planner::new(&film, 64, false, 0.5, 1, Some(a), &fresh);
@@ -280,5 +342,39 @@ mod tests {
         assert_eq!(first, again);
         planner.completed(&film, total, 0.01, false);
         assert_eq!(planner.adaptive_passes, before.0 + 1);
+    }
+
+    #[test]
+    fn the_warm_up_scales_with_the_budget() {
+        assert_eq!(scaled_warmup(0.25, 4, 96.0, 40), 25);
+        assert_eq!(scaled_warmup(0.25, 1, 20.0, 40), MIN_WARMUP_SPP);
+        assert_eq!(scaled_warmup(0.25, 1, 1e6, 40), 40);
+        // A configured min_spp below the floor stays the ceiling.
+        assert_eq!(scaled_warmup(0.25, 1, 1e6, 4), 4);
+        // A timed planner: after a first pass of 1 spp at 1 ms per sample on 8×8 pixels
+        // (64 ms per spp), 6.4 s left buy 100 spp more: the warm-up is a quarter of 101.
+        let mut film = Film::new(8, 8);
+        for p in film.pixels.iter_mut() {
+            p.add(Vec3::splat(0.5), Vec3::ONE, Vec3::Z, 1.0);
+        }
+        let a = Adaptive {
+            threshold: 0.01,
+            min_spp: 40,
+            step: 4,
+            estimator: ErrorEstimator::Variance,
+            cost_aware: true,
+        };
+        let fresh = crate::checkpoint::DriverState::default();
+        let mut planner =
+            Planner::with_warmup(&film, u32::MAX, true, 0.5, 1, Some(a), &fresh, 0.25);
+        planner.completed(&film, 64, 0.064, false);
+        let (plan, _) = planner.next(&film, Some(6.4)).unwrap();
+        assert_eq!(planner.adaptive.unwrap().min_spp, 25);
+        assert!(matches!(plan, PassPlan::Uniform(n) if n <= 24), "{plan:?}");
+        // Without a time budget the warm-up is min_spp, whatever the share asked for.
+        let mut untimed = Planner::with_warmup(&film, 64, false, 0.5, 1, Some(a), &fresh, 0.25);
+        untimed.completed(&film, 64, 0.064, false);
+        untimed.next(&film, None).unwrap();
+        assert_eq!(untimed.adaptive.unwrap().min_spp, 40);
     }
 }
