@@ -200,7 +200,7 @@ impl Default for AdaptiveConfig {
             step: 4,
             estimator: crate::film::adaptive::ErrorEstimator::Variance,
             cost: crate::film::adaptive::CostMode::Auto,
-            warmup_share: 0.25,
+            warmup_share: 0.5,
         }
     }
 }

@@ -507,8 +507,9 @@ mod tests {
         assert_eq!(box_leave_one_out(&[7.0], 1, 1, 2), vec![7.0]);
     }
 
-    /// nᵢ ∝ σᵢ/√cᵢ: two halves of equal noise, the right one four times as costly per sample,
-    /// get samples in the ratio 2 : 1 (cost-aware) and 1 : 1 (not).
+    /// nᵢ ∝ σᵢ/√cᵢ: two halves of equal noise, the right one three times as costly per sample,
+    /// reach sample totals in the ratio √3 : 1 (cost-aware) and 1 : 1 (not) after a pass that
+    /// fills the targets.
     #[test]
     fn cost_aware_allocation_favours_cheap_pixels() {
         let (w, h) = (32u32, 8u32);
@@ -540,7 +541,9 @@ mod tests {
                     r += n as u64;
                 }
             }
-            l as f64 / r as f64
+            // Totals after the pass: each pixel had 16 samples.
+            let cols = (w / 2 - 3) as u64 * h as u64;
+            (l + 16 * cols) as f64 / (r + 16 * cols) as f64
         };
         let budget = 16 * (w * h) as u64;
         let aware = sums(&plan(&film, &a, budget, 0, 3));

@@ -353,10 +353,8 @@ mod tests {
         assert_eq!(scaled_warmup(0.25, 1, 1e6, 4), 4);
         // A timed planner: after a first pass of 1 spp at 1 ms per sample on 8×8 pixels
         // (64 ms per spp), 6.4 s left buy 100 spp more: the warm-up is a quarter of 101.
-        let mut film = Film::new(8, 8);
-        for p in film.pixels.iter_mut() {
-            p.add(Vec3::splat(0.5), Vec3::ONE, Vec3::Z, 1.0);
-        }
+        // (The film starts empty: the planner counts the completed pass as 1 spp done.)
+        let film = Film::new(8, 8);
         let a = Adaptive {
             threshold: 0.01,
             min_spp: 40,
