@@ -60,19 +60,29 @@ pub fn run_pass<L: Learner>(
     );
     let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
         pool.install(|| {
+            // One row per task: adaptive passes give rows very different amounts of work (the
+            // active pixels are scattered), and single-row tasks let the threads share it out.
             back.pixels
                 .par_chunks_mut(w as usize)
                 .zip(film.pixels.par_chunks(w as usize))
                 .enumerate()
+                .with_max_len(1)
                 .map(|(y, (row, old))| {
                     let y = y as u32;
                     if abort() {
                         return None;
                     }
                     let start = (y * w) as usize;
+                    // The back buffer's row becomes the film's (a row the plan gives no
+                    // sample is only copied: adaptive passes late in a render touch few rows).
                     row.copy_from_slice(old);
-                    let mut counts = RayCounts::default();
                     let mut recorder = learner.recorder(y);
+                    let mut counts = RayCounts::default();
+                    if let PassPlan::PerPixel(v) = plan
+                        && v[start..start + w as usize].iter().all(|&n| n == 0)
+                    {
+                        return Some((counts, recorder));
+                    }
                     for (x, px) in row.iter_mut().enumerate() {
                         let pixel = start as u32 + x as u32;
                         let ctx = PathContext {
@@ -84,6 +94,7 @@ pub fn run_pass<L: Learner>(
                         recorder.begin_pixel(&ctx);
                         for _ in 0..plan.samples_of(start + x) {
                             let index = input.shard.sample_index(px.next_index());
+                            let rays_before = counts.total();
                             let r = trace_sample(
                                 input,
                                 (w, h),
@@ -94,6 +105,7 @@ pub fn run_pass<L: Learner>(
                                 &mut recorder,
                             );
                             px.add(r.radiance, r.albedo, r.normal, r.depth);
+                            px.rays += counts.total() - rays_before;
                         }
                     }
                     Some((counts, recorder))
