@@ -143,8 +143,8 @@ pub struct GuidingConfig {
     /// Vertices whose BSDF has no diffuse part and a GGX roughness below this are not guided
     /// (a narrow lobe is better sampled by the BSDF).
     pub min_roughness: f32,
-    /// Try the learned technique against the plain path tracer in one training pass (half
-    /// the pixels each) and switch it off for the rest of the render if the plain tracer's
+    /// Try the learned technique against the plain path tracer in one training pass (a
+    /// quarter of the pixels plain; time-budgeted renders only) and switch it off for the rest of the render if the plain tracer's
     /// relative variance × cost per sample is lower. `false` keeps the technique whatever it
     /// costs (for comparing techniques as they are).
     pub verify: bool,
