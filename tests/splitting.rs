@@ -250,3 +250,35 @@ fn splitting_is_bounded() {
     assert!((m / 0.98199 - 1.0).abs() < 0.01, "mean {m}");
     let _ = Vec3::ZERO;
 }
+
+/// A split's children start at the vertex whose decision made them and do not decide there
+/// again: with one deciding vertex per path (max_depth 3) and a window that always asks for
+/// more than `max_split` children, a camera sample splits at most once. Before, each child
+/// re-split at the same vertex (its weight 1/q still above the window), up to the 64-path cap.
+#[test]
+fn children_do_not_split_again_where_they_were_made() {
+    let mut c = furnace_closed(2);
+    c.integrator.max_depth = 3;
+    let prepared = render::prepare(&c).unwrap();
+    let hungry = FixedWindow {
+        centre: 1e-6,
+        splitting: true,
+    };
+    let r = render::render_with(&prepared, &c, RenderControl::quiet(), &mut { hungry });
+    let (splits, children) = (r.stats.rays.splits, r.stats.rays.split_children);
+    let samples = r.stats.samples;
+    assert!(
+        splits > samples / 2,
+        "the window did split ({splits} splits, {samples} samples)"
+    );
+    assert!(
+        splits <= samples,
+        "{splits} splits for {samples} camera samples"
+    );
+    assert!(
+        children <= 8 * splits,
+        "{children} children of {splits} splits"
+    );
+    let m = r.film.mean().x;
+    assert!(m > 0.0 && m.is_finite());
+}

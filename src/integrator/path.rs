@@ -439,7 +439,10 @@ impl<'a> PathTracer<'a> {
         if bsdf.is_black() {
             return false;
         }
-        let wants_adjoint = st.depth > 0 && self.termination.decides_at_vertex();
+        // A child of a split starts at the vertex whose decision made it: it does not decide
+        // there again (with its weight 1/q it would only re-split, recursively, where q was
+        // capped at `max_split`, up to the tree's caps).
+        let wants_adjoint = st.depth > 0 && !child && self.termination.decides_at_vertex();
         let (scatter, field_adjoint) = match &self.guide {
             Some(g) => {
                 let buffer = scratch.get_or_insert_with(crate::guiding::VmfMixture::uniform);
