@@ -56,8 +56,8 @@ pub fn check_fits_in(bytes: u64, available: Option<u64>, what: &str) -> Result<(
     }
 }
 
-/// Bytes a render of `width`×`height` holds at once: the film and one pass's copy of its
-/// rows.
+/// Bytes a render of `width`×`height` holds at once: the film and the back buffer its passes
+/// render into.
 pub fn film_bytes(width: u32, height: u32) -> u64 {
     2 * width as u64 * height as u64 * std::mem::size_of::<crate::film::Pixel>() as u64
 }

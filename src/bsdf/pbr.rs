@@ -137,12 +137,6 @@ impl Bsdf {
         }
     }
 
-    /// [`Self::set_diffuse_normal`], by value.
-    pub fn with_diffuse_normal(mut self, n: Vec3) -> Self {
-        self.set_diffuse_normal(n);
-        self
-    }
-
     /// Is every lobe a delta (no point in light sampling)?
     pub fn is_delta_only(&self) -> bool {
         self.p[0] == 0.0
@@ -665,7 +659,8 @@ mod tests {
         for m in &cases {
             for wo in wos {
                 let wo = wo.normalize();
-                let b = Bsdf::new(m, frame, Vec3::Z, wo).with_diffuse_normal(n_d);
+                let mut b = Bsdf::new(m, frame, Vec3::Z, wo);
+                b.set_diffuse_normal(n_d);
                 let r = bsdf_chi2(&b, wo, 700 + k, 800 + k, n_tests);
                 assert!(r.passed, "{m:?}, wo = {wo}: {}", r.message);
                 k += 1;
@@ -673,11 +668,12 @@ mod tests {
         }
         // Below the specular normal, above the diffuse one (and above the geometry): diffuse
         // light only, ρ (1 − E(μo)) (1 − E(μi)) / (1 − E_avg) cos_d / π > 0.
-        let b =
-            Bsdf::new(&cases[0], frame, Vec3::new(0.6, 0.0, 0.8), Vec3::Z).with_diffuse_normal(n_d);
+        let mut b = Bsdf::new(&cases[0], frame, Vec3::new(0.6, 0.0, 0.8), Vec3::Z);
+        b.set_diffuse_normal(n_d);
         let wi = Vec3::new(0.9, 0.0, -0.1).normalize();
         assert!(b.eval(Vec3::Z, wi).x > 0.0 && b.pdf(Vec3::Z, wi) > 0.0);
-        let same = Bsdf::new(&cases[0], frame, Vec3::Z, Vec3::Z).with_diffuse_normal(Vec3::Z);
+        let mut same = Bsdf::new(&cases[0], frame, Vec3::Z, Vec3::Z);
+        same.set_diffuse_normal(Vec3::Z);
         assert_eq!(same.diffuse_normal, None);
     }
 

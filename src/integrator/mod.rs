@@ -132,7 +132,7 @@ pub trait PathRecorder {
     fn ray_hit(&mut self, _id: VertexId, _t: f32, _le: Vec3, _c: Vec3) {}
     /// The camera sample is done; `radiance` is its estimate.
     fn end_path(&mut self, radiance: Vec3);
-    /// The camera samples that follow are pixel `pixel`'s (`ctx` its path context).
+    /// The camera samples that follow are pixel `ctx.pixel`'s.
     fn begin_pixel(&mut self, _ctx: &PathContext) {}
 }
 

@@ -36,17 +36,16 @@ pub struct GuidingSink {
     kept_samples: u64,
     kept_vertices: u64,
     decision_vertices: u64,
-    /// The trial's statistics per half (0: the learned technique, 1: the plain tracer) and
-    /// the current pixel's.
+    /// Is this the trial pass? Then the sink measures it: per part (0: the learned technique,
+    /// 1: the plain tracer) and for the current pixel.
+    in_trial: bool,
     trial: [TrialHalf; 2],
     pixel: PixelMoments,
-    /// Time each pixel (the trial pass only).
-    timing: bool,
 }
 
 /// One pixel's samples in the current pass: count, sum and sum of squares of the luminance,
-/// its estimate from earlier passes, which half of the trial it is in and when it started
-/// (trial passes only).
+/// its estimate from earlier passes, which part of the trial it is in and when its last
+/// sample ended.
 #[derive(Clone, Copy, Default)]
 struct PixelMoments {
     n: u32,
@@ -89,7 +88,7 @@ impl TrialHalf {
 }
 
 impl GuidingSink {
-    fn new(keep: f32, key: u64, timing: bool) -> Self {
+    fn new(keep: f32, key: u64, in_trial: bool) -> Self {
         let mut s = Self {
             samples: Vec::new(),
             keep,
@@ -99,9 +98,9 @@ impl GuidingSink {
             kept_samples: 0,
             kept_vertices: 0,
             decision_vertices: 0,
+            in_trial,
             trial: [TrialHalf::default(); 2],
             pixel: PixelMoments::default(),
-            timing,
         };
         s.keep_current = s.draw();
         s
@@ -164,7 +163,12 @@ impl VertexSink for GuidingSink {
         }
     }
     fn begin_pixel(&mut self, ctx: &crate::integrator::PathContext) {
-        self.start_pixel(ctx);
+        if self.in_trial {
+            self.flush_pixel();
+            self.pixel.estimate = ctx.pixel_estimate;
+            self.pixel.plain = ctx.plain;
+            self.pixel.started = Some(Instant::now());
+        }
     }
     fn end_sample(&mut self, radiance: glam::Vec3) {
         if let Some(t) = self.pixel.started {
@@ -174,28 +178,16 @@ impl VertexSink for GuidingSink {
             h.seconds += (now - t).as_secs_f64();
             h.samples += 1;
             self.pixel.started = Some(now);
-        }
-        let l = f64::from(crate::color::luminance(radiance));
-        if l.is_finite() {
-            self.pixel.n += 1;
-            self.pixel.s1 += l;
-            self.pixel.s2 += l * l;
+            let l = f64::from(crate::color::luminance(radiance));
+            if l.is_finite() {
+                self.pixel.n += 1;
+                self.pixel.s1 += l;
+                self.pixel.s2 += l * l;
+            }
         }
         self.kept_samples += self.keep_current as u64;
         self.counter += 1;
         self.keep_current = self.draw();
-    }
-}
-
-impl GuidingSink {
-    /// Starts pixel `ctx.pixel` (the trial statistics are per pixel).
-    fn start_pixel(&mut self, ctx: &crate::integrator::PathContext) {
-        self.flush_pixel();
-        self.pixel.estimate = ctx.pixel_estimate;
-        self.pixel.plain = ctx.plain;
-        if self.timing {
-            self.pixel.started = Some(Instant::now());
-        }
     }
 }
 

@@ -78,23 +78,11 @@ pub fn scaled_warmup(share: f64, done: u32, expected_more: f64, max: u32) -> u32
 
 impl Planner {
     /// `target` spp (u32::MAX: none), `timed` if a time budget applies, `max_pass` the wanted
-    /// pass length in seconds; `resumed` the state of a resumed render (default: none).
-    pub fn new(
-        film: &Film,
-        target: u32,
-        timed: bool,
-        max_pass: f64,
-        seed: u64,
-        adaptive: Option<Adaptive>,
-        resumed: &crate::checkpoint::DriverState,
-    ) -> Self {
-        Self::with_warmup(film, target, timed, max_pass, seed, adaptive, resumed, 0.0)
-    }
-
-    /// [`Planner::new`] with the warm-up scaled to the time budget (`warmup_share` > 0: at
-    /// most that share of the spp the budget is expected to reach; only with `timed`).
+    /// pass length in seconds; `resumed` the state of a resumed render (default: none);
+    /// `warmup_share` > 0 scales the warm-up to the time budget (at most that share of the spp
+    /// the budget is expected to reach; only with `timed`), 0 keeps `min_spp`.
     #[allow(clippy::too_many_arguments)]
-    pub fn with_warmup(
+    pub fn new(
         film: &Film,
         target: u32,
         timed: bool,
@@ -246,7 +234,7 @@ impl Planner {
         } else {
             0.0
         };
-        Self::with_warmup(
+        Self::new(
             film,
             target,
             timed,
@@ -333,7 +321,7 @@ mod tests {
             cost_aware: false,
         };
         let fresh = crate::checkpoint::DriverState::default();
-        let mut planner = Planner::new(&film, 64, false, 0.5, 1, Some(a), &fresh);
+        let mut planner = Planner::new(&film, 64, false, 0.5, 1, Some(a), &fresh, 0.0);
         let before = (planner.adaptive_passes, planner.last_active);
         let (first, _) = planner.next(&film, None).unwrap();
         assert_eq!((planner.adaptive_passes, planner.last_active), before);
@@ -363,14 +351,13 @@ mod tests {
             cost_aware: true,
         };
         let fresh = crate::checkpoint::DriverState::default();
-        let mut planner =
-            Planner::with_warmup(&film, u32::MAX, true, 0.5, 1, Some(a), &fresh, 0.25);
+        let mut planner = Planner::new(&film, u32::MAX, true, 0.5, 1, Some(a), &fresh, 0.25);
         planner.completed(&film, 64, 0.064, false);
         let (plan, _) = planner.next(&film, Some(6.4)).unwrap();
         assert_eq!(planner.adaptive.unwrap().min_spp, 25);
         assert!(matches!(plan, PassPlan::Uniform(n) if n <= 24), "{plan:?}");
         // Without a time budget the warm-up is min_spp, whatever the share asked for.
-        let mut untimed = Planner::with_warmup(&film, 64, false, 0.5, 1, Some(a), &fresh, 0.25);
+        let mut untimed = Planner::new(&film, 64, false, 0.5, 1, Some(a), &fresh, 0.25);
         untimed.completed(&film, 64, 0.064, false);
         untimed.next(&film, None).unwrap();
         assert_eq!(untimed.adaptive.unwrap().min_spp, 40);
