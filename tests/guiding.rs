@@ -266,12 +266,13 @@ fn bad_guiding_settings_are_errors() {
 /// it are subsampled).
 #[test]
 fn training_schedule_and_sample_cap_are_honoured() {
-    // 31 spp = training passes of 1, 2, 4, 8 and 16 spp.
+    // 32 spp = training passes of 1, 2, 4, 8 and 16 spp, then a last pass of 1 spp, after
+    // which nothing is learnt (no pass would use it).
     let run = |extra: &[&str]| {
         let mut a = vec![
             "render.width=64",
             "render.height=64",
-            "render.spp=31",
+            "render.spp=32",
             "integrator.max_depth=8",
             "guiding.enabled=true",
             "guiding.selection=\"fixed\"",
@@ -284,6 +285,12 @@ fn training_schedule_and_sample_cap_are_honoured() {
             .training_samples as f64
     };
     let all = run(&[]);
+    // Learning after the last pass is skipped: 31 spp (passes 1, 2, 4, 8, 16) learn from the
+    // first four passes only, as 16 spp (1, 2, 4, 8, 1) do.
+    let last_skipped = run(&["render.spp=31"]);
+    let sixteen = run(&["render.spp=16"]);
+    assert_eq!(last_skipped, sixteen);
+    assert!(sixteen < 0.7 * all, "{sixteen} of {all}");
     // Two passes are 3 of the 31 spp.
     let two = run(&["guiding.training_passes=2"]);
     assert!(two > 0.0 && two < 0.15 * all, "{two} of {all}");

@@ -567,6 +567,23 @@ impl Region {
     }
 }
 
+/// Scratch memory of [`GuidingField::update_from`], kept by the learner between updates (not
+/// part of the field: it is neither saved nor cloned with it).
+#[derive(Debug, Default)]
+pub struct UpdateBuffers {
+    /// The update's samples grouped by leaf.
+    sorted: Vec<TrainingSample>,
+    /// The right-hand samples of a leaf being split.
+    pending: Vec<TrainingSample>,
+}
+
+impl UpdateBuffers {
+    /// Heap bytes held.
+    pub fn memory_bytes(&self) -> usize {
+        (self.sorted.capacity() + self.pending.capacity()) * std::mem::size_of::<TrainingSample>()
+    }
+}
+
 /// The spatio-directional model of incident light: an adaptive kd-tree of [`Region`]s over the
 /// scene's bounds. Read-only during a render pass ([`GuidingField::lookup`]), updated between
 /// passes ([`GuidingField::update`]); serialisable for checkpoints.
@@ -662,17 +679,11 @@ impl GuidingField {
         &self.regions
     }
 
-    /// Learns from one batch of training samples (typically one pass's, merged in row order).
-    /// Routes valid samples (see [`TrainingSample::radiance_over_pdf`]; others are ignored) to
-    /// their leaves, splits leaves past the threshold (repeatedly, so a first large batch
-    /// builds a deep tree at once), then fits every leaf that received samples with
-    /// [`fit_step`] on weights luminance(radiance) / pdf, leaves in parallel. Deterministic for
-    /// a given slice (see the module docs).
-    /// Share of `samples` (every 8th of them) whose region guides (its learned selection is
-    /// not 0).
-    pub fn guided_fraction(&self, samples: &[TrainingSample]) -> f64 {
+    /// Share of the samples of `parts` (every 8th of them) whose region guides (its learned
+    /// selection is not 0).
+    pub fn guided_fraction(&self, parts: &[&[TrainingSample]]) -> f64 {
         let (mut n, mut guided) = (0u64, 0u64);
-        for s in samples.iter().step_by(8) {
+        for s in parts.iter().flat_map(|p| p.iter()).step_by(8) {
             if let Some(r) = self.lookup(s.position) {
                 n += 1;
                 guided += u64::from(r.selection() != Some(0.0));
@@ -694,51 +705,80 @@ impl GuidingField {
         });
     }
 
+    /// Learns from one batch of samples (see [`GuidingField::update_from`]).
     pub fn update(&mut self, samples: &[TrainingSample]) {
-        // Each leaf's samples are copied out contiguously (one sequential pass over `samples`),
-        // so the per-leaf work below reads memory in order instead of gathering by index.
-        // The leaf of every sample is found in parallel (the tree is read-only here), then
-        // the samples are distributed in their order, so the batches do not depend on it.
-        let leaves: Vec<u32> = samples
+        self.update_from(&[samples], &mut UpdateBuffers::default());
+    }
+
+    /// Learns from the training samples of `parts`, taken in order (a pass's rows). Routes
+    /// valid samples (see [`TrainingSample::radiance_over_pdf`]; others are ignored) to their
+    /// leaves, splits leaves past the threshold (repeatedly, so a first large batch builds a
+    /// deep tree at once), then fits every leaf that received samples with [`fit_step`] on
+    /// weights luminance(radiance) / pdf, leaves in parallel. Deterministic for given samples
+    /// in a given order, however they are cut into parts (see the module docs).
+    ///
+    /// Each leaf's samples are laid out contiguously in `buffers` (a counting sort by leaf
+    /// that keeps the samples' order), so the per-leaf work reads memory in order and no
+    /// per-leaf vectors are allocated; the buffers are kept by the caller between updates, so
+    /// a pass's hundreds of megabytes are not allocated (and page-faulted in) again each time.
+    pub fn update_from(&mut self, parts: &[&[TrainingSample]], buffers: &mut UpdateBuffers) {
+        // The leaf of every sample, found in parallel (the tree is read-only here).
+        let leaves: Vec<u32> = parts
             .par_iter()
-            .map(|s| match s.radiance_over_pdf() {
-                Some(_) => self.leaf_index(s.position).map_or(u32::MAX, |r| r as u32),
-                None => u32::MAX,
+            .flat_map_iter(|part| {
+                part.iter().map(|s| match s.radiance_over_pdf() {
+                    Some(_) => self.leaf_index(s.position).map_or(u32::MAX, |r| r as u32),
+                    None => u32::MAX,
+                })
             })
             .collect();
-        let mut sizes = vec![0usize; self.regions.len()];
+        let mut ranges = vec![(0usize, 0usize); self.regions.len()];
         for &r in &leaves {
-            if let Some(n) = sizes.get_mut(r as usize) {
-                *n += 1;
+            if let Some(n) = ranges.get_mut(r as usize) {
+                n.1 += 1;
             }
         }
-        let mut batches: Vec<Vec<TrainingSample>> =
-            sizes.iter().map(|&n| Vec::with_capacity(n)).collect();
-        let mut accepted = 0u64;
-        for (s, &r) in samples.iter().zip(&leaves) {
-            if let Some(b) = batches.get_mut(r as usize) {
-                b.push(*s);
-                accepted += 1;
-            }
+        let mut accepted = 0usize;
+        for range in &mut ranges {
+            let n = range.1;
+            *range = (accepted, accepted);
+            accepted += n;
         }
         if accepted == 0 {
             return;
         }
-        for (region, batch) in self.regions.iter_mut().zip(&batches) {
-            region.add_positions(batch.iter().map(|s| s.position));
+        let sorted = &mut buffers.sorted;
+        sorted.clear();
+        sorted.resize(accepted, TrainingSample::default());
+        for (s, &r) in parts.iter().flat_map(|p| p.iter()).zip(&leaves) {
+            if let Some(range) = ranges.get_mut(r as usize) {
+                sorted[range.1] = *s;
+                range.1 += 1;
+            }
         }
+        drop(leaves);
+        self.regions
+            .par_iter_mut()
+            .zip(ranges.par_iter())
+            .for_each(|(region, &(a, b))| {
+                region.add_positions(sorted[a..b].iter().map(|s| s.position));
+            });
         let mut r = 0;
-        while r < batches.len() {
-            while self.should_split(r, batches[r].len()) && self.split(r, &mut batches) {}
+        while r < ranges.len() {
+            while self.should_split(r, ranges[r].1 - ranges[r].0)
+                && self.split(r, &mut ranges, sorted, &mut buffers.pending)
+            {}
             r += 1;
         }
         let fit = self.params.fit;
         let (learn, cost) = (self.params.learn_selection, self.params.guided_cost);
         let directional = self.params.directional;
+        let sorted = &buffers.sorted;
         self.regions
             .par_iter_mut()
-            .zip(batches.par_iter())
-            .for_each(|(region, batch)| {
+            .zip(ranges.par_iter())
+            .for_each(|(region, &(a, b))| {
+                let batch = &sorted[a..b];
                 region.train(batch, &fit, directional);
                 if directional && region.is_trained() && !batch.is_empty() {
                     region.cache_products(batch);
@@ -747,7 +787,7 @@ impl GuidingField {
                     }
                 }
             });
-        self.samples_total += accepted;
+        self.samples_total += accepted as u64;
         self.updates += 1;
     }
 
@@ -759,8 +799,15 @@ impl GuidingField {
     }
 
     /// Splits leaf region `r` in two (the left child keeps index `r`, the right one is
-    /// appended) and divides its pending `batches[r]` between them. `false` if it cannot.
-    fn split(&mut self, r: usize, batches: &mut Vec<Vec<TrainingSample>>) -> bool {
+    /// appended) and divides its pending samples `sorted[ranges[r]]` between them, in place
+    /// and in order (left ones first; `pending` is scratch). `false` if it cannot.
+    fn split(
+        &mut self,
+        r: usize,
+        ranges: &mut Vec<(usize, usize)>,
+        sorted: &mut [TrainingSample],
+        pending: &mut Vec<TrainingSample>,
+    ) -> bool {
         let parent = &self.regions[r];
         let Some((axis, split)) = parent.split_plane() else {
             return false;
@@ -779,13 +826,23 @@ impl GuidingField {
         let mut left = parent.child(parent.min, left_max, left_node);
         let mut right = parent.child(right_min, parent.max, left_node + 1);
 
-        // The same comparison as `leaf_index`.
-        let (left_batch, right_batch): (Vec<TrainingSample>, Vec<TrainingSample>) =
-            std::mem::take(&mut batches[r])
-                .into_iter()
-                .partition(|s| s.position[axis] < split);
-        left.add_positions(left_batch.iter().map(|s| s.position));
-        right.add_positions(right_batch.iter().map(|s| s.position));
+        // A stable partition (the same comparison as `leaf_index`): left samples move down
+        // in place, right ones wait in `pending` and follow them.
+        let (a, b) = ranges[r];
+        pending.clear();
+        let mut m = a;
+        for i in a..b {
+            let s = sorted[i];
+            if s.position[axis] < split {
+                sorted[m] = s;
+                m += 1;
+            } else {
+                pending.push(s);
+            }
+        }
+        sorted[m..b].copy_from_slice(pending);
+        left.add_positions(sorted[a..m].iter().map(|s| s.position));
+        right.add_positions(sorted[m..b].iter().map(|s| s.position));
 
         self.nodes[node] = Node {
             axis: axis as u32,
@@ -796,8 +853,8 @@ impl GuidingField {
         self.nodes.push(Node::leaf(right_region));
         self.regions[r] = left;
         self.regions.push(right);
-        batches[r] = left_batch;
-        batches.push(right_batch);
+        ranges[r] = (a, m);
+        ranges.push((m, b));
         true
     }
 
@@ -1037,6 +1094,38 @@ mod tests {
                 "{e} {f}"
             );
         }
+    }
+
+    /// An update from a pass's samples cut into rows (of uneven sizes, some empty), with
+    /// scratch buffers reused from update to update, learns exactly what one slice of them
+    /// teaches with fresh buffers.
+    #[test]
+    fn update_from_parts_equals_update_from_one_slice() {
+        let mut whole = GuidingField::new(Vec3::ZERO, Vec3::ONE, small_params(500));
+        let mut parts = GuidingField::new(Vec3::ZERO, Vec3::ONE, small_params(500));
+        let mut buffers = UpdateBuffers::default();
+        for b in 0..3 {
+            let samples = batch(4, b * 6000, 6000, two_halves);
+            whole.update(&samples);
+            let mut rows: Vec<&[TrainingSample]> = Vec::new();
+            let mut rest = &samples[..];
+            for k in 0.. {
+                let n = (k * 37 % 501).min(rest.len());
+                let (row, tail) = rest.split_at(n);
+                rows.push(row);
+                rest = tail;
+                if rest.is_empty() {
+                    break;
+                }
+            }
+            parts.update_from(&rows, &mut buffers);
+        }
+        assert!(whole.leaf_count() > 8, "{} leaves", whole.leaf_count());
+        assert!(buffers.memory_bytes() >= 6000 * std::mem::size_of::<TrainingSample>());
+        assert_eq!(
+            serde_json::to_string(&whole).expect("serialise"),
+            serde_json::to_string(&parts).expect("serialise")
+        );
     }
 
     #[test]

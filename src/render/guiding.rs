@@ -194,6 +194,8 @@ impl VertexSink for GuidingSink {
 /// The guiding learner.
 pub struct GuidingLearner {
     field: GuidingField,
+    /// The field update's scratch, kept between training passes (freed when training stops).
+    buffers: crate::guiding::UpdateBuffers,
     /// Guide directions (path guiding on) / keep a pixel estimate (adjoint roulette).
     sample_directions: bool,
     adjoint: bool,
@@ -266,6 +268,7 @@ impl GuidingLearner {
         };
         Self {
             field: GuidingField::new(bounds.0, bounds.1, params),
+            buffers: Default::default(),
             sample_directions: g.enabled,
             adjoint: matches!(
                 config.roulette(),
@@ -422,6 +425,7 @@ impl Learner for GuidingLearner {
                 // The plain path tracer renders the rest: nothing more to learn.
                 self.passes += 1;
                 self.stopped_after = Some(self.passes);
+                self.buffers = Default::default();
                 self.update_seconds += t0.elapsed().as_secs_f64();
                 return;
             }
@@ -442,14 +446,12 @@ impl Learner for GuidingLearner {
             self.mean_vertices = (vertices as f64 / kept as f64) as f32;
             (self.gain, self.epsilon) = image_efficiency(film, &self.estimate, cost);
         }
-        let mut samples = Vec::with_capacity(n);
-        for r in recorders {
-            samples.extend_from_slice(&r.sink.samples);
-        }
+        // The rows' samples in row order, without concatenating them.
+        let parts: Vec<&[TrainingSample]> = recorders.iter().map(|r| &r.sink.samples[..]).collect();
         if kept > 0 {
             self.samples_per_camera_sample = n as f64 / kept as f64;
         }
-        self.field.update(&samples);
+        self.field.update_from(&parts, &mut self.buffers);
         self.training_samples += n as u64;
         self.passes += 1;
         // Guiding with learned selection (alone or with efficiency-aware roulette, whose
@@ -472,9 +474,12 @@ impl Learner for GuidingLearner {
             && self.learn_selection
             && self.passes >= STOP_MIN_PASSES
             && self.training_samples >= STOP_MIN_REGIONS * self.split_threshold as u64
-            && self.field.guided_fraction(&samples) < STOP_GUIDED_FRACTION
+            && self.field.guided_fraction(&parts) < STOP_GUIDED_FRACTION
         {
             self.stopped_after = Some(self.passes);
+        }
+        if !self.is_learning() {
+            self.buffers = Default::default();
         }
         self.last_update_seconds = t0.elapsed().as_secs_f64();
         self.update_seconds += self.last_update_seconds;

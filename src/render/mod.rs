@@ -334,8 +334,13 @@ pub fn render_with<L: Learner>(
         counts.add(&out.counts);
         passes += 1;
         planner.completed(&film, total, pass_start.elapsed().as_secs_f64(), learning);
-        // Learning is render time: it is inside the clock and the budget.
-        learner.after_pass(&film, out.recorders, planner.done);
+        // Learning is render time: it is inside the clock and the budget. After the last
+        // pass nothing would use it, unless a checkpoint keeps the learner for a resume
+        // (which must continue as an uninterrupted render would have).
+        let last = planner.budget_spent(&film) || clock.remaining() == Some(0.0);
+        if !last || control.checkpoint.is_some() {
+            learner.after_pass(&film, out.recorders, planner.done);
+        }
         let io = PassIo {
             config,
             film: &film,

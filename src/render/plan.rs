@@ -133,7 +133,7 @@ impl Planner {
         remaining: Option<f64>,
     ) -> Result<(PassPlan, u64), StopReason> {
         let spent = film.total_samples();
-        if spent >= self.total_budget || (self.adaptive.is_none() && self.done >= self.target) {
+        if self.budget_spent(film) {
             return Err(StopReason::SampleBudget);
         }
         // Adaptive renders start with uniform passes up to min_spp (time-sized like any uniform
@@ -187,6 +187,12 @@ impl Planner {
             return Err(StopReason::SampleBudget);
         }
         Ok((PassPlan::PerPixel(p.samples), p.total))
+    }
+
+    /// Has the film reached the sample budget (no pass follows)?
+    pub fn budget_spent(&self, film: &Film) -> bool {
+        film.total_samples() >= self.total_budget
+            || (self.adaptive.is_none() && self.done >= self.target)
     }
 
     /// How long past the deadline a pass of `total` samples may run before it is dropped.
