@@ -147,6 +147,8 @@ impl<S: VertexSink> PathRecorder for IncidentRecorder<S> {
 
     fn begin_pixel(&mut self, ctx: &super::PathContext) {
         self.sink.begin_pixel(ctx);
+        // The sink may decide per pixel (the trial records only the technique's pixels).
+        self.active = self.sink.wants_current();
     }
 }
 

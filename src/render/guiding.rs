@@ -123,9 +123,11 @@ impl GuidingSink {
         self.pixel = PixelMoments::default();
     }
 
-    /// A deterministic keep decision for camera sample `counter` of this row.
+    /// A deterministic keep decision for camera sample `counter` of this row (never, once
+    /// the learner has stopped learning: `keep` is 0).
     fn draw(&self) -> bool {
-        self.keep >= 1.0 || to_unit_f32(mix64(self.key ^ mix64(self.counter))) < self.keep
+        self.keep >= 1.0
+            || (self.keep > 0.0 && to_unit_f32(mix64(self.key ^ mix64(self.counter))) < self.keep)
     }
 }
 
@@ -168,6 +170,9 @@ impl VertexSink for GuidingSink {
             self.pixel.estimate = ctx.pixel_estimate;
             self.pixel.plain = ctx.plain;
             self.pixel.started = Some(Instant::now());
+            // A plain pixel's samples are not recorded: the plain half's time is then what a
+            // plain render's samples cost (recording is a cost of the technique).
+            self.keep_current = !ctx.plain && self.draw();
         }
     }
     fn end_sample(&mut self, radiance: glam::Vec3) {
@@ -187,7 +192,7 @@ impl VertexSink for GuidingSink {
         }
         self.kept_samples += self.keep_current as u64;
         self.counter += 1;
-        self.keep_current = self.draw();
+        self.keep_current = !self.pixel.plain && self.draw();
     }
 }
 
@@ -341,6 +346,12 @@ impl Learner for GuidingLearner {
 
     fn before_pass(&mut self, camera_samples: u64) {
         self.pass_samples = camera_samples;
+        if !self.is_learning() {
+            // Nothing learns from this pass: its recorders record nothing (no cost once
+            // training has stopped or the trial has switched the technique off).
+            self.keep = 0.0;
+            return;
+        }
         let expected = camera_samples as f64 * self.samples_per_camera_sample;
         self.keep = if expected <= self.max_samples as f64 {
             1.0
@@ -694,17 +705,24 @@ mod tests {
             pixel_estimate: Some(2.0),
             plain,
         };
+        // Only the technique's samples are recorded (wanted).
         sink.begin_pixel(&ctx(0, false));
         for l in [1.0, 3.0] {
+            assert!(sink.wants_current());
             sink.end_sample(Vec3::splat(l));
         }
         sink.begin_pixel(&ctx(1, true));
         for l in [2.0, 2.0, 2.0] {
+            assert!(!sink.wants_current());
             sink.end_sample(Vec3::splat(l));
         }
         sink.begin_pixel(&ctx(2, true));
+        assert!(!sink.wants_current());
         sink.end_sample(Vec3::splat(5.0));
+        sink.begin_pixel(&ctx(3, false));
+        assert!(sink.wants_current());
         sink.flush_pixel();
+        assert_eq!(sink.kept_samples, 2);
         let [t, p] = sink.trial;
         assert!((t.relative_variance - 2.0 / 4.01).abs() < 1e-9, "{t:?}");
         assert_eq!((t.pixels, t.samples), (1, 2));
@@ -737,6 +755,28 @@ mod tests {
 
     /// Only a time-budgeted render has a trial, in one pass, with a quarter of the pixels
     /// plain.
+    #[test]
+    fn recorders_record_nothing_once_learning_has_stopped() {
+        let mut config = Config::default();
+        config.guiding.enabled = true;
+        let mut l = GuidingLearner::new(&config, (Vec3::ZERO, Vec3::ONE));
+        l.before_pass(1000);
+        assert!(l.is_learning());
+        let mut r = l.recorder(0);
+        assert!(r.sink.wants_current());
+        r.sink.end_sample(Vec3::ONE);
+        assert!(r.sink.wants_current());
+        // Stopped (the trial's verdict or the end of the schedule): no sample is recorded.
+        l.stopped_after = Some(l.passes);
+        l.before_pass(1000);
+        let mut r = l.recorder(0);
+        for _ in 0..100 {
+            assert!(!r.sink.wants_current());
+            r.sink.end_sample(Vec3::ONE);
+        }
+        assert_eq!(r.sink.kept_samples, 0);
+    }
+
     #[test]
     fn trial_pass_renders_a_quarter_of_the_pixels_plain() {
         let mut config = Config::default();
