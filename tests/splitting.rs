@@ -282,3 +282,58 @@ fn children_do_not_split_again_where_they_were_made() {
     let m = r.film.mean().x;
     assert!(m > 0.0 && m.is_finite());
 }
+
+/// The adversarial scene of learned roulette and splitting (a 1 cm² light of radiance 10⁵ seen
+/// through a near-mirror floor, `glossy_spark_scene`): with guiding and adjoint or
+/// efficiency-aware roulette with splitting, the work per camera sample stays bounded — within
+/// 8× throughput roulette's rays per sample, where the caps alone would allow 64 paths of 18
+/// vertices (≈ 100×) — and the image agrees with throughput roulette's in the mean.
+#[test]
+fn splitting_stays_bounded_on_a_glossy_spark() {
+    let run = |rr: lodestar::integrator::RouletteKind, splitting: bool| {
+        let mut c = lodestar::config::Config::default();
+        c.render.width = 32;
+        c.render.height = 32;
+        c.render.spp = 31;
+        c.integrator.max_depth = 18;
+        c.integrator.rr = rr;
+        c.integrator.splitting = splitting;
+        c.guiding.enabled = true;
+        let scene = lodestar::scene::procedural::glossy_spark_scene();
+        let prepared = render::prepare_scene(scene, &c, Default::default()).unwrap();
+        let r = render::render(&prepared, &c, RenderControl::quiet());
+        assert!(r.error.is_none(), "{:?}", r.error);
+        let rays = r.stats.rays;
+        let per_sample = (rays.extension + rays.shadow) as f64 / r.stats.samples as f64;
+        let m = r.film.mean();
+        // The standard error of the image mean, from the pixels' variances of their means.
+        let n = r.film.pixels.len() as f64;
+        let var: f64 = r
+            .film
+            .pixels
+            .iter()
+            .map(|p| {
+                let v = p.variance_of_mean();
+                f64::from(v.x + v.y + v.z) / 3.0
+            })
+            .sum();
+        let se = var.sqrt() / n;
+        (per_sample, (m.x + m.y + m.z) as f64 / 3.0, se, rays.splits)
+    };
+    use lodestar::integrator::RouletteKind;
+    let (base_rays, base_mean, base_se, _) = run(RouletteKind::Throughput, false);
+    assert!(
+        base_mean > 0.0 && base_rays > 1.0,
+        "{base_mean} {base_rays}"
+    );
+    for rr in [RouletteKind::Adjoint, RouletteKind::Efficiency] {
+        let (rays, mean, se, splits) = run(rr, true);
+        let z = (mean - base_mean) / (se * se + base_se * base_se).sqrt();
+        eprintln!(
+            "{rr:?}: {rays:.1} rays per sample ({:.2}× throughput roulette's), {splits} splits, mean {mean:.4} ± {se:.4} vs {base_mean:.4} ± {base_se:.4} (z = {z:.2})",
+            rays / base_rays
+        );
+        assert!(rays < 8.0 * base_rays, "{rr:?}: {rays} vs {base_rays}");
+        assert!(z.abs() < 4.0, "{rr:?}: mean {mean} vs {base_mean}, z = {z}");
+    }
+}

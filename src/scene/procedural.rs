@@ -406,6 +406,61 @@ fn push_box(mesh: &mut Mesh, lo: Vec3, hi: Vec3, material: u32) {
     push_quad(mesh, lo + z, x, y, material); // +z
 }
 
+/// The adversarial scene of adjoint-driven splitting: a tiny, very bright emitter (a
+/// 1 cm² quad of radiance 10⁵ under the ceiling of a closed grey box) seen through a
+/// near-mirror metal floor (roughness 0.05) at a grazing angle, so the learned adjoint
+/// estimates are far off where the light's glossy reflection is (few samples find it) and
+/// a policy that trusts them would split paths without end. One camera.
+pub fn glossy_spark_scene() -> Scene {
+    let mut materials = vec![
+        lambertian("walls", Vec3::splat(0.6)),
+        Material {
+            name: "mirror-ish floor".into(),
+            metallic: 1.0,
+            roughness: 0.05,
+            double_sided: true,
+            base_color: Vec3::splat(0.95).extend(1.0),
+            ..Material::default()
+        },
+    ];
+    materials.push(emitter("spark", Vec3::splat(1e5), true));
+    let mut mesh = Mesh::default();
+    // The box [−2, 2] × [0, 2] × [−2, 2], walls facing in (the box's quads face out, and the
+    // walls are two-sided).
+    push_box(
+        &mut mesh,
+        Vec3::new(-2.0, 0.0, -2.0),
+        Vec3::new(2.0, 2.0, 2.0),
+        0,
+    );
+    // The floor, slightly above the box's bottom, facing up: z × x = +y.
+    push_quad(
+        &mut mesh,
+        Vec3::new(-1.99, 0.001, -1.99),
+        Vec3::Z * 3.98,
+        Vec3::X * 3.98,
+        1,
+    );
+    // The spark: 1 cm on a side, facing down (x × z = −y), near the back of the ceiling.
+    push_quad(
+        &mut mesh,
+        Vec3::new(-0.005, 1.9, -1.2),
+        Vec3::X * 0.01,
+        Vec3::Z * 0.01,
+        2,
+    );
+    finish_attributes(&mut mesh);
+    shrink(&mut mesh);
+    let camera = Camera::look_at(
+        "procedural".into(),
+        Vec3::new(0.0, 0.4, 1.9),
+        Vec3::new(0.0, 0.2, -1.0),
+        Vec3::Y,
+        50f32.to_radians(),
+    );
+    scene_of(mesh, materials, camera)
+}
+
 /// A colour of random hue with maximum component 1.
 fn random_hue(rng: &mut SmallRng) -> Vec3 {
     let hue = Vec3::new(rng.random(), rng.random(), rng.random()) + Vec3::splat(0.15);
