@@ -392,9 +392,10 @@ impl Learner for GuidingLearner {
     }
 
     fn pixel_plain(&self, pixel: u32) -> bool {
-        // A quarter of the pixels: enough to measure (16k at 256²), and the pass loses
-        // little where the technique is the better one.
-        self.trial_due() && mix64(self.seed ^ mix64(u64::from(pixel) | 1 << 40)) & 3 == 0
+        // An eighth of the pixels: enough to measure (8k at 256²), and the pass loses
+        // little where the technique is the better one (a plain pixel there costs several
+        // times a guided one's variance).
+        self.trial_due() && mix64(self.seed ^ mix64(u64::from(pixel) | 1 << 40)) & 7 == 0
     }
 
     fn pixel_estimate(&self, pixel: u32) -> Option<f32> {
@@ -753,7 +754,7 @@ mod tests {
         assert_eq!(few.inefficiency(0.0), None);
     }
 
-    /// Only a time-budgeted render has a trial, in one pass, with a quarter of the pixels
+    /// Only a time-budgeted render has a trial, in one pass, with an eighth of the pixels
     /// plain.
     #[test]
     fn recorders_record_nothing_once_learning_has_stopped() {
@@ -778,7 +779,7 @@ mod tests {
     }
 
     #[test]
-    fn trial_pass_renders_a_quarter_of_the_pixels_plain() {
+    fn trial_pass_renders_an_eighth_of_the_pixels_plain() {
         let mut config = Config::default();
         config.guiding.enabled = true;
         let bounds = (Vec3::ZERO, Vec3::ONE);
@@ -792,7 +793,7 @@ mod tests {
             assert_eq!(l.trial_due(), trial);
             let plain = (0..65536).filter(|&p| l.pixel_plain(p)).count();
             if trial {
-                assert!((plain as f64 / 65536.0 - 0.25).abs() < 0.01, "{plain}");
+                assert!((plain as f64 / 65536.0 - 0.125).abs() < 0.01, "{plain}");
             } else {
                 assert_eq!(plain, 0);
             }

@@ -31,7 +31,7 @@ pub struct LearnerStats {
 }
 
 /// A learner's trial of its technique against the plain path tracer: in one training pass
-/// a quarter of the pixels (chosen by a hash of the pixel index) render plain, and each part's
+/// an eighth of the pixels (chosen by a hash of the pixel index) render plain, and each part's
 /// relative variance times cost per camera sample is measured from that pass's own samples.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct TrialOutcome {
