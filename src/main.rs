@@ -625,11 +625,11 @@ fn run_render(args: &RenderArgs) -> Result<(), CliError> {
             ..Default::default()
         },
     );
-    if shard_file.is_none() && result.film.min_spp() == 0 {
-        // Not one sample in every pixel: writing would put a black image over a good file.
+    if shard_file.is_none() && result.film.total_samples() == 0 {
+        // Not one sample: writing would put a black image over a good file.
         return Err(result.error.unwrap_or_else(|| {
             format!(
-                "{} before the first pass ({}×{} pixels, 1 spp) finished; nothing was written{}",
+                "{} before any row of the first pass ({}×{} pixels) finished; nothing was written{}",
                 match result.stats.stop_reason {
                     render::StopReason::Interrupted => "interrupted".to_string(),
                     _ => format!("the time budget of {} s ended", config.render.time),
@@ -726,6 +726,21 @@ fn run_render(args: &RenderArgs) -> Result<(), CliError> {
                 }
             }
         }
+    }
+    if s.pixels_without_samples > 0 {
+        let n = s.width as u64 * s.height as u64;
+        eprintln!(
+            "warning: {} of {n} pixels ({:.1}%) have no sample: the time budget ended during the first pass ({} of {} rows finished); they are black in the image (the spp map, --spp-map, shows where): give more --time for a complete image",
+            s.pixels_without_samples,
+            100.0 * s.pixels_without_samples as f64 / n.max(1) as f64,
+            s.partial_pass_rows,
+            s.height
+        );
+    } else if s.partial_pass_rows > 0 {
+        eprintln!(
+            "note: the time budget cut the last pass: {} of {} rows have its samples (every pixel has at least {} spp)",
+            s.partial_pass_rows, s.height, s.spp
+        );
     }
     if s.invalid_samples > 0 {
         eprintln!(

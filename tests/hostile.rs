@@ -162,9 +162,10 @@ fn a_failed_resume_keeps_the_existing_output() {
     );
 }
 
-/// Item 3: a time budget that ends before the first pass does is an error (exit 1) that
-/// writes nothing — not a black 0-spp image over a good file with exit 0 — and keeps an
-/// existing checkpoint.
+/// Item 3: a render in which nothing finished — here a time budget (1 ns) that is over
+/// before the first row starts — is an error (exit 1) that writes nothing, not a black 0-spp
+/// image over a good file with exit 0, and keeps an existing checkpoint. (A budget that lets
+/// any row finish writes it: `a_time_budget_shorter_than_a_pass_writes_what_it_has`.)
 #[test]
 fn a_render_that_completes_no_pass_writes_nothing() {
     let d = tempfile::tempdir().unwrap();
@@ -173,7 +174,6 @@ fn a_render_that_completes_no_pass_writes_nothing() {
     std::fs::write(&out, b"a good image").unwrap();
     std::fs::write(&ck, b"a good checkpoint").unwrap();
     let c = cornell();
-    // A 1024² pass takes seconds; the budget and its slack (0.1 s) end long before.
     let r = run(&[
         "render",
         &c,
@@ -182,7 +182,7 @@ fn a_render_that_completes_no_pass_writes_nothing() {
         "--height",
         "1024",
         "--time",
-        "0.001",
+        "1e-9",
         "--out",
         s(&out),
         "--checkpoint",
@@ -191,13 +191,86 @@ fn a_render_that_completes_no_pass_writes_nothing() {
     ]);
     assert_eq!(r.code, Some(1), "{}", r.stderr);
     assert!(
-        r.stderr.contains("before the first pass") && r.stderr.contains("nothing was written"),
+        r.stderr.contains("before any row of the first pass")
+            && r.stderr.contains("nothing was written"),
         "{}",
         r.stderr
     );
     assert_eq!(std::fs::read(&out).unwrap(), b"a good image");
     assert_eq!(std::fs::read(&ck).unwrap(), b"a good checkpoint");
     assert!(!d.path().join("good.png").exists());
+}
+
+/// Item 3, second half: a time budget far shorter than one pass (a 1024² first pass on one
+/// thread takes seconds; the budget is 50 ms) still gives an image. The deadline cuts the pass
+/// and its finished rows are kept: exit 0, the image, spp map and stats written, and the
+/// pixels without a sample counted (stats) and warned about. Before, this exited 1 with
+/// "nothing was written".
+#[test]
+fn a_time_budget_shorter_than_a_pass_writes_what_it_has() {
+    let d = tempfile::tempdir().unwrap();
+    let out = d.path().join("cut.exr");
+    let stats = d.path().join("cut.json");
+    let map = d.path().join("cut_spp.png");
+    let c = cornell();
+    let r = run(&[
+        "render",
+        &c,
+        "--width",
+        "1024",
+        "--height",
+        "1024",
+        "--threads",
+        "1",
+        "--time",
+        "0.05",
+        "--out",
+        s(&out),
+        "--stats",
+        s(&stats),
+        "--spp-map",
+        s(&map),
+        "-q",
+    ]);
+    assert!(r.ok(), "{}", r.stderr);
+    assert!(out.exists() && map.exists() && out.with_extension("png").exists());
+    let j: serde_json::Value = serde_json::from_slice(&std::fs::read(&stats).unwrap()).unwrap();
+    let rows = j["partial_pass_rows"].as_u64().unwrap();
+    let samples = j["samples"].as_u64().unwrap();
+    let empty = j["pixels_without_samples"].as_u64().unwrap();
+    assert!(rows > 0 && rows < 1024, "{j}");
+    // Every finished row of the 1-spp first pass has its 1024 samples; the others none.
+    assert_eq!(samples, rows * 1024, "{j}");
+    assert_eq!(empty, (1024 - rows) * 1024, "{j}");
+    assert_eq!(
+        (j["spp"].as_u64(), j["passes"].as_u64()),
+        (Some(0), Some(0))
+    );
+    assert_eq!(j["stop_reason"], "time budget reached");
+    assert!(
+        r.stderr.contains(&format!("{empty} of 1048576 pixels"))
+            && r.stderr.contains("have no sample"),
+        "{}",
+        r.stderr
+    );
+}
+
+/// A time-budgeted render takes the rows of a pass that may not fit (its first, whose cost is
+/// not known yet) in a spread order; the image is the same: with a sample budget reached long
+/// before the time budget, it is byte-identical to the untimed render's.
+#[test]
+fn the_spread_row_order_leaves_the_image_unchanged() {
+    let d = tempfile::tempdir().unwrap();
+    let timed = d.path().join("timed.exr");
+    let untimed = d.path().join("untimed.exr");
+    let r = render_small(&timed, &["-q", "--time", "600"]);
+    assert!(r.ok(), "{}", r.stderr);
+    let r = render_small(&untimed, &["-q"]);
+    assert!(r.ok(), "{}", r.stderr);
+    assert_eq!(
+        std::fs::read(&timed).unwrap(),
+        std::fs::read(&untimed).unwrap()
+    );
 }
 
 /// Item 4: outputs that name the same file are refused before rendering: `--out x.png` (the

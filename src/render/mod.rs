@@ -29,7 +29,7 @@ use crate::config::Config;
 use crate::film::Film;
 use crate::integrator::{PathContext, RayCounts};
 use crate::shard::Shard;
-use pass::{PassFailure, PassInput};
+use pass::{PassFailure, PassInput, RowOrder};
 use plan::Planner;
 use serde::Serialize;
 use std::path::Path;
@@ -120,6 +120,13 @@ pub struct RenderStats {
     pub lights: usize,
     pub interrupted: bool,
     pub stop_reason: StopReason,
+    /// Rows of the last pass that were finished when the time budget cut it short, and are in
+    /// the image (0: no pass was cut). The other rows lack that pass's samples: after a cut
+    /// first pass they have none ([`pixels_without_samples`](Self::pixels_without_samples)).
+    pub partial_pass_rows: u32,
+    /// Pixels without a single sample (black in the image; the spp map shows where): only a
+    /// render whose first pass the time budget cut has any.
+    pub pixels_without_samples: u64,
     pub mean_radiance: [f32; 3],
     /// Adaptive renders: share of converged pixels and mean error estimate at the end.
     pub converged_share: Option<f32>,
@@ -282,16 +289,19 @@ pub fn render_with<L: Learner>(
     // computed before the render clock starts.
     let scene =
         (control.checkpoint.as_ref()).map_or_else(String::new, |_| prepared.scene.fingerprint());
+    // The pass renders into this second film; the two swap when a pass completes. Made
+    // before the clock starts: copying a large film takes a while, and is not rendering.
+    let mut back = film.clone();
     let progress = progress::Progress::new(control.progress, target, budget);
     let mut clock = Clock::new(budget);
     let mut passes = 0u32;
+    // Rows kept of a pass the time budget cut (0: none was cut).
+    let mut partial_pass_rows = 0u32;
     let mut counts = RayCounts::default();
     let mut error = None;
     let mut checkpoint_error: Option<String> = None;
     let mut last_checkpoint = Instant::now();
     let base = prepared.tracer(config);
-    // The pass renders into this second film; the two swap when a pass completes.
-    let mut back = film.clone();
     let stop_reason = loop {
         if control.cancel.is_cancelled() {
             break StopReason::Interrupted;
@@ -322,8 +332,29 @@ pub fn render_with<L: Learner>(
             pass: passes,
             shard,
         };
-        let out = match pass::run_pass(&pool, &film, &mut back, &plan, &input, &*learner, &abort) {
+        // A timed pass that may not fit the time left (the first of a run, whose cost is not
+        // known yet, or one predicted to overrun) takes its rows in the spread order: if the
+        // deadline cuts it, the rows it keeps are scattered over the image.
+        let order = match (remaining, planner.seconds_per_sample()) {
+            (Some(rem), Some(sps)) if sps * total as f64 <= rem => RowOrder::Natural,
+            (Some(_), _) => RowOrder::Spread,
+            (None, _) => RowOrder::Natural,
+        };
+        let run = pass::run_pass(
+            &pool, &film, &mut back, &plan, &input, &*learner, order, &abort,
+        );
+        let out = match run {
             Ok(out) => out,
+            Err(PassFailure::Aborted(cut))
+                if budget.is_some() && !control.cancel.is_cancelled() =>
+            {
+                // The time budget cut the pass: its finished rows are finished work, kept; the
+                // render ends here (the pass is not counted, nor learned from).
+                keep_rows(&mut film, &back, &cut.done);
+                counts.add(&cut.counts);
+                partial_pass_rows = cut.rows_done();
+                break StopReason::TimeBudget;
+            }
             Err(failure) => {
                 let (reason, e) = stop_for(failure, &control.cancel, &film);
                 error = e;
@@ -372,6 +403,7 @@ pub fn render_with<L: Learner>(
     );
     RenderResult {
         stats: RenderStats {
+            partial_pass_rows,
             stop_reason,
             interrupted: stop_reason == StopReason::Interrupted,
             // This run's samples only: a resumed checkpoint's were rendered before the clock.
@@ -466,6 +498,18 @@ fn status(
     }
 }
 
+/// Copies the rows marked `done` from `back` into `film` (the finished rows of a cut pass).
+fn keep_rows(film: &mut Film, back: &Film, done: &[bool]) {
+    let w = film.width as usize;
+    for ((row, new), _) in (film.pixels.chunks_mut(w))
+        .zip(back.pixels.chunks(w))
+        .zip(done)
+        .filter(|(_, d)| **d)
+    {
+        row.copy_from_slice(new);
+    }
+}
+
 /// Why a pass that failed stops the render, and the error to report.
 fn stop_for(
     failure: PassFailure,
@@ -473,8 +517,8 @@ fn stop_for(
     film: &Film,
 ) -> (StopReason, Option<String>) {
     match failure {
-        PassFailure::Aborted if cancel.is_cancelled() => (StopReason::Interrupted, None),
-        PassFailure::Aborted => (StopReason::TimeBudget, None),
+        PassFailure::Aborted(_) if cancel.is_cancelled() => (StopReason::Interrupted, None),
+        PassFailure::Aborted(_) => (StopReason::TimeBudget, None),
         PassFailure::Panicked(msg) => (
             StopReason::WorkerFailure,
             Some(format!(
@@ -584,6 +628,7 @@ fn summary<L: Learner>(
             .map_or(0.0, |b| b.build_time().as_secs_f64()),
         light_bvh_bytes: prepared.light_sampler.bvh().map_or(0, |b| b.memory_bytes()),
         mean_spp: samples as f64 / n_pixels,
+        pixels_without_samples: film.pixels.iter().filter(|p| p.count == 0).count() as u64,
         samples_per_second: samples as f64 / render_seconds.max(1e-9),
         rays: counts,
         peak_memory_bytes: peak_memory_bytes(),
@@ -651,8 +696,8 @@ pub fn trace_pixel_with<L: Learner, R: crate::integrator::PathRecorder>(
 /// Why a render's outputs were not written.
 #[derive(Debug, thiserror::Error)]
 pub enum WriteError {
-    /// Some pixel has no sample; `failure` is the render's own error, if it failed.
-    #[error("{}", .failure.as_deref().unwrap_or("no pass completed, so no pixel has a sample; nothing was written"))]
+    /// No pixel has a sample; `failure` is the render's own error, if it failed.
+    #[error("{}", .failure.as_deref().unwrap_or("no row of the first pass completed, so no pixel has a sample; nothing was written"))]
     NothingRendered { failure: Option<String> },
     #[error(transparent)]
     Output(#[from] crate::film::output::OutputError),
@@ -667,10 +712,12 @@ pub enum WriteError {
 }
 
 /// Writes the EXR, the PNG preview and the stats JSON that the config asks for.
-/// A film in which some pixel has no sample (no pass completed, or the render never started)
-/// is not written: it would put a black image over whatever the paths held.
+/// A film without a single sample (nothing finished, or the render never started) is not
+/// written: it would put a black image over whatever the paths held. A film some of whose
+/// pixels have none (the time budget cut the first pass) is: those pixels are black, and
+/// `stats.pixels_without_samples` counts them.
 pub fn write_outputs(result: &RenderResult, config: &Config) -> Result<Vec<String>, WriteError> {
-    if result.film.min_spp() == 0 {
+    if result.film.total_samples() == 0 {
         return Err(WriteError::NothingRendered {
             failure: result.error.clone(),
         });

@@ -256,6 +256,11 @@ impl Planner {
         self.adaptive.is_some()
     }
 
+    /// Seconds per sample measured over the passes of this run (None before the first).
+    pub fn seconds_per_sample(&self) -> Option<f64> {
+        self.seconds_per_sample
+    }
+
     /// Samples per pixel of the next uniform pass (for checkpoints).
     pub fn pass_spp(&self) -> u32 {
         self.pass_spp
