@@ -897,11 +897,30 @@ fn image_uris_must_be_regular_files() {
     }
 }
 
-/// Item 10, end to end: an adaptive render stopped by SIGINT (after its warm-up, while an
-/// adaptive pass runs) and resumed to the same spp is bit-identical to an uninterrupted one.
-/// (Where the signal lands depends on the machine; the planner's unit test pins the cause.)
+/// Item 10, end to end: an adaptive render stopped by SIGINT while an adaptive pass runs and
+/// resumed to the same spp is bit-identical to an uninterrupted one. The signal is sent as
+/// soon as the per-pass log (stderr is not a terminal) shows a completed adaptive pass, so it
+/// lands in the adaptive phase whatever the machine's speed. (The planner's unit test pins the
+/// cause; `adaptive_resume_after_sigint_is_bit_identical_long` is the original, slower form.)
 #[test]
 fn adaptive_resume_after_sigint_is_bit_identical() {
+    adaptive_resume_after_sigint(24, 16, 2000, 64, None);
+}
+
+/// The long form of the test above (40×30 at 3000 spp, SIGINT after a fixed 0.8 s): took
+/// 285 s on a loaded 2-core machine, and timed out there. `cargo test --release -- --ignored`.
+#[test]
+#[ignore = "long: 40×30 at 3000 spp rendered about three times; the fast form runs in the suite"]
+fn adaptive_resume_after_sigint_is_bit_identical_long() {
+    adaptive_resume_after_sigint(40, 30, 3000, 4, Some(Duration::from_millis(800)));
+}
+
+/// Renders `w`×`h` adaptively to `spp` (`step` samples per active pixel and pass: large, the
+/// passes are long and the signal lands inside one) with a checkpoint, sends SIGINT (after
+/// `delay`, or once an adaptive pass completed), resumes, and compares with an uninterrupted
+/// render.
+fn adaptive_resume_after_sigint(w: u32, h: u32, spp: u32, step: u32, delay: Option<Duration>) {
+    use std::io::BufRead;
     let d = tempfile::tempdir().unwrap();
     let c = cornell();
     let (full, part, resumed) = (
@@ -910,58 +929,92 @@ fn adaptive_resume_after_sigint_is_bit_identical() {
         d.path().join("resumed.exr"),
     );
     let ck = d.path().join("a.ckpt");
+    let spp = spp.to_string();
     let args = |out: &Path| {
         vec![
             "render".to_string(),
             c.clone(),
             "--width".into(),
-            "40".into(),
+            w.to_string(),
             "--height".into(),
-            "30".into(),
+            h.to_string(),
             "--spp".into(),
-            "3000".into(),
+            spp.clone(),
             "--adaptive".into(),
             "on".into(),
             "--threshold".into(),
             "0".into(),
             "--set".into(),
             "adaptive.min_spp=4".into(),
+            "--set".into(),
+            format!("adaptive.step={step}"),
             "--out".into(),
             out.display().to_string(),
-            "-q".into(),
         ]
     };
     let bin = env!("CARGO_BIN_EXE_lodestar");
     let mut a = args(&part);
     a.extend(["--checkpoint".into(), ck.display().to_string()]);
+    if delay.is_some() {
+        a.push("-q".into());
+    }
     let mut child = Command::new(bin)
         .args(&a)
-        .stderr(Stdio::null())
+        .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    std::thread::sleep(Duration::from_millis(800));
+    let stderr = child.stderr.take().unwrap();
+    let mut lines = std::io::BufReader::new(stderr).lines();
+    match delay {
+        Some(t) => std::thread::sleep(t),
+        // The log line of a completed adaptive pass ("… of pixels converged …").
+        None => {
+            for line in lines.by_ref() {
+                if line.unwrap().contains("of pixels converged") {
+                    break;
+                }
+            }
+        }
+    }
     let _ = Command::new("kill")
         .args(["-INT", &child.id().to_string()])
         .status();
-    let st = child.wait().unwrap();
+    // Drain the log so the child never blocks on a full pipe.
+    let drain = std::thread::spawn(move || lines.count());
+    let start = Instant::now();
+    let st = loop {
+        if let Some(st) = child.try_wait().unwrap() {
+            break st;
+        }
+        if start.elapsed() > Duration::from_secs(120) {
+            let _ = child.kill();
+            panic!("the render was still running 120 s after SIGINT");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    drain.join().unwrap();
     if st.success() {
         eprintln!("the render finished before SIGINT; nothing to resume on this machine");
         return;
     }
-    let r = run(&[
+    let mut r = vec![
         "render",
         "--resume",
         s(&ck),
         "--spp",
-        "3000",
+        &spp,
         "--out",
         s(&resumed),
-        "-q",
-    ]);
+    ];
+    r.push("-q");
+    let r = run(&r);
     assert!(r.ok(), "{}", r.stderr);
-    let r = run(&args(&full).iter().map(String::as_str).collect::<Vec<_>>());
+    let mut f = args(&full);
+    f.push("-q".into());
+    let r = run(&f.iter().map(String::as_str).collect::<Vec<_>>());
     assert!(r.ok(), "{}", r.stderr);
     let (f, g) = (exr_bits(&full), exr_bits(&resumed));
+    assert_eq!(f.len(), (w * h * 3) as usize);
     let differing = f.iter().zip(&g).filter(|(a, b)| a != b).count();
     assert_eq!(
         differing, 0,
