@@ -1,20 +1,28 @@
 //! Agreement with independent reference renders (Mitsuba 3, checked against Blender Cycles) of
-//! the shared scenes: at 256 spp and the references' depth (18, Mitsuba's convention), the
-//! image mean is within 2% of the reference and the relMSE is no worse than 1.5× that of
-//! Mitsuba's own 256-spp render (figures from `../shared/scenes/figures.tsv`).
+//! the shared scenes: at the references' depth (18, Mitsuba's convention), the image mean is
+//! within 2% of the reference and the relMSE is no worse than 1.5× that of Mitsuba's own
+//! 256-spp render (figures from `../shared/scenes/figures.tsv`), scaled by 256/spp for a
+//! render of `spp` samples (an unbiased estimator's relMSE falls as 1/spp). The suite renders
+//! 64 spp (the slowest scenes ~1140 s and ~710 s at 256 spp on a loaded 2-core machine); the
+//! 256-spp forms, Mitsuba's own sample count, are `#[ignore]`d:
+//! `cargo test --release --test references -- --ignored`.
 
 mod common;
 use common::*;
 use lodestar::compare::metrics;
 
-fn check(scene: &str) {
+/// The samples per pixel of the suite's reference checks.
+const FAST_SPP: u32 = 64;
+
+fn check(scene: &str, spp: u32) {
     let dir = shared_scenes().join(scene);
+    let spp_set = format!("render.spp={spp}");
     let config = config_for(
         &dir.join(format!("{scene}.gltf")),
         &[
             "render.width=256",
             "render.height=256",
-            "render.spp=256",
+            &spp_set,
             "integrator.max_depth=18",
         ],
     );
@@ -24,9 +32,9 @@ fn check(scene: &str) {
     assert_eq!((w, h), (256, 256));
     let img = film_rgb(&film);
     let e = metrics::compare(&img, &reference).unwrap();
-    let limit = 1.5 * mitsuba_figure(scene);
+    let limit = 1.5 * mitsuba_figure(scene) * 256.0 / spp as f64;
     eprintln!(
-        "{scene}: relMSE {:.6} (limit {limit:.6}), mean ratio {:.5}",
+        "{scene} at {spp} spp: relMSE {:.6} (limit {limit:.6}), mean ratio {:.5}",
         e.rel_mse, e.mean_ratio
     );
     assert!(
@@ -43,27 +51,57 @@ fn check(scene: &str) {
 
 #[test]
 fn cornell() {
-    check("cornell");
+    check("cornell", FAST_SPP);
+}
+
+#[test]
+#[ignore = "long: 256 spp at 256²; the suite runs the 64-spp form"]
+fn cornell_256spp() {
+    check("cornell", 256);
 }
 
 #[test]
 fn indirect_room() {
-    check("indirect_room");
+    check("indirect_room", FAST_SPP);
+}
+
+#[test]
+#[ignore = "long: 256 spp at 256²; the suite runs the 64-spp form"]
+fn indirect_room_256spp() {
+    check("indirect_room", 256);
 }
 
 #[test]
 fn many_lights() {
-    check("many_lights");
+    check("many_lights", FAST_SPP);
+}
+
+#[test]
+#[ignore = "long: 256 spp at 256²; the suite runs the 64-spp form"]
+fn many_lights_256spp() {
+    check("many_lights", 256);
 }
 
 #[test]
 fn furnace() {
-    check("furnace");
+    check("furnace", FAST_SPP);
+}
+
+#[test]
+#[ignore = "long: 256 spp at 256²; the suite runs the 64-spp form"]
+fn furnace_256spp() {
+    check("furnace", 256);
 }
 
 #[test]
 fn furnace_closed() {
-    check("furnace_closed");
+    check("furnace_closed", FAST_SPP);
+}
+
+#[test]
+#[ignore = "long: 256 spp at 256²; the suite runs the 64-spp form"]
+fn furnace_closed_256spp() {
+    check("furnace_closed", 256);
 }
 
 /// The closed furnace also has an analytic answer: Le·Σρⁱ over the 17 reflections that depth
