@@ -950,3 +950,35 @@ fn metallic_roughness_channels_and_colour_spaces() {
     let e = m.emission(&mid, &scene.textures).x;
     assert!((e - 0.5 * srgb128).abs() < 1e-5, "{e}");
 }
+
+/// A smooth white metal whose metallic-roughness texel gives roughness 3/255 ≈ 0.012 (as the
+/// visor of a real asset does, issue 16) reflects the white world it mirrors: every pixel ≈ 1.
+/// Roughness 0.010–0.013 lies just above the delta threshold, where the GGX density used to
+/// overflow in f32 and the surface came out 0.05–0.44 of its brightness.
+#[test]
+fn smooth_metal_just_above_the_delta_threshold_mirrors_the_world() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let mr = png(d, "mr.png", 1, 1, &[[0, 3, 255, 255]]);
+    let mut b = Buffers::default();
+    let prim = textured_quad(&mut b, false);
+    let doc = json!({
+        "scene": 0, "scenes": [{"nodes": [0, 1]}], "nodes": [{"mesh": 0}, camera_node(2.2)],
+        "cameras": perspective(0.8),
+        "meshes": [{"primitives": [prim]}],
+        "images": [{"uri": mr}], "textures": [{"source": 0}],
+        "materials": [{"pbrMetallicRoughness": {"baseColorFactor": [1.0, 1.0, 1.0, 1.0],
+            "metallicFactor": 1.0, "roughnessFactor": 1.0,
+            "metallicRoughnessTexture": {"index": 0}}}]
+    });
+    let p = write(d, "visor", doc, b);
+    let sets = ["environment.color=[1, 1, 1]", "integrator.max_depth=2"];
+    let film = render(&p, 16, 16, 4, &sets);
+    let px = film_rgb(&film);
+    let lo = px.iter().map(|c| c.x).fold(f32::INFINITY, f32::min);
+    let mean = film.mean().x;
+    assert!(
+        (mean - 1.0).abs() < 0.01 && lo > 0.97,
+        "mean {mean}, darkest pixel {lo}"
+    );
+}

@@ -1,9 +1,17 @@
 """Renders a glTF with Cycles (CPU, no denoising) through Blender's glTF importer.
-usage: python cycles_render.py scene.gltf out.exr spp seed world_rgb(0 or 1) res"""
+usage: python cycles_render.py scene.gltf out.exr spp seed world_rgb(0 or 1) res [DISTRIBUTION]
+DISTRIBUTION (optional) overrides the microfacet distribution of every Principled BSDF the
+importer made: GGX (single scattering, as lodestar) or MULTI_GGX (Blender's default)."""
 import bpy, sys
 scene_path, out, spp, seed, world, res = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), float(sys.argv[5]), int(sys.argv[6])
 bpy.ops.wm.read_factory_settings(use_empty=True)
 bpy.ops.import_scene.gltf(filepath=scene_path)
+if len(sys.argv) > 7:
+    for m in bpy.data.materials:
+        for n in (m.node_tree.nodes if m.node_tree else []):
+            if n.type == 'BSDF_PRINCIPLED':
+                n.distribution = sys.argv[7]
+                print("distribution", m.name, n.distribution)
 sc = bpy.context.scene
 sc.render.engine = 'CYCLES'
 sc.cycles.device = 'CPU'
@@ -12,6 +20,10 @@ sc.cycles.seed = seed
 sc.cycles.use_denoising = False
 sc.cycles.use_adaptive_sampling = False
 sc.cycles.max_bounces = 16
+# Blender's defaults cap diffuse and glossy bounces at 4 (lodestar has no per-lobe caps).
+sc.cycles.diffuse_bounces = 16
+sc.cycles.glossy_bounces = 16
+sc.cycles.transmission_bounces = 16
 sc.cycles.transparent_max_bounces = 16
 sc.cycles.sample_clamp_direct = 0.0
 sc.cycles.sample_clamp_indirect = 0.0

@@ -790,6 +790,35 @@ mod tests {
         }
     }
 
+    /// A white metal just above the delta threshold (roughness 0.010–0.013, α from 10⁻⁴)
+    /// reflects everything, like the mirror below it and the glossy metal above it. Before the
+    /// microfacet D was formed from the tangential part, D was infinite at its peak there and
+    /// most samples were discarded: albedo 0.05–0.44 (issue 16: 4% dark visor of a real asset).
+    #[test]
+    fn white_metal_just_above_the_delta_threshold_reflects_everything() {
+        let frame = Frame::from_normal(Vec3::Z);
+        for r in [0.009f32, 0.0101, 0.011, 0.012, 0.013, 0.015] {
+            for cos in [1.0f32, 0.8, 0.3] {
+                let m = material(Vec3::ONE, 1.0, r, 1.0, 0.0, 1.5);
+                let wo = Vec3::new((1.0 - cos * cos).sqrt(), 0.0, cos);
+                let b = Bsdf::new(&m, frame, Vec3::Z, wo);
+                let n = 4000;
+                let mut sum = Vec3::ZERO;
+                for i in 0..n {
+                    let mut s = SampleStream::new(21, i, 0);
+                    if let Some(smp) = b.sample(wo, s.next_1d(), s.next_2d()) {
+                        sum += smp.weight;
+                    }
+                }
+                let albedo = sum.x / n as f32;
+                assert!(
+                    (albedo - 1.0).abs() < 2e-3,
+                    "roughness {r}, cos {cos}: albedo {albedo}"
+                );
+            }
+        }
+    }
+
     /// A thin-walled sheet (no KHR_materials_volume) lets light straight through, unbent, with
     /// weight (1 − F)·base and no 1/η² (issue 16); a solid interface bends it and scales by
     /// 1/η².
