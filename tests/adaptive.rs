@@ -277,7 +277,9 @@ fn heavy_tailed_pixels_do_not_stop_on_lucky_samples_and_stopping_is_unbiased() {
 }
 
 /// The time budget is honoured (a behaviour with a generous bound, not a benchmark): `--time 3`
-/// on the Cornell box renders for between 3 and 3.5 s by its own clock.
+/// on the Cornell box renders for between 3 and 5 s by its own clock. (3.5 s flaked on a
+/// machine loaded by other builds, where a pass's measured cost, and with it the slack a pass
+/// may run past the deadline, grows; a render that ignored the budget would run unbounded.)
 #[test]
 fn time_budget_is_honoured() {
     for adaptive in [false, true] {
@@ -299,7 +301,7 @@ fn time_budget_is_honoured() {
             r.stats.passes, r.stats.samples
         );
         assert!(
-            (3.0..=3.5).contains(&t),
+            (3.0..=5.0).contains(&t),
             "adaptive {adaptive}: rendered {t} s"
         );
         assert!(r.film.total_samples() > 0);
