@@ -755,6 +755,19 @@ mod tests {
         }
     }
 
+    /// Directional albedo of `b` at `wo` by Monte Carlo over its sampling routine: the mean
+    /// sample weight of `n` samples of stream `seed`.
+    fn sampled_albedo(b: &Bsdf, wo: Vec3, seed: u64, n: u32) -> Vec3 {
+        let mut sum = Vec3::ZERO;
+        for i in 0..n {
+            let mut s = SampleStream::new(seed, i, 0);
+            if let Some(smp) = b.sample(wo, s.next_1d(), s.next_2d()) {
+                sum += smp.weight;
+            }
+        }
+        sum / n as f32
+    }
+
     /// Directional albedo by Monte Carlo over the sampling routine: never above 1 (+noise), and
     /// Lambertian albedo exact.
     #[test]
@@ -764,15 +777,7 @@ mod tests {
             for &cos in &[1.0f32, 0.5, 0.1, 1e-3] {
                 let wo = Vec3::new((1.0 - cos * cos).sqrt(), 0.0, cos);
                 let b = Bsdf::new(&m, frame, Vec3::Z, wo);
-                let n = 20_000;
-                let mut sum = Vec3::ZERO;
-                for i in 0..n {
-                    let mut s = SampleStream::new(8, i, 0);
-                    if let Some(smp) = b.sample(wo, s.next_1d(), s.next_2d()) {
-                        sum += smp.weight;
-                    }
-                }
-                let albedo = sum / n as f32;
+                let albedo = sampled_albedo(&b, wo, 8, 20_000);
                 // Energy-conserving layering (super::albedo): ≤ 1 at every angle, also for
                 // the layered dielectric (the spec's 1 − F(v·h) mix gained up to 15% here).
                 let limit = 1.02;
@@ -802,15 +807,7 @@ mod tests {
                 let m = material(Vec3::ONE, 1.0, r, 1.0, 0.0, 1.5);
                 let wo = Vec3::new((1.0 - cos * cos).sqrt(), 0.0, cos);
                 let b = Bsdf::new(&m, frame, Vec3::Z, wo);
-                let n = 4000;
-                let mut sum = Vec3::ZERO;
-                for i in 0..n {
-                    let mut s = SampleStream::new(21, i, 0);
-                    if let Some(smp) = b.sample(wo, s.next_1d(), s.next_2d()) {
-                        sum += smp.weight;
-                    }
-                }
-                let albedo = sum.x / n as f32;
+                let albedo = sampled_albedo(&b, wo, 21, 4000).x;
                 assert!(
                     (albedo - 1.0).abs() < 2e-3,
                     "roughness {r}, cos {cos}: albedo {albedo}"
