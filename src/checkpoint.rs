@@ -91,6 +91,8 @@ pub enum Defect {
     Crc { found: String, header: String },
     #[error("pixel {0} holds an impossible sum")]
     ImpossibleSum(usize),
+    #[error("the stage weights hold a non-finite value")]
+    StageState,
 }
 
 /// Driver state that a resumed render needs besides the film.
@@ -134,6 +136,10 @@ struct Header {
     /// the allocation reads as "mean cost").
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     rays: Vec<u64>,
+    /// The closed stages of a render that weights its stages ([`crate::film::stages`]); when
+    /// present, the body holds each pixel's stage state after the pixel records.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    stages: Option<Vec<crate::film::stages::StageRecord>>,
 }
 
 /// Everything a checkpoint holds.
@@ -177,6 +183,9 @@ pub fn write(
             body.extend_from_slice(&v.to_le_bytes());
         }
     }
+    if let Some(st) = &film.stages {
+        body.extend_from_slice(&st.to_bytes());
+    }
     let header = Header {
         version: FORMAT_VERSION,
         width: film.width,
@@ -190,6 +199,7 @@ pub fn write(
         } else {
             Vec::new()
         },
+        stages: film.stages.as_ref().map(|s| s.closed.clone()),
     };
     let header = serde_json::to_string(&header).map_err(|source| CheckpointError::WriteHeader {
         path: path.to_path_buf(),
@@ -256,10 +266,16 @@ pub fn read_checkpoint(path: &Path) -> Result<Checkpoint, CheckpointError> {
     let (w, h) = (header.width, header.height);
     let n = w as usize * h as usize;
     let body = &bytes[24 + hlen..];
-    if body.len() != n.saturating_mul(PIXEL_BYTES) {
+    let record = PIXEL_BYTES
+        + if header.stages.is_some() {
+            crate::film::stages::Stages::PIXEL_BYTES
+        } else {
+            0
+        };
+    if body.len() != n.saturating_mul(record) {
         return Err(bad(Defect::BodySize {
             found: body.len(),
-            expected: n.saturating_mul(PIXEL_BYTES),
+            expected: n.saturating_mul(record),
             width: w,
             height: h,
         }));
@@ -276,6 +292,12 @@ pub fn read_checkpoint(path: &Path) -> Result<Checkpoint, CheckpointError> {
     for (i, p) in film.pixels.iter_mut().enumerate() {
         *p = read_pixel(&body[i * PIXEL_BYTES..(i + 1) * PIXEL_BYTES])
             .ok_or_else(|| bad(Defect::ImpossibleSum(i)))?;
+    }
+    if let Some(closed) = header.stages {
+        let st = crate::film::stages::Stages::from_bytes(&body[n * PIXEL_BYTES..], w, closed)
+            .filter(|s| s.pixels.len() == n)
+            .ok_or_else(|| bad(Defect::StageState))?;
+        film.stages = Some(Box::new(st));
     }
     // Per-pixel ray counts (adaptive cost state): kept only when they match the film.
     if header.rays.len() == film.pixels.len() {

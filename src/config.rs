@@ -143,11 +143,14 @@ pub struct GuidingConfig {
     /// Vertices whose BSDF has no diffuse part and a GGX roughness below this are not guided
     /// (a narrow lobe is better sampled by the BSDF).
     pub min_roughness: f32,
-    /// Try the learned technique against the plain path tracer in one training pass (a
-    /// quarter of the pixels plain; time-budgeted renders only) and switch it off for the rest of the render if the plain tracer's
+    /// Try the learned technique against the plain path tracer in one training pass (an
+    /// eighth of the pixels plain; time-budgeted renders only) and switch it off for the rest of the render if the plain tracer's
     /// relative variance × cost per sample is lower. `false` keeps the technique whatever it
     /// costs (for comparing techniques as they are).
     pub verify: bool,
+    /// How the image combines the samples of the training passes with the later ones:
+    /// weighted per stage by inverse variance (`film::stages`) or all equally.
+    pub combine: StageCombine,
 }
 
 impl Default for GuidingConfig {
@@ -162,6 +165,7 @@ impl Default for GuidingConfig {
             max_samples_per_pass: 1_000_000,
             min_roughness: 0.1,
             verify: true,
+            combine: StageCombine::InverseVariance,
         }
     }
 }
@@ -172,6 +176,14 @@ impl Default for GuidingConfig {
 pub enum GuideSelection {
     Learned,
     Fixed,
+}
+
+/// The `guiding.combine` setting.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StageCombine {
+    InverseVariance,
+    Equal,
 }
 
 /// Adaptive sampling (see `film::adaptive` for the estimators and the allocation).

@@ -727,6 +727,19 @@ fn run_render(args: &RenderArgs) -> Result<(), CliError> {
             }
         }
     }
+    if let Some(stages) = s.stages.as_ref().filter(|st| st.len() > 1) {
+        let list: Vec<String> = stages
+            .iter()
+            .map(|st| {
+                let v = 0.5 * (st.variance[0] + st.variance[1]);
+                format!("{:.0} spp × {v:.3}", st.spp)
+            })
+            .collect();
+        eprintln!(
+            "stages weighted by 1 / relative variance per sample: {}",
+            list.join(", ")
+        );
+    }
     if s.pixels_without_samples > 0 {
         let n = s.width as u64 * s.height as u64;
         eprintln!(

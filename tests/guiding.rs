@@ -177,6 +177,13 @@ fn guided_render_is_independent_of_the_thread_count() {
                 .zip(&films[0].pixels)
                 .all(|(a, b)| a.sum == b.sum && a.count == b.count);
             assert!(same, "a guided render ({rr}) depends on the thread count");
+            // The image, stage weights included.
+            assert!(f.stages.is_some());
+            assert_eq!(
+                f.estimate(),
+                films[0].estimate(),
+                "{rr}: stage weights differ"
+            );
         }
     }
 }
@@ -441,4 +448,54 @@ fn the_field_report_describes_a_checkpointed_field() {
         .sum();
     assert_eq!(counted, regions, "{report}");
     assert!(lodestar::render::guiding::report(&serde_json::json!({"x": 1})).is_err());
+}
+
+/// A guided render weights its training stages by inverse variance: the stages it reports
+/// are the training passes (the first three merged to 7 spp) and the rest, the first stage's
+/// variance per sample (drawn while the field is untrained) well above the last's; the image
+/// agrees with the plain path tracer's; `guiding.combine = "equal"` gives the plain mean of
+/// the same samples, bit for bit.
+#[test]
+fn training_stages_are_weighted_by_inverse_variance() {
+    let base = [
+        "render.width=64",
+        "render.height=64",
+        "render.spp=96",
+        "integrator.max_depth=18",
+        "guiding.split_threshold=4000",
+        "guiding.enabled=true",
+        "guiding.training_passes=5",
+    ];
+    let (weighted, stats) = render(&shared("indirect_room", &base));
+    let stages = stats.stages.expect("a guided render weights its stages");
+    let spp: Vec<f64> = stages.iter().map(|s| s.spp).collect();
+    assert_eq!(spp, [7.0, 8.0, 16.0, 65.0], "{stages:?}");
+    let (first, last) = (stages[0].variance, stages[3].variance);
+    eprintln!("stage variances per sample: {stages:?}");
+    for c in 0..2 {
+        assert!(first[c] > 2.0 * last[c], "{stages:?}");
+    }
+    let mut all = base.to_vec();
+    all.push("guiding.combine=\"equal\"");
+    let (equal, stats) = render(&shared("indirect_room", &all));
+    assert!(equal.stages.is_none() && stats.stages.is_none());
+    let plain_means: Vec<glam::Vec3> = equal.pixels.iter().map(|p| p.mean()).collect();
+    assert_eq!(equal.estimate(), plain_means);
+    // The same samples (the weights change only the image).
+    assert!(
+        weighted
+            .pixels
+            .iter()
+            .zip(&equal.pixels)
+            .all(|(a, b)| a.sum == b.sum)
+    );
+    assert_ne!(weighted.estimate(), plain_means);
+    let mut c = shared("indirect_room", &base[..4]);
+    c.render.seed = 5;
+    let (plain, _) = render(&c);
+    assert_same_image_z(
+        &plain,
+        &weighted,
+        "indirect_room: plain vs stage-weighted guided",
+    );
 }

@@ -11,6 +11,7 @@
 pub mod adaptive;
 pub mod exact;
 pub mod output;
+pub mod stages;
 
 use exact::ExactSum;
 use glam::{DVec3, Vec3};
@@ -203,6 +204,9 @@ pub struct Film {
     pub width: u32,
     pub height: u32,
     pub pixels: Vec<Pixel>,
+    /// A learning render's stages, when its estimate weights them by inverse variance
+    /// ([`stages`]); the sums above stay every sample's, unweighted.
+    pub stages: Option<Box<stages::Stages>>,
 }
 
 impl Film {
@@ -211,12 +215,30 @@ impl Film {
             width,
             height,
             pixels: vec![Pixel::default(); width as usize * height as usize],
+            stages: None,
         }
     }
 
-    /// The per-pixel estimate of the image (what adjoint-driven roulette will read).
+    /// The image: each pixel's mean, or with [`stages`](Self::stages) its stage-weighted
+    /// mean. What the outputs write and comparisons measure.
     pub fn estimate(&self) -> Vec<Vec3> {
-        self.pixels.iter().map(Pixel::mean).collect()
+        match &self.stages {
+            Some(s) => s.estimate(&self.pixels),
+            None => self.pixels.iter().map(Pixel::mean).collect(),
+        }
+    }
+
+    /// Starts weighting stages, the first beginning now.
+    pub fn start_stages(&mut self) {
+        self.stages = Some(Box::new(stages::Stages::new(&self.pixels, self.width)));
+    }
+
+    /// Ends the current stage if it can be judged (see [`stages::Stages::close`]).
+    pub fn close_stage(&mut self) -> bool {
+        match &mut self.stages {
+            Some(s) => s.close(&self.pixels),
+            None => false,
+        }
     }
 
     /// Samples per pixel, minimum over the film.
@@ -234,9 +256,9 @@ impl Film {
         self.pixels.iter().map(|p| p.count as u64).sum()
     }
 
-    /// Mean radiance over the image.
+    /// Mean radiance over the image ([`estimate`](Self::estimate)'s).
     pub fn mean(&self) -> Vec3 {
-        let s: DVec3 = self.pixels.iter().map(|p| p.mean().as_dvec3()).sum();
+        let s: DVec3 = self.estimate().iter().map(|p| p.as_dvec3()).sum();
         (s / self.pixels.len().max(1) as f64).as_vec3()
     }
 }

@@ -263,7 +263,7 @@ fn same_file_key(path: &Path) -> PathBuf {
     std::fs::canonicalize(&dir).unwrap_or(dir).join(name)
 }
 
-/// Writes the film's mean radiance plus `aovs` to an EXR file.
+/// Writes the film's image ([`Film::estimate`]) plus `aovs` to an EXR file.
 pub fn write_exr(
     film: &Film,
     aovs: &[Aov],
@@ -273,13 +273,15 @@ pub fn write_exr(
     use exr::prelude::*;
     let (w, h) = (film.width as usize, film.height as usize);
     let mut channels: Vec<AnyChannel<FlatSamples>> = Vec::new();
+    let image = film.estimate();
+    for (c, name) in ["R", "G", "B"].into_iter().enumerate() {
+        let data: Vec<f32> = image.iter().map(|v| v[c]).collect();
+        channels.push(AnyChannel::new(name, FlatSamples::F32(data)));
+    }
     let mut push = |name: &str, f: &dyn Fn(&super::Pixel) -> f32| {
         let data: Vec<f32> = film.pixels.iter().map(f).collect();
         channels.push(AnyChannel::new(name, FlatSamples::F32(data)));
     };
-    push("R", &|p| p.mean().x);
-    push("G", &|p| p.mean().y);
-    push("B", &|p| p.mean().z);
     for aov in aovs {
         match aov {
             Aov::Spp => push("spp", &|p| p.count as f32),
@@ -352,8 +354,8 @@ pub fn write_png(
 ) -> Result<(), OutputError> {
     let scale = 2f32.powf(exposure);
     let mut bytes = Vec::with_capacity(film.pixels.len() * 3);
-    for p in &film.pixels {
-        let c: Vec3 = p.mean() * scale;
+    for p in film.estimate() {
+        let c: Vec3 = p * scale;
         for v in [c.x, c.y, c.z] {
             let v = if v.is_finite() { v } else { 0.0 };
             bytes.push((linear_to_srgb(tonemap.apply(v)) * 255.0 + 0.5).clamp(0.0, 255.0) as u8);

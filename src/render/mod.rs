@@ -136,6 +136,10 @@ pub struct RenderStats {
     /// The learner in use (guiding, pixel estimates), if any: its update time is included in
     /// `render_seconds`.
     pub learner: Option<LearnerStats>,
+    /// A learning render's stages, weighted by inverse variance in the image (`film::stages`;
+    /// the last one still open at the end): samples per pixel and relative variance per
+    /// sample of each checkerboard class. None: every sample weighs the same.
+    pub stages: Option<Vec<crate::film::stages::StageRecord>>,
 }
 
 /// The outcome: the film (always, whatever happened) and what happened.
@@ -291,7 +295,24 @@ pub fn render_with<L: Learner>(
         (control.checkpoint.as_ref()).map_or_else(String::new, |_| prepared.scene.fingerprint());
     // The pass renders into this second film; the two swap when a pass completes. Made
     // before the clock starts: copying a large film takes a while, and is not rendering.
-    let mut back = film.clone();
+    let mut back = Film {
+        width: film.width,
+        height: film.height,
+        pixels: film.pixels.clone(),
+        stages: None,
+    };
+    // A learning render weights its stages by inverse variance (`film::stages`): from its
+    // first sample (a resumed one brings its stages along), over the whole image only, and
+    // where its state fits in memory (else every sample weighs the same).
+    let stage_bytes = film.pixels.len() as u64 * crate::film::stages::Stages::PIXEL_BYTES as u64;
+    if learner.is_learning()
+        && config.guiding.combine == crate::config::StageCombine::InverseVariance
+        && shard.is_whole()
+        && film.total_samples() == 0
+        && crate::memory::check_fits(stage_bytes, "stage weights").is_ok()
+    {
+        film.start_stages();
+    }
     let progress = progress::Progress::new(control.progress, target, budget);
     let mut clock = Clock::new(budget);
     let mut passes = 0u32;
@@ -362,6 +383,11 @@ pub fn render_with<L: Learner>(
             }
         };
         std::mem::swap(&mut film, &mut back);
+        film.stages = back.stages.take();
+        if learning {
+            // The learner changes the distributions after a training pass: a stage ends.
+            film.close_stage();
+        }
         counts.add(&out.counts);
         passes += 1;
         planner.completed(&film, total, pass_start.elapsed().as_secs_f64(), learning);
@@ -634,6 +660,16 @@ fn summary<L: Learner>(
         light_bvh_bytes: prepared.light_sampler.bvh().map_or(0, |b| b.memory_bytes()),
         mean_spp: samples as f64 / n_pixels,
         pixels_without_samples: film.pixels.iter().filter(|p| p.count == 0).count() as u64,
+        stages: film.stages.as_ref().map(|st| {
+            let mut all = st.closed.clone();
+            if let (spp, [Some(a), Some(b)]) = st.open_stage(&film.pixels) {
+                all.push(crate::film::stages::StageRecord {
+                    spp,
+                    variance: [a, b],
+                });
+            }
+            all
+        }),
         samples_per_second: samples as f64 / render_seconds.max(1e-9),
         rays: counts,
         peak_memory_bytes: peak_memory_bytes(),

@@ -166,8 +166,12 @@ pub fn scene_with(mesh: Mesh, materials: Vec<Material>, camera: Camera) -> Scene
 }
 
 /// Block means and block variances of the means (pixels grouped `b`×`b`), for statistical
-/// comparisons that are close to Gaussian even where single pixels are heavy-tailed.
+/// comparisons that are close to Gaussian even where single pixels are heavy-tailed. The means
+/// are the image's ([`Film::estimate`]: stage-weighted in a learning render); the variances
+/// are the plain means', which near-optimal inverse-variance weights only lower (the z-scores
+/// of a weighted image are then, if anything, a little small).
 pub fn blocks(film: &Film, b: u32) -> Vec<(Vec3, Vec3)> {
+    let image = film.estimate();
     let (bw, bh) = (film.width / b, film.height / b);
     let mut out = Vec::new();
     for by in 0..bh {
@@ -176,9 +180,9 @@ pub fn blocks(film: &Film, b: u32) -> Vec<(Vec3, Vec3)> {
             let mut v = Vec3::ZERO;
             for y in by * b..(by + 1) * b {
                 for x in bx * b..(bx + 1) * b {
-                    let p = &film.pixels[(y * film.width + x) as usize];
-                    m += p.mean();
-                    v += p.variance_of_mean();
+                    let i = (y * film.width + x) as usize;
+                    m += image[i];
+                    v += film.pixels[i].variance_of_mean();
                 }
             }
             let n = (b * b) as f32;
@@ -189,7 +193,7 @@ pub fn blocks(film: &Film, b: u32) -> Vec<(Vec3, Vec3)> {
 }
 
 pub fn film_rgb(film: &Film) -> Vec<Vec3> {
-    film.pixels.iter().map(|p| p.mean()).collect()
+    film.estimate()
 }
 
 /// Compares two films block by block (8×8 pixels: block means are close to Gaussian even
