@@ -7,6 +7,9 @@
 //! into passes, and when shards of its samples rendered apart are merged (`lodestar merge`).
 //! Samples are still added in sample-index order (the adaptive estimators' running state,
 //! which no image shows except adaptive renders' `error` AOV, depends on it).
+//!
+//! The image is [`Film::estimate`]: each pixel's mean, or in a learning render its samples'
+//! mean weighted per training stage by inverse variance ([`stages`]).
 
 pub mod adaptive;
 pub mod exact;

@@ -10,7 +10,9 @@
 //!   task, an update after each pass (counted as render time), the tracer configuration for the
 //!   next pass, checkpoint state. The driver knows no learner by name; [`render`] picks the
 //!   one the config asks for.
-//! - this module: the loop — plan, run, merge, learn, checkpoint, observe, report.
+//! - this module: the loop — plan, run, merge, learn, checkpoint, observe, report. A
+//!   learning render's film also weights its stages (each training pass, then the rest) by
+//!   inverse variance (`film::stages`): a stage ends after every pass the learner learned from.
 //!
 //! Every pass adds samples to every planned pixel in sample-index order, so a render with a
 //! sample budget is a function of the seed and the sample count, whatever the thread count.
