@@ -420,8 +420,8 @@ pub struct IntegratorConfig {
     pub splitting: bool,
     /// `rr = "adjoint"`: the weight window's ratio s = δ⁺/δ⁻ (> 1).
     pub rr_window: f32,
-    /// `uniform`, `power`, `bvh`, or `auto` (= `bvh` above
-    /// [`crate::light::sampler::AUTO_BVH_MIN_LIGHTS`] lights, else `power`).
+    /// `uniform`, `power`, `bvh`, or `auto` (the lowest cost × second moment in a
+    /// deterministic pilot: [`crate::light::sampler::choice`]).
     pub light_sampler: LightSamplerKind,
 }
 

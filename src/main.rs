@@ -682,6 +682,9 @@ fn run_render(args: &RenderArgs) -> Result<(), CliError> {
         },
         s.peak_memory_bytes as f64 / (1024.0 * 1024.0)
     );
+    if let Some(c) = &s.light_choice {
+        eprintln!("light sampler {}: {c}", s.light_sampler);
+    }
     if let (Some(c), Some(e), Some(t)) = (s.converged_share, s.mean_error, s.adaptive_seconds) {
         eprintln!(
             "adaptive: {:.1}% of pixels converged, mean error estimate {e:.5}, bookkeeping {t:.3} s ({:.2}% of render time)",
@@ -929,17 +932,12 @@ fn run_info(scene: &Path) -> Result<(), CliError> {
     println!("bounds       {:?} – {:?}", lo.to_array(), hi.to_array());
     println!("load time    {:.3} s", p.load_time.as_secs_f64());
     println!("BVH build    {:.3} s", p.accel.build_time.as_secs_f64());
-    let kind = config.integrator.light_sampler;
     println!(
         "light select {}{}",
         p.light_sampler.name(),
-        if kind == lodestar::light::LightSamplerKind::Auto {
-            format!(
-                " (auto: bvh above {} lights)",
-                lodestar::light::sampler::AUTO_BVH_MIN_LIGHTS
-            )
-        } else {
-            String::new()
+        match &p.light_choice {
+            Some(c) => format!(" ({c})"),
+            None => String::new(),
         }
     );
     // The light hierarchy is reported whatever the sampler in use, so its cost is visible.

@@ -57,3 +57,66 @@ fn samplers_agree_with_area_point_and_spot_lights() {
         "mixed lights",
     );
 }
+
+/// `auto` chooses by the pilot's cost × second moment, not by the light count: not the
+/// hierarchy in the closed box of 12 uniform emitters (`furnace_closed`, where it costs more
+/// and gains nothing), the hierarchy among 2048 small emitters (`many_lights`) and among the
+/// 4 of `easy_background`, whose one-sided backdrop `power` samples from behind. An explicit
+/// strategy is taken as given, with no pilot.
+#[test]
+fn auto_chooses_by_cost_and_second_moment() {
+    let scenes = [
+        (
+            shared_scenes().join("furnace_closed/furnace_closed.gltf"),
+            false,
+        ),
+        (shared_scenes().join("many_lights/many_lights.gltf"), true),
+        (repo().join("scenes/easy_background.gltf"), true),
+    ];
+    for (gltf, want_bvh) in scenes {
+        let p = lodestar::render::prepare(&config_for(&gltf, &[])).unwrap();
+        let choice = p.light_choice.as_ref().expect("auto makes a choice");
+        assert_eq!(
+            choice.kind == LightSamplerKind::Bvh,
+            want_bvh,
+            "{}: {choice}",
+            gltf.display()
+        );
+        assert_eq!(p.light_sampler.name(), choice.kind.name());
+        assert_eq!(choice.candidates.len(), 3, "{choice}");
+        for kind in SAMPLERS {
+            let set = format!("integrator.light_sampler=\"{}\"", kind.name());
+            let p = lodestar::render::prepare(&config_for(&gltf, &[&set])).unwrap();
+            assert!(p.light_choice.is_none());
+            assert_eq!(p.light_sampler.name(), kind.name());
+        }
+    }
+}
+
+/// The procedural city (4000 emissive windows and lamps, a camera in a street) gets the
+/// hierarchy: a many-lights scene made in code, not only the shared one.
+#[test]
+fn auto_takes_the_hierarchy_in_the_procedural_city() {
+    let scene = lodestar::scene::procedural::city_lights_scene(4000, 1);
+    let p = lodestar::render::prepare_scene(scene, &small_config(1), Default::default()).unwrap();
+    let choice = p.light_choice.as_ref().unwrap();
+    assert_eq!(choice.kind, LightSamplerKind::Bvh, "{choice}");
+}
+
+/// A render with `auto` is the render with the strategy it chose, pixel for pixel: the pilot
+/// changes which sampler is built, never how it samples.
+#[test]
+fn auto_renders_exactly_what_its_choice_renders() {
+    let gltf = shared_scenes().join("furnace_closed/furnace_closed.gltf");
+    let mut config = small_config(4);
+    config.scene.file = gltf.to_string_lossy().to_string();
+    let chosen = lodestar::render::prepare(&config)
+        .unwrap()
+        .light_choice
+        .unwrap()
+        .kind;
+    let auto = render_config(&config);
+    config.integrator.light_sampler = chosen;
+    let explicit = render_config(&config);
+    assert_eq!(film_rgb(&auto), film_rgb(&explicit));
+}

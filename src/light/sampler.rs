@@ -5,8 +5,11 @@
 //!
 //! `n` is the receiver's geometric normal on the side that receives light, or zero for a
 //! surface that receives from both sides (transmission); only `bvh` reads `p` and `n`.
+//!
+//! `auto` picks one of the three for the scene by a short deterministic pilot ([`choice`]).
 
 pub mod bvh;
+pub mod choice;
 
 use super::LightSet;
 use crate::sampling::Distribution1D;
@@ -25,17 +28,19 @@ pub enum LightSamplerKind {
     Power,
     /// The light hierarchy: in proportion to a bound on the contribution at the receiver.
     Bvh,
-    /// `bvh` for scenes with more than [`AUTO_BVH_MIN_LIGHTS`] lights, `power` otherwise.
+    /// The strategy with the lowest cost × second moment in a deterministic pilot
+    /// ([`choice`]); by light count ([`AUTO_BVH_MIN_LIGHTS`]) where no pilot can run.
     Auto,
 }
 
-/// `auto` picks `bvh` when a scene has more than this many lights (after lights without power
-/// are dropped). With a handful of lights the hierarchy's traversal costs more than its better
-/// choices save.
+/// Without a pilot (no receivers: [`LightSampler::build`], or no camera ray reaches a lit
+/// surface) `auto` picks `bvh` when a scene has more than this many lights (after lights
+/// without power are dropped), `power` otherwise.
 pub const AUTO_BVH_MIN_LIGHTS: usize = 8;
 
 impl LightSamplerKind {
-    /// The concrete strategy for a scene with `lights` lights (`auto` resolved).
+    /// The concrete strategy for a scene with `lights` lights when no pilot can judge
+    /// (`auto` resolved by count).
     pub fn resolve(self, lights: usize) -> Self {
         match self {
             LightSamplerKind::Auto if lights > AUTO_BVH_MIN_LIGHTS => LightSamplerKind::Bvh,
@@ -68,6 +73,7 @@ pub enum LightSampler {
 }
 
 impl LightSampler {
+    /// The strategy `kind` (`auto` resolved by light count: see [`Self::auto`] for the pilot).
     pub fn build(kind: LightSamplerKind, lights: &LightSet, scene: &Scene) -> Self {
         match lights.len() {
             0 => LightSampler::Empty,
@@ -77,16 +83,42 @@ impl LightSampler {
                 LightSamplerKind::Bvh => {
                     LightSampler::Bvh(Box::new(BvhSampler::build(lights, scene)))
                 }
-                LightSamplerKind::Power | LightSamplerKind::Auto => {
-                    let w: Vec<f32> = lights
-                        .lights
-                        .iter()
-                        .map(|l| lights.power(l, scene))
-                        .collect();
-                    LightSampler::Power(Distribution1D::new(&w))
-                }
+                LightSamplerKind::Power | LightSamplerKind::Auto => Self::power(lights, scene),
             },
         }
+    }
+
+    fn power(lights: &LightSet, scene: &Scene) -> Self {
+        let w: Vec<f32> = lights
+            .lights
+            .iter()
+            .map(|l| lights.power(l, scene))
+            .collect();
+        LightSampler::Power(Distribution1D::new(&w))
+    }
+
+    /// `auto`: builds `power` and `bvh`, runs the pilot ([`choice::choose`]) and keeps the
+    /// strategy it chooses. `None` for the choice when there is nothing to choose (fewer than
+    /// two lights).
+    pub fn auto(
+        lights: &LightSet,
+        scene: &Scene,
+        pilot: &choice::Pilot,
+    ) -> (Self, Option<choice::Choice>) {
+        if lights.len() < 2 {
+            return (Self::build(LightSamplerKind::Power, lights, scene), None);
+        }
+        let power = Self::power(lights, scene);
+        let bvh = LightSampler::Bvh(Box::new(BvhSampler::build(lights, scene)));
+        let choice = choice::choose(lights, scene, &power, &bvh, pilot);
+        let sampler = match choice.kind {
+            LightSamplerKind::Bvh => bvh,
+            LightSamplerKind::Uniform => LightSampler::Uniform {
+                count: lights.len(),
+            },
+            _ => power,
+        };
+        (sampler, Some(choice))
     }
 
     /// A short name of the strategy in use.
@@ -210,6 +242,16 @@ impl BvhSampler {
 
     pub fn build_time(&self) -> Duration {
         self.bvh.build_time()
+    }
+
+    /// Blocks of eight entries that picking `light` evaluates (the root's, then one per level
+    /// of its trail); `pmf` retraces the same. The pilot's cost proxy.
+    pub fn blocks_per_pick(&self, light: u32) -> u32 {
+        if self.p_infinite >= 1.0 {
+            0
+        } else {
+            1 + self.bvh.levels(light)
+        }
     }
 
     pub fn memory_bytes(&self) -> usize {

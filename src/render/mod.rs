@@ -107,6 +107,9 @@ pub struct RenderStats {
     pub bvh_build_seconds: f64,
     /// The light selection strategy in use (`auto` resolved).
     pub light_sampler: String,
+    /// Why `auto` chose it: the pilot's figures (`None` for an explicit strategy).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub light_choice: Option<String>,
     /// Build time and heap memory of the light hierarchy (0 unless `bvh` is in use).
     pub light_bvh_build_seconds: f64,
     pub light_bvh_bytes: usize,
@@ -627,6 +630,7 @@ fn summary<L: Learner>(
         load_seconds: prepared.load_time.as_secs_f64(),
         bvh_build_seconds: prepared.accel.build_time.as_secs_f64(),
         light_sampler: prepared.light_sampler.name().to_string(),
+        light_choice: prepared.light_choice.as_ref().map(|c| c.to_string()),
         light_bvh_build_seconds: prepared
             .light_sampler
             .bvh()

@@ -4,7 +4,8 @@
 use crate::accel::Accel;
 use crate::config::Config;
 use crate::integrator::{PathTracer, Termination};
-use crate::light::{LightSampler, LightSet};
+use crate::light::sampler::choice::{Choice, Pilot, Receiver};
+use crate::light::{LightSampler, LightSamplerKind, LightSet};
 use crate::scene::gltf::LoadOptions;
 use crate::scene::{Camera, Environment, EnvironmentMap, Scene, Texture, Wrap};
 use glam::{Vec3, Vec4};
@@ -38,6 +39,9 @@ pub struct Prepared {
     pub accel: Accel,
     pub lights: LightSet,
     pub light_sampler: LightSampler,
+    /// What `light_sampler = "auto"` chose and why (`None` for an explicit strategy, or with
+    /// fewer than two lights).
+    pub light_choice: Option<Choice>,
     pub camera: Camera,
     pub load_time: Duration,
 }
@@ -167,15 +171,78 @@ pub fn prepare_scene(
     };
     let accel = Accel::build(&mut scene.mesh);
     let lights = LightSet::build(&scene);
-    let light_sampler = LightSampler::build(config.integrator.light_sampler, &lights, &scene);
+    let (light_sampler, light_choice) = match config.integrator.light_sampler {
+        LightSamplerKind::Auto if lights.len() >= 2 => {
+            let pilot = pilot(&scene, &accel, &camera, config);
+            LightSampler::auto(&lights, &scene, &pilot)
+        }
+        kind => (LightSampler::build(kind, &lights, &scene), None),
+    };
     Ok(Prepared {
         scene,
         accel,
         lights,
         light_sampler,
+        light_choice,
         camera,
         load_time,
     })
+}
+
+/// Side of the grid of camera rays `auto`'s pilot traces (pixel centres of a coarse film).
+const PILOT_GRID: u32 = 16;
+
+/// The receivers of `auto`'s pilot ([`crate::light::sampler::choice`]): the first hits of a
+/// [`PILOT_GRID`]² grid of camera rays, and from each the hit of one cosine-distributed
+/// bounce (fixed hashed numbers) — where next-event estimation runs at the first two
+/// vertices — with the geometric normal turned towards the arriving ray; and the share of the
+/// bounces that hit an emitter (each such hit costs the sampler a `pmf` for MIS).
+fn pilot(scene: &Scene, accel: &Accel, camera: &Camera, config: &Config) -> Pilot {
+    use crate::accel::Ray;
+    use crate::sampling::rng::{mix64, to_unit_f32};
+    use crate::sampling::warp::{Frame, square_to_cosine_hemisphere};
+    let (w, h) = (config.render.width.max(1), config.render.height.max(1));
+    let hit = |o: Vec3, d: Vec3, ray: &Ray| -> Option<(Receiver, bool)> {
+        let hit = accel.intersect(ray, false, |_, _| true)?;
+        let t = hit.triangle as usize;
+        let [a, b, c] = scene.mesh.vertices(t);
+        let mut n = (b - a).cross(c - a).normalize_or_zero();
+        if n.dot(d) > 0.0 {
+            n = -n;
+        }
+        let p = o + d * hit.t;
+        let emitter = scene.materials[scene.mesh.triangles[t].material as usize].is_emissive();
+        (p.is_finite() && n != Vec3::ZERO).then_some((Receiver { p, n }, emitter))
+    };
+    let mut receivers = Vec::new();
+    let (mut bounces, mut emitter_hits) = (0u32, 0u32);
+    for k in 0..PILOT_GRID * PILOT_GRID {
+        let (x, y) = (k % PILOT_GRID, k / PILOT_GRID);
+        let film = glam::Vec2::new(
+            (x as f32 + 0.5) * w as f32 / PILOT_GRID as f32,
+            (y as f32 + 0.5) * h as f32 / PILOT_GRID as f32,
+        );
+        let (o, d) = camera.generate_ray(film, w, h);
+        let Some((r, _)) = hit(o, d, &Ray::new(o, d, f32::INFINITY)) else {
+            continue;
+        };
+        receivers.push(r);
+        let u = glam::Vec2::new(
+            to_unit_f32(mix64(0x7069_6c6f_7400 + 2 * k as u64)),
+            to_unit_f32(mix64(0x7069_6c6f_7401 + 2 * k as u64)),
+        );
+        let d2 = Frame::from_normal(r.n).to_world(square_to_cosine_hemisphere(u));
+        let ray = accel.spawn_ray(r.p, r.n, d2);
+        bounces += 1;
+        if let Some((r2, emitter)) = hit(ray.origin, d2, &ray) {
+            receivers.push(r2);
+            emitter_hits += emitter as u32;
+        }
+    }
+    Pilot {
+        receivers,
+        emitter_hit_share: emitter_hits as f32 / bounces.max(1) as f32,
+    }
 }
 
 #[cfg(test)]

@@ -176,6 +176,15 @@ impl LightBvh {
             + self.trails.capacity() * std::mem::size_of::<u64>()
     }
 
+    /// Levels below the root to `light`'s leaf (0 when the root is a leaf, or the hierarchy
+    /// does not hold `light`).
+    pub fn levels(&self, light: u32) -> u32 {
+        match self.trails.get(light as usize) {
+            Some(&t) if t != 0 => (63 - t.leading_zeros()) / 3,
+            _ => 0,
+        }
+    }
+
     /// Does the hierarchy hold `light`?
     #[inline]
     pub fn contains(&self, light: u32) -> bool {
@@ -621,8 +630,10 @@ mod tests {
         );
     }
 
+    /// Without a pilot (`LightSampler::build`, no receivers) `auto` goes by the light count;
+    /// with one it judges cost and variance (`choice`).
     #[test]
-    fn auto_chooses_by_light_count() {
+    fn auto_without_a_pilot_chooses_by_light_count() {
         assert_eq!(LightSamplerKind::Auto.resolve(8), LightSamplerKind::Power);
         assert_eq!(LightSamplerKind::Auto.resolve(9), LightSamplerKind::Bvh);
         assert_eq!(
