@@ -19,17 +19,18 @@
 //! # Cost
 //!
 //! Cost per path vertex, in units of one evaluation of an 8-wide block of the hierarchy (the
-//! importance of eight children, ≈ 11 ns on the machine the constants were calibrated on):
+//! importance of eight children):
 //! the rest of the vertex ([`VERTEX_BASE`] + [`VERTEX_PER_LOG2_TRIANGLE`] · log₂ triangles:
 //! extension and shadow rays, shading, BSDF), plus the sampler's `sample` and, at the share h
 //! of BSDF rays that hit an emitter (where MIS asks `pmf`), its `pmf`. `bvh` costs the blocks
 //! it evaluates (the pilot counts them: one for the root, one per level of the chosen light's
 //! trail) plus [`BVH_FIXED`]; `power` a binary search, [`POWER_FIXED`] +
 //! [`POWER_PER_LOG2_LIGHT`] · log₂ N; `uniform` [`UNIFORM_FIXED`]. The winner minimises
-//! cost × weighted second moment (the inverse of the efficiency, Veach §2.4; Hammersley &
-//! Handscomb's "cost × variance"). The second moment rather than the variance, because NEE's
-//! other noise (visibility, BSDF) adds to the selection's and is what the second moment
-//! also sees; a clear winner needs both numbers.
+//! cost × weighted second moment (the inverse of an estimator's efficiency 1 / (σ² t),
+//! Hammersley & Handscomb 1964). The second moment rather than the variance M − μ²: a pixel's
+//! noise also has parts no light choice changes (visibility, the BSDF, later bounces), and
+//! keeping the common μ² in stands in for them, so that a small gain in variance does not
+//! outweigh a large cost.
 //!
 //! Everything is a function of the scene and the fixed receivers and random numbers: the
 //! choice is the same on every run and thread count, and no clock is read for it (only its
@@ -43,15 +44,18 @@ use glam::{Vec2, Vec3};
 use std::time::{Duration, Instant};
 
 /// Cost of a path vertex outside light selection, in block evaluations, at one triangle.
-/// Calibrated on `furnace_closed` (12 triangles, all emissive; h = 1): 256² × 8 spp, depth
-/// 18, 2 threads, `power` at 110 ns and `bvh` at 157 ns per vertex, the hierarchy evaluating
-/// 4 blocks per vertex (2 to sample, 2 for MIS's pmf), so one block ≈ 11 ns and the rest of
-/// the vertex ≈ 9 blocks. See the CHANGELOG entry for the commands.
-pub const VERTEX_BASE: f64 = 11.0;
-/// Growth of the vertex cost with the scene: two rays per vertex, each ≈ log₂ triangles
-/// levels of the triangle BVH. Calibrated on `many_lights` (1.1 M triangles: ≈ 24 blocks
-/// per vertex with `power`).
-pub const VERTEX_PER_LOG2_TRIANGLE: f64 = 1.15;
+/// Calibrated from back-to-back renders (512², 16 spp, depth 18, 2 threads, explicit `power`
+/// and `bvh`, three alternating rounds on a loaded machine; the ratios held). `furnace_closed`
+/// (12 triangles, all emissive, so MIS asks a `pmf` at every vertex): `bvh` 1.25–1.41× (mean
+/// 1.32×) `power`'s time per vertex, for ≈ 5 blocks (2 per `sample`, 2 per `pmf`, with
+/// [`BVH_FIXED`]) against `power`'s 0.8: one block ≈ 71 ns there, the rest of the vertex
+/// ≈ 13.6 blocks. `many_lights` (2720 triangles; the pilot counts ≈ 4.9 blocks per vertex
+/// for `bvh`): 1.21–1.35× (mean 1.28×), one block ≈ 94 ns, the rest ≈ 17.8 blocks. A line
+/// through both in log₂ triangles: 11.7 + 0.54 · log₂ triangles.
+pub const VERTEX_BASE: f64 = 11.7;
+/// Growth of the vertex cost with the scene (two rays per vertex, each ≈ log₂ triangles
+/// levels of the triangle BVH): see [`VERTEX_BASE`].
+pub const VERTEX_PER_LOG2_TRIANGLE: f64 = 0.54;
 /// `bvh`'s overhead per call beyond its blocks (the split against lights at infinity, the
 /// descent's bookkeeping).
 pub const BVH_FIXED: f64 = 0.5;
