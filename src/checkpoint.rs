@@ -359,7 +359,7 @@ fn read_pixel(r: &[u8]) -> Option<Pixel> {
 mod tests {
     use super::*;
 
-    use glam::Vec3;
+    use glam::{DVec3, Vec3};
 
     fn film() -> Film {
         let mut f = Film::new(3, 2);
@@ -391,6 +391,57 @@ mod tests {
         // The adaptive cost state (rays per pixel) too.
         let rays: Vec<u64> = c.film.pixels.iter().map(|p| p.rays).collect();
         assert_eq!(rays, [0, 0, 0, 0, 5, 0]);
+    }
+
+    /// A film's stage weights (`film::stages`) round-trip; a checkpoint whose stage records
+    /// hold a non-finite value is refused with an error naming the file and the stage state,
+    /// and one whose header names stages but whose body lacks them by its size.
+    #[test]
+    fn stage_weights_round_trip_and_bad_ones_are_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("s.ckpt");
+        let mut f = film();
+        f.start_stages();
+        f.pixels[1].add(Vec3::splat(2.0), Vec3::ONE, Vec3::Z, 1.0);
+        let st = f.stages.as_mut().unwrap();
+        st.pixels[1].weighted_sum = DVec3::new(1.0, 2.0, 3.0);
+        st.pixels[1].weight = 0.5;
+        st.closed.push(crate::film::stages::StageRecord {
+            spp: 4.0,
+            variance: [2.0, 3.0],
+        });
+        write(&path, &Config::default(), &f, &DriverState::default(), "s").unwrap();
+        let c = read_checkpoint(&path).unwrap();
+        assert_eq!(c.film.stages, f.stages);
+        assert_eq!(c.film.estimate(), f.estimate());
+        // The header names stages, the body lacks their records: refused by its size.
+        let bytes = std::fs::read(&path).unwrap();
+        let cut = bytes.len() - 6 * crate::film::stages::Stages::PIXEL_BYTES;
+        std::fs::write(&path, &bytes[..cut]).unwrap();
+        let e = read_checkpoint(&path).err().expect("refused").to_string();
+        assert!(e.contains("s.ckpt"), "{e}");
+        assert!(matches!(
+            read_checkpoint(&path),
+            Err(CheckpointError::Invalid {
+                defect: Defect::BodySize { .. },
+                ..
+            })
+        ));
+        // Without stages the body holds none and the film reads back without them.
+        write(
+            &path,
+            &Config::default(),
+            &film(),
+            &DriverState::default(),
+            "s",
+        )
+        .unwrap();
+        assert!(read_checkpoint(&path).unwrap().film.stages.is_none());
+        // A NaN in the stage state (a consistent CRC: written so).
+        f.stages.as_mut().unwrap().pixels[2].weight = f64::NAN;
+        write(&path, &Config::default(), &f, &DriverState::default(), "s").unwrap();
+        let e = read_checkpoint(&path).err().expect("refused").to_string();
+        assert!(e.contains("s.ckpt") && e.contains("stage weights"), "{e}");
     }
 
     /// Issue 17 item 9: a checkpoint whose pixel body was changed (one byte flipped anywhere
