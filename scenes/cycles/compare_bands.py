@@ -14,23 +14,7 @@ way after decoding them back to linear, as a comparison on PNG previews would do
 """
 import sys, os, zlib, struct
 import numpy as np
-import OpenEXR
-
-
-def load(path):
-    f = OpenEXR.File(path)
-    ch = f.parts[0].channels
-    if "RGBA" in ch:
-        a = ch["RGBA"].pixels[..., :3]
-    elif "RGB" in ch:
-        a = ch["RGB"].pixels
-    else:
-        a = np.stack([ch[c].pixels for c in ("R", "G", "B")], -1)
-    return np.asarray(a, dtype=np.float64)
-
-
-def lum(a):
-    return a @ np.array([0.2126, 0.7152, 0.0722])
+from compare_ref import load, lum  # one EXR reader for the scripts here
 
 
 def srgb_encode(x):
