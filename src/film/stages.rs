@@ -1,5 +1,3 @@
-//! Inverse-variance weighting of a learning render's stages (Müller et al. 2017, "Practical
-//! path guiding", §5; Vorba et al. 2019's course notes on combining iterations).
 //!
 //! A render that learns (path guiding, learned roulette) draws its early samples from worse
 //! distributions than its late ones: on the shared indirect room the first 7 spp have about
@@ -19,8 +17,10 @@
 //! firefly raises its own stage's V and so lowers its own weight. Here the pixels are split
 //! in two checkerboard classes and each class's weights are estimated from the *other*
 //! class's samples only, so a pixel's own samples never weigh themselves and, given the
-//! learned distributions, the estimate is unbiased. What is left is second order: a stage's
-//! distributions were learned from earlier samples of every pixel. `guiding.weights =
+//! learned distributions, the estimate is unbiased. A pixel's relative variance is taken over
+//! the median mean of its four diagonal neighbours (its own class), not its own mean, which
+//! would hide its fireflies. What is left is second order: a stage's
+//! distributions were learned from earlier samples of every pixel. `guiding.combine =
 //! "equal"` gives the plain mean (measured against it in the README).
 //!
 //! The state is kept beside the film's exact sums (it never changes them, so checkpoints,
