@@ -1,3 +1,6 @@
+//! Inverse-variance weighting of a learning render's stages, as practical path guiding does
+//! for its training iterations (Müller, "Practical path guiding in production", in the
+//! SIGGRAPH 2019 course *Path guiding in production*; the 2017 paper kept only the last one).
 //!
 //! A render that learns (path guiding, learned roulette) draws its early samples from worse
 //! distributions than its late ones: on the shared indirect room the first 7 spp have about
