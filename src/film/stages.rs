@@ -50,8 +50,8 @@ pub struct StagePixel {
     pub weight: f64,
 }
 
-/// A closed stage, for the summary: its mean samples per pixel, relative variance per
-/// sample (of the pixels in each class) and the weights those gave the other class.
+/// A closed stage: its mean samples per pixel and relative variance per sample of the pixels
+/// in each class (1 / that is the other class's weight for the stage).
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct StageRecord {
     pub spp: f64,
