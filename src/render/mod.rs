@@ -313,7 +313,7 @@ pub fn render_with<L: Learner>(
     if learner.is_learning()
         && config.guiding.combine == crate::config::StageCombine::InverseVariance
         && shard.is_whole()
-        && film.total_samples() == 0
+        && resumed_samples == 0
         && crate::memory::check_fits(stage_bytes, "stage weights").is_ok()
     {
         film.start_stages();
