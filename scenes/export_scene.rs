@@ -220,7 +220,7 @@ fn write_gltf(scene: &Scene, out: &Path) -> Result<(), String> {
         "nodes": nodes,
         "meshes": [{"primitives": primitives}],
         "materials": materials,
-        "cameras": [{"type": "perspective", "perspective": {"yfov": cam.yfov, "znear": 0.01}}],
+        "cameras": [{"type": "perspective", "perspective": {"yfov": cam.yfov(), "znear": 0.01}}],
         "buffers": [{"uri": bin_name, "byteLength": bin.len()}],
         "bufferViews": views,
         "accessors": accessors,

@@ -67,6 +67,23 @@ pub struct Bsdf {
     layer: Option<(SpecularAlbedo, Vec3)>,
 }
 
+/// `1 − E(μ)` of a specular layer with Schlick terms `f0`, `f90` (1 without a layer).
+#[inline]
+fn layer_transmittance(
+    layer: &Option<(SpecularAlbedo, Vec3)>,
+    f0: Vec3,
+    f90: f32,
+    mu: f32,
+) -> Vec3 {
+    match layer {
+        Some((s, _)) => {
+            let [a, b] = s.terms(mu);
+            (Vec3::ONE - (f0 * a + Vec3::splat(f90 * b))).max(Vec3::ZERO)
+        }
+        None => Vec3::ONE,
+    }
+}
+
 #[inline]
 fn mirror_z(v: Vec3) -> Vec3 {
     Vec3::new(v.x, v.y, -v.z)
@@ -77,51 +94,58 @@ impl Bsdf {
     /// normal `ng`, for light leaving towards `wo` (world space).
     #[inline(always)]
     pub fn new(m: &MaterialSample, frame: Frame, ng: Vec3, wo_world: Vec3) -> Self {
+        // Every field is computed first and the struct built once, as the last expression: a
+        // struct built and then patched was copied (a 200-byte memcpy per vertex, 3% of a
+        // plain render of indirect_room).
         let metallic = m.metallic;
         let t = m.transmission;
         let dielectric = (1.0 - metallic) * (1.0 - t);
         let ior_f0 = ((m.ior - 1.0) / (m.ior + 1.0)).powi(2);
         let f0 = (Vec3::splat(ior_f0) * m.specular_color).min(Vec3::ONE) * m.specular_factor;
         let f90 = m.specular_factor.min(1.0);
-        let mut b = Self {
+        let diffuse = m.base_color * dielectric;
+        let ggx = Ggx::from_roughness(m.roughness);
+        let glass = (1.0 - metallic) * t;
+        let layer = (diffuse != Vec3::ZERO && (f90 > 0.0 || f0 != Vec3::ZERO)).then(|| {
+            let s = SpecularAlbedo::new(ggx.alpha);
+            let one_minus_avg = Vec3::ONE - (f0 * s.avg[0] + Vec3::splat(f90 * s.avg[1]));
+            let inv = one_minus_avg.map(|x| if x > 1e-4 { 1.0 / x } else { 0.0 });
+            (s, inv)
+        });
+        let cos = frame.to_local(wo_world).z.abs();
+        let fd = schlick(f0, Vec3::splat(f90), cos);
+        let fm = schlick(m.base_color, Vec3::ONE, cos);
+        let w_diffuse = luminance(diffuse * layer_transmittance(&layer, f0, f90, cos)).max(0.0);
+        // The Fresnel terms at other half-vectors exceed those at the normal (black metal is 0
+        // at normal incidence, yet reflects at grazing half-vectors): a small floor keeps any
+        // present specular lobe selectable, so BSDF sampling covers its whole support.
+        let w_spec = luminance(dielectric * fd + metallic * fm).max(0.0)
+            + 1e-3 * (dielectric * f90 + metallic);
+        let w_glass = glass * luminance(m.base_color).max(0.05);
+        let sum = w_diffuse + w_spec + w_glass;
+        let p = if sum > 0.0 && sum.is_finite() {
+            [w_diffuse / sum, w_spec / sum, w_glass / sum]
+        } else {
+            [0.0; 3]
+        };
+        Self {
             frame,
             ng,
-            diffuse: m.base_color * dielectric,
+            diffuse,
             dielectric,
             f0,
             f90,
             metallic,
             metal_f0: m.base_color,
-            ggx: Ggx::from_roughness(m.roughness),
-            glass: (1.0 - metallic) * t,
+            ggx,
+            glass,
             eta: m.ior,
             tint: m.base_color,
             thin: m.thin_walled,
             diffuse_normal: None,
-            p: [0.0; 3],
-            layer: None,
-        };
-        if b.diffuse != Vec3::ZERO && (b.f90 > 0.0 || b.f0 != Vec3::ZERO) {
-            let s = SpecularAlbedo::new(b.ggx.alpha);
-            let one_minus_avg = Vec3::ONE - (b.f0 * s.avg[0] + Vec3::splat(b.f90 * s.avg[1]));
-            let inv = one_minus_avg.map(|x| if x > 1e-4 { 1.0 / x } else { 0.0 });
-            b.layer = Some((s, inv));
+            p,
+            layer,
         }
-        let cos = frame.to_local(wo_world).z.abs();
-        let fd = schlick(b.f0, Vec3::splat(b.f90), cos);
-        let fm = schlick(b.metal_f0, Vec3::ONE, cos);
-        let w_diffuse = luminance(b.diffuse * b.diffuse_transmittance(cos)).max(0.0);
-        // The Fresnel terms at other half-vectors exceed those at the normal (black metal is 0
-        // at normal incidence, yet reflects at grazing half-vectors): a small floor keeps any
-        // present specular lobe selectable, so BSDF sampling covers its whole support.
-        let w_spec = luminance(b.dielectric * fd + b.metallic * fm).max(0.0)
-            + 1e-3 * (b.dielectric * b.f90 + b.metallic);
-        let w_glass = b.glass * luminance(b.tint).max(0.05);
-        let sum = w_diffuse + w_spec + w_glass;
-        if sum > 0.0 && sum.is_finite() {
-            b.p = [w_diffuse / sum, w_spec / sum, w_glass / sum];
-        }
-        b
     }
 
     /// Gives the diffuse lobe its own shading normal `n` (unit, world space, on `wo`'s side),
@@ -181,13 +205,7 @@ impl Bsdf {
     /// and back, `1 − E(μ)` (times `1 / (1 − E_avg)` once per pair; see [`super::albedo`]).
     #[inline]
     fn diffuse_transmittance(&self, mu: f32) -> Vec3 {
-        match &self.layer {
-            Some((s, _)) => {
-                let [a, b] = s.terms(mu);
-                (Vec3::ONE - (self.f0 * a + Vec3::splat(self.f90 * b))).max(Vec3::ZERO)
-            }
-            None => Vec3::ONE,
-        }
+        layer_transmittance(&self.layer, self.f0, self.f90, mu)
     }
 
     /// Opaque part (diffuse + specular reflection) with `wo` on the +Z side; the specular lobe

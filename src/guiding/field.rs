@@ -187,6 +187,86 @@ pub struct CachedProduct {
     pub integral: f32,
 }
 
+/// What a path vertex reads of a region, packed in one cache-line-aligned record apart from
+/// the region's training state (a [`Region`] is ≈ 2 KB, and the fields a lookup needs sat in
+/// three cache lines of it, each a miss at most vertices: a quarter of a guided render's
+/// lookup time). Derived from the region after every update and after a checkpoint is read.
+#[derive(Clone, Debug)]
+#[repr(C, align(64))]
+pub struct RegionView {
+    trained: bool,
+    /// Entries of `bins` in use.
+    bins_len: u8,
+    selection: Option<f32>,
+    roulette: Option<(f32, f32)>,
+    outgoing_count: f64,
+    samples_seen: u64,
+    incident: Vec3,
+    /// The region's cached normal bins, sorted (its [`CachedProduct`]s in the same order).
+    bins: [u16; MAX_CACHED_BINS],
+}
+
+impl RegionView {
+    fn of(r: &Region) -> Self {
+        let mut bins = [u16::MAX; MAX_CACHED_BINS];
+        let n = r
+            .product_bins
+            .len()
+            .min(MAX_CACHED_BINS)
+            .min(r.products.len());
+        bins[..n].copy_from_slice(&r.product_bins[..n]);
+        RegionView {
+            trained: r.is_trained(),
+            bins_len: n as u8,
+            selection: r.selection,
+            roulette: r.roulette,
+            outgoing_count: r.outgoing_count,
+            samples_seen: r.samples_seen,
+            incident: r.incident_radiance_integral(),
+            bins,
+        }
+    }
+
+    /// [`Region::is_trained`].
+    #[inline]
+    pub fn is_trained(&self) -> bool {
+        self.trained
+    }
+
+    /// [`Region::selection`].
+    #[inline]
+    pub fn selection(&self) -> Option<f32> {
+        self.selection
+    }
+
+    /// [`Region::roulette_factors`].
+    #[inline]
+    pub fn roulette_factors(&self, min_samples: f64) -> Option<(f32, f32)> {
+        self.roulette.filter(|_| self.outgoing_count >= min_samples)
+    }
+
+    /// [`Region::samples_seen`].
+    #[inline]
+    pub fn samples_seen(&self) -> u64 {
+        self.samples_seen
+    }
+
+    /// [`Region::incident_radiance_integral`].
+    #[inline]
+    pub fn incident_radiance_integral(&self) -> Vec3 {
+        self.incident
+    }
+
+    /// Index into the region's cached products of the bin of normal `n`, if cached.
+    #[inline]
+    pub fn product_slot(&self, n: Vec3) -> Option<usize> {
+        let b = normal_bin(n)?;
+        self.bins[..usize::from(self.bins_len)]
+            .binary_search(&b)
+            .ok()
+    }
+}
+
 /// Resolution of the octahedral normal bins (per axis): 16 × 16 bins, each within 15° of
 /// its centre (≈ 5° on average). The guide of a vertex is the product for its bin's central normal: a valid
 /// density in its own right (sampling and MIS use the same one), only slightly less well
@@ -261,6 +341,12 @@ impl Region {
     pub fn cached_product(&self, n: Vec3) -> Option<&CachedProduct> {
         let b = normal_bin(n)?;
         let i = self.product_bins.binary_search(&b).ok()?;
+        self.products.get(i)
+    }
+
+    /// The cached product in slot `i` ([`RegionView::product_slot`]).
+    #[inline]
+    pub fn product(&self, i: usize) -> Option<&CachedProduct> {
         self.products.get(i)
     }
 
@@ -594,6 +680,10 @@ pub struct GuidingField {
     max: [f32; 3],
     nodes: Vec<Node>,
     regions: Vec<Region>,
+    /// [`RegionView`] of every region (derived: rebuilt after every update and by
+    /// [`GuidingField::rebuild_caches`]).
+    #[serde(skip)]
+    views: Vec<RegionView>,
     samples_total: u64,
     updates: u64,
 }
@@ -624,12 +714,14 @@ impl GuidingField {
             (lo, hi) = (plo, phi);
         }
         let mixture = VmfMixture::new_fibonacci(params.components, params.initial_kappa);
+        let region = Region::new(lo.to_array(), hi.to_array(), 0, 0, mixture);
         GuidingField {
             params,
             min: lo.to_array(),
             max: hi.to_array(),
             nodes: vec![Node::leaf(0)],
-            regions: vec![Region::new(lo.to_array(), hi.to_array(), 0, 0, mixture)],
+            views: vec![RegionView::of(&region)],
+            regions: vec![region],
             samples_total: 0,
             updates: 0,
         }
@@ -651,6 +743,16 @@ impl GuidingField {
     #[inline]
     pub fn lookup(&self, p: Vec3) -> Option<&Region> {
         self.leaf_index(p).and_then(|r| self.regions.get(r))
+    }
+
+    /// [`Self::lookup`] for the path loop: the region's [`RegionView`] (one cache line for
+    /// everything a vertex decides on) and the region (touched only for its products or
+    /// mixture). `None` also for a field read from a checkpoint before
+    /// [`Self::rebuild_caches`].
+    #[inline]
+    pub fn lookup_view(&self, p: Vec3) -> Option<(&RegionView, &Region)> {
+        let r = self.leaf_index(p)?;
+        Some((self.views.get(r)?, self.regions.get(r)?))
     }
 
     #[inline]
@@ -703,6 +805,11 @@ impl GuidingField {
             r.rebuild_products();
             r.roulette = r.compute_roulette_factors();
         });
+        self.rebuild_views();
+    }
+
+    fn rebuild_views(&mut self) {
+        self.views = self.regions.iter().map(RegionView::of).collect();
     }
 
     /// Learns from one batch of samples (see [`GuidingField::update_from`]).
@@ -789,6 +896,7 @@ impl GuidingField {
             });
         self.samples_total += accepted as u64;
         self.updates += 1;
+        self.rebuild_views();
     }
 
     fn should_split(&self, r: usize, new_samples: usize) -> bool {
@@ -873,6 +981,7 @@ impl GuidingField {
         std::mem::size_of::<Self>()
             + self.nodes.capacity() * std::mem::size_of::<Node>()
             + self.regions.capacity() * std::mem::size_of::<Region>()
+            + self.views.capacity() * std::mem::size_of::<RegionView>()
             + self
                 .regions
                 .iter()
@@ -1383,6 +1492,58 @@ mod tests {
                 .pdf(w),
             exact.pdf(w)
         );
+    }
+
+    /// What a vertex reads through [`GuidingField::lookup_view`] is its region's own state,
+    /// after every update and after a checkpoint is read back (none before the caches are
+    /// rebuilt, so a stale view is never read).
+    #[test]
+    fn region_views_mirror_their_regions() {
+        let mut field = GuidingField::new(Vec3::ZERO, Vec3::ONE, small_params(3000));
+        let check = |field: &GuidingField| {
+            let mut products = 0;
+            for i in 0..400u64 {
+                let p = Vec3::new(uniform(9, i, 0), uniform(9, i, 1), uniform(9, i, 2));
+                // Half the normals are the samples' own (+Z, cached), half anywhere.
+                let n = if i % 2 == 0 {
+                    Vec3::Z
+                } else {
+                    square_to_uniform_sphere(Vec2::new(uniform(9, i, 3), uniform(9, i, 4)))
+                };
+                let (view, region) = field.lookup_view(p).expect("inside");
+                assert!(std::ptr::eq(region, field.lookup(p).unwrap()));
+                assert_eq!(view.is_trained(), region.is_trained());
+                assert_eq!(view.selection(), region.selection());
+                assert_eq!(view.samples_seen(), region.samples_seen());
+                assert_eq!(
+                    view.incident_radiance_integral(),
+                    region.incident_radiance_integral()
+                );
+                for m in [0.0, 10.0, 1e9] {
+                    assert_eq!(view.roulette_factors(m), region.roulette_factors(m));
+                }
+                let by_view = view.product_slot(n).and_then(|s| region.product(s));
+                let direct = region.cached_product(n);
+                assert_eq!(by_view.is_some(), direct.is_some());
+                if let (Some(a), Some(b)) = (by_view, direct) {
+                    assert!(std::ptr::eq(a, b));
+                    products += 1;
+                }
+            }
+            products
+        };
+        for b in 0..4 {
+            field.update(&hemisphere_batch(5, b * 4000, 4000, |d| {
+                if d.x > 0.8 { 5.0 } else { 0.1 }
+            }));
+            check(&field);
+        }
+        assert!(field.leaf_count() > 1);
+        let json = serde_json::to_string(&field).unwrap();
+        let mut back: GuidingField = serde_json::from_str(&json).unwrap();
+        assert!(back.lookup_view(Vec3::splat(0.5)).is_none());
+        back.rebuild_caches();
+        assert!(check(&back) > 0, "no lookup found a cached product");
     }
 
     /// A region's roulette factors are √(E[x²]/E[c]) and √(Var x/E[c]) of its samples'

@@ -36,6 +36,6 @@ pub mod product;
 pub mod samples;
 pub mod vmm;
 
-pub use field::{FieldParams, GuidingField, Region, UpdateBuffers};
+pub use field::{FieldParams, GuidingField, Region, RegionView, UpdateBuffers};
 pub use samples::{SampleStorage, StrategyRecord, TrainingSample};
 pub use vmm::{DirectionalSample, FitParams, VmfLobe, VmfMixture, VmfStatistics, fit_step};

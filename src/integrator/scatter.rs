@@ -80,30 +80,32 @@ impl GuideField<'_> {
         if !may_guide && !adjoint {
             return (Scatter::new(bsdf), None);
         }
-        let Some(region) = self.field.lookup(p) else {
+        let Some((view, region)) = self.field.lookup_view(p) else {
             return (Scatter::new(bsdf), None);
         };
-        if !region.is_trained() {
+        if !view.is_trained() {
             // Efficiency-aware roulette needs no mixture (it may not be fitted at all).
             let l = (adjoint && self.adjoint == AdjointKind::Efficiency)
-                .then(|| efficiency_adjoint(bsdf, region, self.efficiency_min_samples()))
+                .then(|| efficiency_adjoint(bsdf, view, self.efficiency_min_samples()))
                 .flatten();
             return (Scatter::new(bsdf), l);
         }
         // The region's learned selection probability, where it has one (0: not guided here).
-        let probability = region.selection().unwrap_or(self.probability);
+        let probability = view.selection().unwrap_or(self.probability);
         let guide = may_guide && probability > 0.0;
         if !guide && !adjoint {
             return (Scatter::new(bsdf), None);
         }
         let transmits = bsdf.transmits();
-        // The product for the normal's bin when the region caches it, else the exact one.
-        let cached = if transmits {
+        let radiance_adjoint = adjoint && self.adjoint == AdjointKind::Radiance;
+        // The product for the normal's bin when the region caches it, else the exact one;
+        // only where something reads it (a vertex that only asks for the efficiency adjoint
+        // would pay a cache miss on the product for nothing).
+        let cached = if transmits || !(guide || radiance_adjoint) {
             None
         } else {
-            region.cached_product(n)
+            view.product_slot(n).and_then(|i| region.product(i))
         };
-        let radiance_adjoint = adjoint && self.adjoint == AdjointKind::Radiance;
         let (product, integral) = if transmits {
             (false, 0.0)
         } else if let Some(c) = cached {
@@ -121,11 +123,11 @@ impl GuideField<'_> {
         if adjoint {
             l = match self.adjoint {
                 AdjointKind::Efficiency => {
-                    efficiency_adjoint(bsdf, region, self.efficiency_min_samples())
+                    efficiency_adjoint(bsdf, view, self.efficiency_min_samples())
                 }
-                AdjointKind::Radiance if region.samples_seen() >= MIN_ADJOINT_SAMPLES => {
+                AdjointKind::Radiance if view.samples_seen() >= MIN_ADJOINT_SAMPLES => {
                     let rho = crate::color::luminance(bsdf.albedo());
-                    let phi = crate::color::luminance(region.incident_radiance_integral());
+                    let phi = crate::color::luminance(view.incident_radiance_integral());
                     let v = if transmits {
                         rho * phi * std::f32::consts::FRAC_1_PI * 0.5
                     } else {
@@ -166,7 +168,7 @@ pub const MIN_EFFICIENCY_SAMPLES: f64 = 4096.0;
 #[inline]
 fn efficiency_adjoint(
     bsdf: &Bsdf,
-    region: &crate::guiding::Region,
+    region: &crate::guiding::RegionView,
     min_samples: f64,
 ) -> Option<(f32, f32)> {
     let (m, v) = region.roulette_factors(min_samples)?;

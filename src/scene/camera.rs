@@ -13,8 +13,10 @@ pub struct Camera {
     pub right: Vec3,
     pub up: Vec3,
     pub forward: Vec3,
-    /// Vertical field of view in radians (perspective cameras).
-    pub yfov: f32,
+    /// Vertical field of view in radians (perspective cameras); read it with [`Camera::yfov`].
+    yfov: f32,
+    /// tan(yfov / 2), computed once rather than per camera ray.
+    tan_half: f32,
     /// `Some((xmag, ymag))` for an orthographic camera: parallel rays along `forward` from a
     /// rectangle of half extents xmag × ymag around `origin` (`yfov` is then unused).
     pub orthographic: Option<Vec2>,
@@ -35,6 +37,7 @@ impl Camera {
             up,
             forward,
             yfov,
+            tan_half: (0.5 * yfov).tan(),
             orthographic: None,
         }
     }
@@ -51,8 +54,14 @@ impl Camera {
             up,
             forward,
             yfov,
+            tan_half: (0.5 * yfov).tan(),
             orthographic: None,
         }
+    }
+
+    /// Vertical field of view in radians (perspective cameras).
+    pub fn yfov(&self) -> f32 {
+        self.yfov
     }
 
     /// The same camera with an orthographic projection of half extents `mag` = (xmag, ymag).
@@ -71,7 +80,7 @@ impl Camera {
             let sy = (1.0 - 2.0 * p.y / height as f32) * mag.y;
             return (self.origin + self.right * sx + self.up * sy, self.forward);
         }
-        let tan_half = (0.5 * self.yfov).tan();
+        let tan_half = self.tan_half;
         let aspect = width as f32 / height as f32;
         let sx = (2.0 * p.x / width as f32 - 1.0) * tan_half * aspect;
         let sy = (1.0 - 2.0 * p.y / height as f32) * tan_half;
