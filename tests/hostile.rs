@@ -908,7 +908,7 @@ fn adaptive_resume_after_sigint_is_bit_identical() {
 }
 
 /// The long form of the test above (40×30 at 3000 spp, SIGINT after a fixed 0.8 s): took
-/// 285 s on a loaded 2-core machine, and timed out there. `cargo test --release -- --ignored`.
+/// 285 s on a loaded 2-core machine, and timed out there. `cargo test --profile release-tests -- --ignored`.
 #[test]
 #[ignore = "long: 40×30 at 3000 spp rendered about three times; the fast form runs in the suite"]
 fn adaptive_resume_after_sigint_is_bit_identical_long() {

@@ -5,7 +5,7 @@
 //! render of `spp` samples (an unbiased estimator's relMSE falls as 1/spp). The suite renders
 //! 64 spp (the slowest scenes ~1140 s and ~710 s at 256 spp on a loaded 2-core machine); the
 //! 256-spp forms, Mitsuba's own sample count, are `#[ignore]`d:
-//! `cargo test --release --test references -- --ignored`.
+//! `cargo test --profile release-tests --test references -- --ignored`.
 
 mod common;
 use common::*;
