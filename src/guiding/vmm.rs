@@ -162,11 +162,19 @@ pub struct VmfLobe {
 #[serde(into = "MixtureState", try_from = "MixtureState")]
 pub struct VmfMixture {
     len: usize,
-    mean: [Vec3; MAX_COMPONENTS],
-    kappa: [f32; MAX_COMPONENTS],
-    weight: [f32; MAX_COMPONENTS],
+    /// Lobe by lobe (not field by field): a vertex's pdf and sampling read the first `len`
+    /// lobes, which then share as few cache lines as they can.
+    lobes: [Packed; MAX_COMPONENTS],
+}
+
+/// One lobe of a [`VmfMixture`] as stored.
+#[derive(Clone, Copy, Debug)]
+struct Packed {
+    mean: Vec3,
+    kappa: f32,
+    weight: f32,
     /// `weight · lobe_normalization(kappa)`, cached for [`VmfMixture::pdf`].
-    scale: [f32; MAX_COMPONENTS],
+    scale: f32,
 }
 
 impl VmfMixture {
@@ -244,10 +252,12 @@ impl VmfMixture {
     fn empty() -> Self {
         Self {
             len: 0,
-            mean: [Vec3::Z; MAX_COMPONENTS],
-            kappa: [0.0; MAX_COMPONENTS],
-            weight: [0.0; MAX_COMPONENTS],
-            scale: [0.0; MAX_COMPONENTS],
+            lobes: [Packed {
+                mean: Vec3::Z,
+                kappa: 0.0,
+                weight: 0.0,
+                scale: 0.0,
+            }; MAX_COMPONENTS],
         }
     }
 
@@ -255,10 +265,10 @@ impl VmfMixture {
     #[inline]
     fn set(&mut self, i: usize, mean: Vec3, kappa: f32, weight: f32) {
         let kappa = sanitize_kappa(kappa);
-        self.mean[i] = mean;
-        self.kappa[i] = kappa;
-        self.weight[i] = weight;
-        self.scale[i] = weight * lobe_normalization(kappa);
+        self.lobes[i].mean = mean;
+        self.lobes[i].kappa = kappa;
+        self.lobes[i].weight = weight;
+        self.lobes[i].scale = weight * lobe_normalization(kappa);
     }
 
     /// Lobe `i` times the vMF lobe (`n`, `kc`; `nc` its normalisation): the product of two
@@ -268,13 +278,13 @@ impl VmfMixture {
     /// product. All in f32 on the cached scales: this runs at every guided vertex.
     #[inline]
     fn lobe_product(&self, i: usize, n: Vec3, kc: f32, nc: f32) -> Option<(Vec3, f32, f32, f32)> {
-        let k = self.kappa[i];
-        let v = self.mean[i] * k + n * kc;
+        let k = self.lobes[i].kappa;
+        let v = self.lobes[i].mean * k + n * kc;
         let kp = v.length();
         if !(kp > KAPPA_UNIFORM) {
             return None;
         }
-        let scale = self.scale[i] * nc * (kp - k - kc).exp();
+        let scale = self.lobes[i].scale * nc * (kp - k - kc).exp();
         let weight = scale / lobe_normalization(kp.min(KAPPA_MAX));
         (weight > 0.0 && weight.is_finite()).then(|| (v / kp, kp.min(KAPPA_MAX), weight, scale))
     }
@@ -294,10 +304,10 @@ impl VmfMixture {
                 continue;
             };
             let j = m.len;
-            m.mean[j] = mean;
-            m.kappa[j] = kappa;
-            m.weight[j] = weight;
-            m.scale[j] = scale;
+            m.lobes[j].mean = mean;
+            m.lobes[j].kappa = kappa;
+            m.lobes[j].weight = weight;
+            m.lobes[j].scale = scale;
             m.len += 1;
             total += weight;
         }
@@ -311,12 +321,12 @@ impl VmfMixture {
         let mut kept = 0;
         let mut kept_total = 0.0f32;
         for i in 0..m.len {
-            if m.weight[i] >= prune * total {
-                m.mean[kept] = m.mean[i];
-                m.kappa[kept] = m.kappa[i];
-                m.weight[kept] = m.weight[i];
-                m.scale[kept] = m.scale[i];
-                kept_total += m.weight[i];
+            if m.lobes[i].weight >= prune * total {
+                m.lobes[kept].mean = m.lobes[i].mean;
+                m.lobes[kept].kappa = m.lobes[i].kappa;
+                m.lobes[kept].weight = m.lobes[i].weight;
+                m.lobes[kept].scale = m.lobes[i].scale;
+                kept_total += m.lobes[i].weight;
                 kept += 1;
             }
         }
@@ -329,8 +339,8 @@ impl VmfMixture {
         // keeps them consistent without evaluating N again.
         let inv = 1.0 / kept_total;
         for i in 0..kept {
-            m.weight[i] *= inv;
-            m.scale[i] *= inv;
+            m.lobes[i].weight *= inv;
+            m.lobes[i].scale *= inv;
         }
         (true, integral)
     }
@@ -360,9 +370,9 @@ impl VmfMixture {
     /// Lobe `i`, or `None` past the end.
     pub fn lobe(&self, i: usize) -> Option<VmfLobe> {
         (i < self.len).then(|| VmfLobe {
-            mean: self.mean[i],
-            kappa: self.kappa[i],
-            weight: self.weight[i],
+            mean: self.lobes[i].mean,
+            kappa: self.lobes[i].kappa,
+            weight: self.lobes[i].weight,
         })
     }
 
@@ -376,7 +386,8 @@ impl VmfMixture {
     pub fn pdf(&self, w: Vec3) -> f32 {
         let mut p = 0.0;
         for i in 0..self.len {
-            p += self.scale[i] * (-self.kappa[i] * one_minus_cos(self.mean[i], w)).exp();
+            p += self.lobes[i].scale
+                * (-self.lobes[i].kappa * one_minus_cos(self.lobes[i].mean, w)).exp();
         }
         p
     }
@@ -388,15 +399,15 @@ impl VmfMixture {
         let mut chosen = 0;
         let mut acc = 0.0;
         for i in 0..self.len {
-            if self.weight[i] > 0.0 {
+            if self.lobes[i].weight > 0.0 {
                 chosen = i;
-                acc += self.weight[i];
+                acc += self.lobes[i].weight;
                 if u < acc {
                     break;
                 }
             }
         }
-        sample_lobe(self.mean[chosen], self.kappa[chosen], u2)
+        sample_lobe(self.lobes[chosen].mean, self.lobes[chosen].kappa, u2)
     }
 }
 
@@ -700,7 +711,10 @@ fn batch_statistics(
 ) -> ([f64; MAX_COMPONENTS], [[f64; 3]; MAX_COMPONENTS]) {
     let k = mixture.len;
     let mut log_scale = [f32::NEG_INFINITY; MAX_COMPONENTS];
-    for (l, &s) in log_scale.iter_mut().zip(&mixture.scale[..k]) {
+    for (l, s) in log_scale
+        .iter_mut()
+        .zip(mixture.lobes[..k].iter().map(|l| l.scale))
+    {
         if s > 0.0 {
             *l = s.ln();
         }
@@ -711,7 +725,8 @@ fn batch_statistics(
     for &(dir, w) in accepted {
         let mut max = f32::NEG_INFINITY;
         for j in 0..k {
-            log_p[j] = log_scale[j] - mixture.kappa[j] * one_minus_cos(mixture.mean[j], dir);
+            log_p[j] =
+                log_scale[j] - mixture.lobes[j].kappa * one_minus_cos(mixture.lobes[j].mean, dir);
             max = max.max(log_p[j]);
         }
         if !max.is_finite() {
@@ -774,7 +789,7 @@ fn m_step(
 
         let r = s1[j];
         let length = (r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).sqrt();
-        let mut mean = mixture.mean[j];
+        let mut mean = mixture.lobes[j].mean;
         if length > 0.0 && length.is_finite() {
             let m = Vec3::new(
                 (r[0] / length) as f32,
@@ -794,17 +809,17 @@ fn m_step(
             let one_minus_r = (n_j * (1.0 - r_ml) + a * (1.0 - r0)) / (n_j + a);
             kappa_from_one_minus_mean_cosine(one_minus_r)
         } else {
-            mixture.kappa[j]
+            mixture.lobes[j].kappa
         };
-        mixture.mean[j] = mean;
-        mixture.kappa[j] = kappa;
+        mixture.lobes[j].mean = mean;
+        mixture.lobes[j].kappa = kappa;
     }
     if !(weight_total > 0.0) || !weight_total.is_finite() {
         return;
     }
     for (j, &w) in weights[..k].iter().enumerate() {
         let w = (w / weight_total) as f32;
-        mixture.set(j, mixture.mean[j], mixture.kappa[j], w);
+        mixture.set(j, mixture.lobes[j].mean, mixture.lobes[j].kappa, w);
     }
 }
 
