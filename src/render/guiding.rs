@@ -201,6 +201,12 @@ pub struct GuidingLearner {
     field: GuidingField,
     /// The field update's scratch, kept between training passes (freed when training stops).
     buffers: crate::guiding::UpdateBuffers,
+    /// The rows' training-sample buffers of the last pass, emptied, for the next pass's
+    /// recorders: a pass's hundreds of megabytes are then not allocated, page-faulted and
+    /// zeroed again each time (5–6% of a 15-spp guided render of cornell in `perf`). Which
+    /// row gets which buffer does not matter (only capacity is reused). Freed when training
+    /// stops.
+    sample_buffers: std::sync::Mutex<Vec<Vec<TrainingSample>>>,
     /// Guide directions (path guiding on) / keep a pixel estimate (adjoint roulette).
     sample_directions: bool,
     adjoint: bool,
@@ -274,6 +280,7 @@ impl GuidingLearner {
         Self {
             field: GuidingField::new(bounds.0, bounds.1, params),
             buffers: Default::default(),
+            sample_buffers: Default::default(),
             sample_directions: g.enabled,
             adjoint: matches!(
                 config.roulette(),
@@ -362,7 +369,14 @@ impl Learner for GuidingLearner {
 
     fn recorder(&self, row: u32) -> Self::Recorder {
         let key = mix64(self.seed ^ mix64((self.passes as u64) << 32 | row as u64));
-        IncidentRecorder::new(GuidingSink::new(self.keep, key, self.trial_due()))
+        let mut sink = GuidingSink::new(self.keep, key, self.trial_due());
+        if self.keep > 0.0 {
+            // A poisoned lock only means no buffer is reused.
+            if let Some(buffer) = self.sample_buffers.lock().ok().and_then(|mut b| b.pop()) {
+                sink.samples = buffer;
+            }
+        }
+        IncidentRecorder::new(sink)
     }
 
     fn configure<'a>(&'a self, tracer: &mut PathTracer<'a>) {
@@ -438,6 +452,7 @@ impl Learner for GuidingLearner {
                 self.passes += 1;
                 self.stopped_after = Some(self.passes);
                 self.buffers = Default::default();
+                self.sample_buffers = Default::default();
                 self.update_seconds += t0.elapsed().as_secs_f64();
                 return;
             }
@@ -490,8 +505,18 @@ impl Learner for GuidingLearner {
         {
             self.stopped_after = Some(self.passes);
         }
-        if !self.is_learning() {
+        if self.is_learning() {
+            if let Ok(mut pool) = self.sample_buffers.lock() {
+                pool.clear();
+                pool.extend(recorders.iter_mut().map(|r| {
+                    let mut b = std::mem::take(&mut r.sink.samples);
+                    b.clear();
+                    b
+                }));
+            }
+        } else {
             self.buffers = Default::default();
+            self.sample_buffers = Default::default();
         }
         self.last_update_seconds = t0.elapsed().as_secs_f64();
         self.update_seconds += self.last_update_seconds;
@@ -776,6 +801,37 @@ mod tests {
             r.sink.end_sample(Vec3::ONE);
         }
         assert_eq!(r.sink.kept_samples, 0);
+    }
+
+    /// A training pass's sample buffers go to the next pass's recorders, emptied with their
+    /// capacity kept, and are freed when learning stops.
+    #[test]
+    fn sample_buffers_are_reused_between_training_passes() {
+        let mut config = Config::default();
+        config.guiding.enabled = true;
+        config.guiding.training_passes = 2;
+        let mut l = GuidingLearner::new(&config, (Vec3::ZERO, Vec3::ONE));
+        let film = Film::new(4, 4);
+        l.before_pass(1000);
+        let mut recorders: Vec<_> = (0..4).map(|y| l.recorder(y)).collect();
+        for r in &mut recorders {
+            r.sink
+                .samples
+                .extend(std::iter::repeat_n(TrainingSample::default(), 100));
+        }
+        l.after_pass(&film, recorders, 1);
+        assert!(l.is_learning());
+        assert_eq!(l.sample_buffers.lock().unwrap().len(), 4);
+        l.before_pass(1000);
+        let recorders: Vec<_> = (0..4).map(|y| l.recorder(y)).collect();
+        for r in &recorders {
+            assert!(r.sink.samples.is_empty() && r.sink.samples.capacity() >= 100);
+        }
+        assert!(l.sample_buffers.lock().unwrap().is_empty());
+        // The second pass ends the schedule: its buffers are dropped, not kept.
+        l.after_pass(&film, recorders, 1);
+        assert!(!l.is_learning());
+        assert!(l.sample_buffers.lock().unwrap().is_empty());
     }
 
     #[test]
