@@ -4,10 +4,37 @@
 //! Self-Intersection" (Ray Tracing Gems, ch. 6).
 
 use crate::scene::Mesh;
-use glam::{Vec2, Vec3, Vec3A};
-use obvhs::cwbvh::CwBvh;
+use glam::{UVec2, Vec2, Vec3, Vec3A};
+use obvhs::cwbvh::{CwBvh, Traversal};
 use obvhs::rt_triangle::RtTriangle;
+use std::cell::RefCell;
 use std::time::{Duration, Instant};
+
+thread_local! {
+    /// Each thread's traversal state (a 32-entry node stack and the current groups), reused by
+    /// every query. obvhs's `ray_traverse` builds a fresh one per ray, and zeroing its 256-byte
+    /// stack was 3% of a Cornell box render (a `memset` per ray); `reinit` only resets the
+    /// stack's length.
+    static TRAVERSAL: RefCell<Option<Traversal>> = const { RefCell::new(None) };
+}
+
+/// Runs `traverse` with this thread's reusable traversal state reset for `direction` (a fresh
+/// state if the thread's own is in use, so a nested query can never fail).
+#[inline(always)]
+fn with_traversal<R>(
+    bvh: &CwBvh,
+    direction: Vec3A,
+    traverse: impl FnOnce(&mut Traversal) -> R,
+) -> R {
+    TRAVERSAL.with(|cell| match cell.try_borrow_mut() {
+        Ok(mut slot) => {
+            let state = slot.get_or_insert_with(|| bvh.new_traversal(direction));
+            state.reinit(direction);
+            traverse(state)
+        }
+        Err(_) => traverse(&mut bvh.new_traversal(direction)),
+    })
+}
 
 /// A ray with a parametric extent (0, `t_max`].
 #[derive(Clone, Copy, Debug)]
@@ -174,7 +201,7 @@ impl Accel {
         let r = self.unit_ray(ray);
         let mut hit = obvhs::ray::RayHit::none();
         let found = if test_alpha {
-            self.bvh.ray_traverse(r, &mut hit, |r, id| {
+            self.closest(r, &mut hit, |r, id| {
                 let tri = &self.triangles[id];
                 let t = tri.intersect(r);
                 if t < f32::INFINITY && !accept(id, tri.compute_barycentric(r)) {
@@ -183,8 +210,7 @@ impl Accel {
                 t
             })
         } else {
-            self.bvh
-                .ray_traverse(r, &mut hit, |r, id| self.triangles[id].intersect(r))
+            self.closest(r, &mut hit, |r, id| self.triangles[id].intersect(r))
         };
         if !found {
             return None;
@@ -211,7 +237,7 @@ impl Accel {
         }
         let r = self.unit_ray(ray);
         let miss = if test_alpha {
-            self.bvh.ray_traverse_miss(r, |r, id| {
+            self.missed(r, |r, id| {
                 let tri = &self.triangles[id];
                 let t = tri.intersect(r);
                 if t < f32::INFINITY && !accept(id, tri.compute_barycentric(r)) {
@@ -220,10 +246,68 @@ impl Accel {
                 t
             })
         } else {
-            self.bvh
-                .ray_traverse_miss(r, |r, id| self.triangles[id].intersect(r))
+            self.missed(r, |r, id| self.triangles[id].intersect(r))
         };
         !miss
+    }
+
+    /// obvhs's closest-hit traversal (`CwBvh::ray_traverse`) on the thread's reused state:
+    /// the same node and primitive order, so the same hits.
+    #[inline(always)]
+    fn closest(
+        &self,
+        ray: obvhs::ray::Ray,
+        hit: &mut obvhs::ray::RayHit,
+        mut intersect: impl FnMut(&obvhs::ray::Ray, usize) -> f32,
+    ) -> bool {
+        with_traversal(&self.bvh, ray.direction, |state| {
+            let mut traverse_ray = ray;
+            let mut node;
+            obvhs::traverse!(
+                self.bvh,
+                node,
+                state,
+                node.intersect_ray(&traverse_ray, state.oct_inv4),
+                {
+                    let t = intersect(&traverse_ray, state.primitive_id as usize);
+                    if t < traverse_ray.tmax {
+                        hit.primitive_id = state.primitive_id;
+                        hit.t = t;
+                        traverse_ray.tmax = t;
+                    }
+                }
+            );
+            hit.t < ray.tmax
+        })
+    }
+
+    /// obvhs's any-hit traversal (`CwBvh::ray_traverse_miss`) on the thread's reused state:
+    /// true if nothing along `ray` was hit.
+    #[inline(always)]
+    fn missed(
+        &self,
+        ray: obvhs::ray::Ray,
+        mut intersect: impl FnMut(&obvhs::ray::Ray, usize) -> f32,
+    ) -> bool {
+        with_traversal(&self.bvh, ray.direction, |state| {
+            let mut node;
+            let mut miss = true;
+            'outer: {
+                obvhs::traverse!(
+                    self.bvh,
+                    node,
+                    state,
+                    node.intersect_ray(&ray, state.oct_inv4),
+                    {
+                        if intersect(&ray, state.primitive_id as usize) < ray.tmax {
+                            miss = false;
+                            break 'outer;
+                        }
+                    }
+                );
+            }
+            miss
+        })
     }
 
     /// Bytes held by the BVH nodes and the intersection triangles.
@@ -456,5 +540,90 @@ mod tests {
             !accel.occluded(&r2, true, |_, _| false),
             "rejected by the alpha test"
         );
+    }
+
+    /// The reused per-thread traversal state gives exactly obvhs's own traversal's answers
+    /// (the same triangle and distance for every ray, the same occlusion), also for a query
+    /// made from inside another one (an alpha test that traces: it gets a fresh state) and
+    /// from several threads at once.
+    #[test]
+    fn reused_traversal_state_matches_obvhs() {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand::rngs::SmallRng::seed_from_u64(11);
+        let mut v = || Vec3::new(rng.random(), rng.random(), rng.random()) * 4.0 - 2.0;
+        let mut mesh = quad_mesh(1.0, Vec3::ZERO);
+        mesh.positions.clear();
+        mesh.triangles.clear();
+        for i in 0..400u32 {
+            let c = v();
+            for _ in 0..3 {
+                mesh.positions.push(c + v() * 0.2);
+            }
+            mesh.triangles.push(Triangle {
+                v: [3 * i, 3 * i + 1, 3 * i + 2],
+                material: 0,
+                flags: 0,
+            });
+        }
+        let n = mesh.positions.len();
+        mesh.normals = vec![Vec3::Y; n];
+        mesh.uvs = vec![Vec2::ZERO; n];
+        mesh.tangents = vec![glam::Vec4::ZERO; n];
+        let accel = Accel::build(&mut mesh);
+        let rays: Vec<Ray> = (0..3000)
+            .map(|_| {
+                let o = v() * 1.5;
+                Ray::new(o, (v() * 0.5 - o).normalize(), 1.0 + 2.0 * v().x.abs())
+            })
+            .collect();
+        let obvhs_answer = |ray: &Ray| {
+            let r = accel.unit_ray(ray);
+            let mut hit = obvhs::ray::RayHit::none();
+            let found = accel
+                .bvh
+                .ray_traverse(r, &mut hit, |r, id| accel.triangles[id].intersect(r));
+            let miss = accel
+                .bvh
+                .ray_traverse_miss(r, |r, id| accel.triangles[id].intersect(r));
+            let t = (hit.t - OBVHS_T_SHIFT) / accel.to_unit;
+            (found.then_some((hit.primitive_id, t.to_bits())), !miss)
+        };
+        let ours = |ray: &Ray, nested: bool| {
+            // With `nested`, every candidate hit asks another query first (which runs while
+            // this thread's state is borrowed) and then accepts it.
+            let accept = |_: usize, _: Vec2| {
+                if nested {
+                    let inner = Ray::new(Vec3::ZERO, Vec3::X, f32::INFINITY);
+                    std::hint::black_box(accel.intersect(&inner, false, |_, _| true));
+                }
+                true
+            };
+            let hit = accel.intersect(ray, nested, accept);
+            let occluded = accel.occluded(ray, nested, accept);
+            (hit.map(|h| (h.triangle, h.t.to_bits())), occluded)
+        };
+        let expected: Vec<_> = rays.iter().map(obvhs_answer).collect();
+        let hits = expected.iter().filter(|e| e.0.is_some()).count();
+        assert!(
+            hits > 500 && hits < 2900,
+            "{hits} of 3000 rays hit: a poor test"
+        );
+        for nested in [false, true] {
+            let got: Vec<_> = rays.iter().map(|r| ours(r, nested)).collect();
+            for (i, (g, e)) in got.iter().zip(&expected).enumerate() {
+                assert_eq!(g.0, e.0, "ray {i}, nested {nested}");
+                assert_eq!(g.1, e.1, "ray {i} occlusion, nested {nested}");
+            }
+        }
+        // Several threads at once, each with its own state.
+        std::thread::scope(|s| {
+            let handles: Vec<_> = (0..4)
+                .map(|_| s.spawn(|| rays.iter().map(|r| ours(r, false)).collect::<Vec<_>>()))
+                .collect();
+            for h in handles {
+                let got = h.join().unwrap();
+                assert!(got.iter().zip(&expected).all(|(g, e)| g == e));
+            }
+        });
     }
 }
