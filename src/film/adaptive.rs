@@ -18,8 +18,9 @@
 //! pixel whose neighbourhood turns noisy again (a late firefly) becomes active again.
 //!
 //! Allocation (issue 13): with σᵢ the relative standard deviation of one sample of pixel i
-//! (normalised by √(μᵢ² + 0.01), relMSE's own ε: [`per_sample_deviations`], pooled over the
-//! same leave-one-out box) and cᵢ its cost per sample, the allocation minimising the expected
+//! (σᵢ² the mean over the colour channels of the sample variance over μ_c² + 0.01, relMSE's
+//! own per-channel form and ε: [`per_sample_deviations`], pooled over the same leave-one-out
+//! box) and cᵢ its cost per sample, the allocation minimising the expected
 //! relMSE Σσᵢ²/nᵢ for a fixed total cost Σnᵢcᵢ is nᵢ ∝ σᵢ/√cᵢ (Lagrange); for a fixed sample
 //! count it is nᵢ ∝ σᵢ. `adaptive.cost` chooses (`auto`: cost-aware under a time budget).
 //! The cost measure is the pixel's rays (camera, extension, shadow) per sample plus one ray
@@ -40,6 +41,8 @@
 //! on the shared indirect_room scene.
 
 use super::{Film, Pixel};
+use glam::DVec3;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 /// The `adaptive.estimator` setting.
@@ -117,10 +120,17 @@ pub struct Plan {
 /// Per-pixel error estimates.
 pub fn errors(film: &Film, estimator: ErrorEstimator) -> Vec<f32> {
     film.pixels
-        .iter()
+        .par_iter()
+        .with_min_len(PAR_CHUNK)
         .map(|p| pixel_error(p, estimator))
         .collect()
 }
+
+/// Pixels per parallel task of the planning's per-pixel loops. Planning runs between passes
+/// while the workers wait, so on the render's pool (the driver calls it there) it is spread
+/// over them; each pixel's figures depend on nothing but the film, so the results are the
+/// same whatever the thread count.
+const PAR_CHUNK: usize = 4096;
 
 /// Radius of the box filter over per-pixel errors.
 pub const SMOOTHING_RADIUS: usize = 2;
@@ -149,28 +159,38 @@ pub enum CostMode {
 /// neighbours' samples, which a heavy tail is 24 times likelier to have shown.
 pub fn box_leave_one_out(values: &[f64], width: usize, height: usize, r: usize) -> Vec<f64> {
     let (w, h) = (width, height);
+    if w == 0 || h == 0 {
+        return Vec::new();
+    }
+    let rows = (PAR_CHUNK / w).max(1);
     let mut tmp = vec![0.0f64; w * h];
-    for y in 0..h {
-        for x in 0..w {
-            let (x0, x1) = (x.saturating_sub(r), (x + r + 1).min(w));
-            tmp[y * w + x] = values[y * w + x0..y * w + x1].iter().sum();
-        }
-    }
-    let mut out = vec![0.0f64; w * h];
-    for y in 0..h {
-        let (y0, y1) = (y.saturating_sub(r), (y + r + 1).min(h));
-        for x in 0..w {
-            let (x0, x1) = (x.saturating_sub(r), (x + r + 1).min(w));
-            let k = (x1 - x0) * (y1 - y0);
-            let v = values[y * w + x];
-            if k <= 1 {
-                out[y * w + x] = v;
-                continue;
+    tmp.par_chunks_mut(w)
+        .with_min_len(rows)
+        .enumerate()
+        .for_each(|(y, row)| {
+            for (x, t) in row.iter_mut().enumerate() {
+                let (x0, x1) = (x.saturating_sub(r), (x + r + 1).min(w));
+                *t = values[y * w + x0..y * w + x1].iter().sum();
             }
-            let s: f64 = (y0..y1).map(|yy| tmp[yy * w + x]).sum();
-            out[y * w + x] = ((s - v) / (k - 1) as f64).max(0.0);
-        }
-    }
+        });
+    let mut out = vec![0.0f64; w * h];
+    out.par_chunks_mut(w)
+        .with_min_len(rows)
+        .enumerate()
+        .for_each(|(y, row)| {
+            let (y0, y1) = (y.saturating_sub(r), (y + r + 1).min(h));
+            for (x, o) in row.iter_mut().enumerate() {
+                let (x0, x1) = (x.saturating_sub(r), (x + r + 1).min(w));
+                let k = (x1 - x0) * (y1 - y0);
+                let v = values[y * w + x];
+                if k <= 1 {
+                    *o = v;
+                    continue;
+                }
+                let s: f64 = (y0..y1).map(|yy| tmp[yy * w + x]).sum();
+                *o = ((s - v) / (k - 1) as f64).max(0.0);
+            }
+        });
     out
 }
 
@@ -203,8 +223,11 @@ pub fn smoothed_errors(film: &Film, estimator: ErrorEstimator) -> Vec<f32> {
 /// darker than 0.1 are weighed by absolute error; the stop rule keeps [`VARIANCE_EPSILON`].
 pub const ALLOCATION_EPSILON: f64 = 1e-2;
 
-/// The relative standard deviation of one sample of each pixel, σᵢ/√(μᵢ² + ε) with
-/// ε = [`ALLOCATION_EPSILON`], pooled over the 5×5 box around it with the pixel left out
+/// The relative standard deviation of one sample of each pixel, √(mean over channels c of
+/// σ_c² / (μ_c² + ε)) with ε = [`ALLOCATION_EPSILON`] — the figure relMSE averages, per channel:
+/// a luminance figure misses noise in a saturated colour's weak channels (many_lights at 8 s:
+/// the luminance allocation cost 1.11× uniform's relMSE at equal true cost, this one 0.97×) —
+/// pooled over the 5×5 box around it with the pixel left out
 /// ([`box_leave_one_out`] of the per-sample relative variances). A per-sample figure does not
 /// shrink with the neighbours' sample counts, so pooling it is sound where they differ.
 /// `two_buffer` has no per-sample variance: its error² × n stands in.
@@ -212,7 +235,8 @@ pub fn per_sample_deviations(film: &Film, estimator: ErrorEstimator) -> Vec<f64>
     let (w, h) = (film.width as usize, film.height as usize);
     let v: Vec<f64> = film
         .pixels
-        .iter()
+        .par_iter()
+        .with_min_len(PAR_CHUNK)
         .map(|p| {
             if p.count < 2 {
                 return 1e6;
@@ -220,7 +244,9 @@ pub fn per_sample_deviations(film: &Film, estimator: ErrorEstimator) -> Vec<f64>
             let n = p.count as f64;
             let rel = match estimator {
                 ErrorEstimator::Variance => {
-                    (p.lum_m2 / (n - 1.0)).max(0.0) / (p.lum_mean * p.lum_mean + ALLOCATION_EPSILON)
+                    let mean = p.sum() / n;
+                    let var = ((p.sum_sq() / n - mean * mean) * (n / (n - 1.0))).max(DVec3::ZERO);
+                    (var / (mean * mean + ALLOCATION_EPSILON)).element_sum() / 3.0
                 }
                 ErrorEstimator::TwoBuffer => {
                     let e = pixel_error(p, estimator) as f64;
@@ -308,6 +334,8 @@ pub fn plan(film: &Film, a: &Adaptive, budget: u64, pass: u32, seed: u64) -> Pla
     let costs = a.cost_aware.then(|| relative_costs(film));
     let per_sample = per_sample_deviations(film, a.estimator);
     let sigma: Vec<f64> = (0..w * h)
+        .into_par_iter()
+        .with_min_len(PAR_CHUNK)
         .map(|i| {
             if !active[i] {
                 return 0.0;
@@ -333,6 +361,8 @@ pub fn plan(film: &Film, a: &Adaptive, budget: u64, pass: u32, seed: u64) -> Pla
     let base = if budget >= 2 * n_active { 1u32 } else { 0 };
     let rest = budget.saturating_sub(base as u64 * n_active) as f64;
     let deficit: Vec<f64> = (0..w * h)
+        .into_par_iter()
+        .with_min_len(PAR_CHUNK)
         .map(|i| {
             if sigma[i] == 0.0 || sum_sigma <= 0.0 {
                 return 0.0;
@@ -343,26 +373,27 @@ pub fn plan(film: &Film, a: &Adaptive, budget: u64, pass: u32, seed: u64) -> Pla
         .collect();
     let sum_deficit: f64 = deficit.iter().sum();
     let cap = 8 * a.step.max(1);
-    let mut samples = vec![0u32; w * h];
-    let mut total = 0u64;
-    for i in 0..w * h {
-        if !active[i] {
-            continue;
-        }
-        // Pixels below min_spp are topped up first.
-        let top_up = a.min_spp.saturating_sub(film.pixels[i].count);
-        let share = if sum_deficit > 0.0 {
-            rest * deficit[i] / sum_deficit
-        } else {
-            rest / n_active.max(1) as f64
-        };
-        let u = crate::sampling::rng::to_unit_f32(crate::sampling::rng::mix64(
-            seed ^ ((i as u64) << 20) ^ (pass as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15),
-        )) as f64;
-        let n = (base + (share + u).floor() as u32).min(cap).max(top_up);
-        samples[i] = n;
-        total += n as u64;
-    }
+    let mut samples: Vec<u32> = (0..w * h)
+        .into_par_iter()
+        .with_min_len(PAR_CHUNK)
+        .map(|i| {
+            if !active[i] {
+                return 0;
+            }
+            // Pixels below min_spp are topped up first.
+            let top_up = a.min_spp.saturating_sub(film.pixels[i].count);
+            let share = if sum_deficit > 0.0 {
+                rest * deficit[i] / sum_deficit
+            } else {
+                rest / n_active.max(1) as f64
+            };
+            let u = crate::sampling::rng::to_unit_f32(crate::sampling::rng::mix64(
+                seed ^ ((i as u64) << 20) ^ (pass as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15),
+            )) as f64;
+            (base + (share + u).floor() as u32).min(cap).max(top_up)
+        })
+        .collect();
+    let mut total: u64 = samples.iter().map(|&n| n as u64).sum();
     // Rounding and the one-sample base may exceed the budget slightly: trim deterministically
     // so equal-sample comparisons are exact.
     // First down to one sample per pixel, then (a tight last pass) to none.
@@ -555,5 +586,51 @@ mod tests {
             "{aware} vs {plain}"
         );
         assert!((plain - 1.0).abs() < 0.2, "{plain}");
+    }
+
+    /// The allocation weighs each channel's relative variance as relMSE does: a pixel whose
+    /// noise is all in blue (a small share of the luminance) gets more samples than a grey one
+    /// of smaller per-channel noise, by the ratio of their per-channel deviations (≈ 2.9), where
+    /// a luminance figure would give it fewer.
+    #[test]
+    fn allocation_follows_the_per_channel_relative_variance() {
+        let (w, h) = (32u32, 8u32);
+        let mut film = Film::new(w, h);
+        for (i, p) in film.pixels.iter_mut().enumerate() {
+            let right = (i as u32 % w) >= w / 2;
+            for k in 0..16 {
+                let flip = (k + i) % 2 == 0;
+                let v = if right {
+                    // R = G = 0.5; B 0 or 1: variance 0.25 in blue alone.
+                    Vec3::new(0.5, 0.5, if flip { 0.0 } else { 1.0 })
+                } else {
+                    // Grey 0.4 or 0.6: variance 0.01 in every channel.
+                    Vec3::splat(if flip { 0.4 } else { 0.6 })
+                };
+                p.add(v, Vec3::ZERO, Vec3::ZERO, 0.0);
+            }
+        }
+        let a = Adaptive {
+            threshold: 0.0,
+            min_spp: 4,
+            step: 16,
+            estimator: ErrorEstimator::Variance,
+            cost_aware: false,
+        };
+        let plan = plan(&film, &a, 16 * (w * h) as u64, 0, 3);
+        let (mut l, mut r) = (0u64, 0u64);
+        for (i, &n) in plan.samples.iter().enumerate() {
+            let x = i as u32 % w;
+            if x < w / 2 - 3 {
+                l += n as u64;
+            } else if x >= w / 2 + 3 {
+                r += n as u64;
+            }
+        }
+        // Per-sample relative deviations: grey √(0.01·16/15 / 0.26) = 0.2025, blue
+        // √(0.25·16/15 / 0.26 / 3) = 0.5843; totals after the pass (16 + n) in that ratio.
+        let cols = (w / 2 - 3) as u64 * h as u64;
+        let ratio = (r + 16 * cols) as f64 / (l + 16 * cols) as f64;
+        assert!((ratio - 0.5843 / 0.2025).abs() < 0.2, "{ratio}");
     }
 }

@@ -336,7 +336,8 @@ pub fn render_with<L: Learner>(
         if remaining == Some(0.0) {
             break StopReason::TimeBudget;
         }
-        let (plan, total) = match planner.next(&film, remaining) {
+        // On the pool, so the adaptive planning's per-pixel loops use the idle workers.
+        let (plan, total) = match pool.install(|| planner.next(&film, remaining)) {
             Ok(p) => p,
             Err(reason) => break reason,
         };
