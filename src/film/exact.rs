@@ -20,8 +20,9 @@ const BASE: i32 = -1088;
 /// Bins kept.
 const BINS: usize = 3;
 
-/// An order-independent sum of `f64` values; see the module docs.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+/// An order-independent sum of `f64` values; see the module docs. All-zero bits are the
+/// empty sum (`Default`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, bytemuck::Zeroable)]
 pub struct ExactSum {
     /// Index of the bin `bins[0]` holds; `bins[i]` holds bin `top - i`.
     top: i32,

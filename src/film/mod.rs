@@ -18,6 +18,7 @@ pub mod stages;
 
 use exact::ExactSum;
 use glam::{DVec3, Vec3};
+use rayon::prelude::*;
 
 /// Fixed-point scale of the first-hit AOV sums (albedo, normal): 2⁻²⁴ steps.
 const AOV_SCALE: f64 = 16_777_216.0;
@@ -31,7 +32,7 @@ const AOV_LIMIT: f64 = 255.0;
 pub struct SampleOverflow;
 
 /// Statistics of one pixel.
-#[derive(Clone, Copy, Debug, Default)]
+#[derive(Clone, Copy, Debug, Default, bytemuck::Zeroable)]
 pub struct Pixel {
     /// Sums of the radiance samples and of their squares, per channel, order-independent.
     pub sum: [ExactSum; 3],
@@ -217,7 +218,10 @@ impl Film {
         Self {
             width,
             height,
-            pixels: vec![Pixel::default(); width as usize * height as usize],
+            // All-zero bits are `Pixel::default()` (test `zeroed_pixels_are_empty`), so the
+            // allocation is a zeroed one: the system's fresh pages, no 328 bytes written per
+            // pixel (a 256² film is 21 MB) before the pass that writes them anyway.
+            pixels: bytemuck::zeroed_vec(width as usize * height as usize),
             stages: None,
         }
     }
@@ -227,7 +231,13 @@ impl Film {
     pub fn estimate(&self) -> Vec<Vec3> {
         match &self.stages {
             Some(s) => s.estimate(&self.pixels),
-            None => self.pixels.iter().map(Pixel::mean).collect(),
+            // In parallel on the current pool (per-pixel, so the same on any thread count).
+            None => self
+                .pixels
+                .par_iter()
+                .with_min_len(4096)
+                .map(Pixel::mean)
+                .collect(),
         }
     }
 
@@ -269,6 +279,23 @@ impl Film {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A zeroed allocation (what `Film::new` makes) holds empty pixels, field for field, and
+    /// they take samples as `Pixel::default()` does.
+    #[test]
+    fn zeroed_pixels_are_empty() {
+        let film = Film::new(3, 2);
+        let mut zeroed = film.pixels[4];
+        let mut default = Pixel::default();
+        assert_eq!(format!("{zeroed:?}"), format!("{default:?}"));
+        for v in [0.5f32, 3.0, 1e-30] {
+            zeroed.add(Vec3::splat(v), Vec3::ONE, Vec3::Z, 2.0);
+            default.add(Vec3::splat(v), Vec3::ONE, Vec3::Z, 2.0);
+        }
+        assert_eq!(format!("{zeroed:?}"), format!("{default:?}"));
+        assert_eq!(zeroed.sum[0], default.sum[0]);
+        assert_eq!(film.total_samples(), 0);
+    }
 
     #[test]
     fn pixel_statistics() {

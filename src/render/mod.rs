@@ -298,14 +298,11 @@ pub fn render_with<L: Learner>(
     // computed before the render clock starts.
     let scene =
         (control.checkpoint.as_ref()).map_or_else(String::new, |_| prepared.scene.fingerprint());
-    // The pass renders into this second film; the two swap when a pass completes. Made
-    // before the clock starts: copying a large film takes a while, and is not rendering.
-    let mut back = Film {
-        width: film.width,
-        height: film.height,
-        pixels: film.pixels.clone(),
-        stages: None,
-    };
+    // The pass renders into this second film; the two swap when a pass completes. Its
+    // contents never matter: a pass copies each row there before adding to it, and only
+    // rows a pass finished are ever read (`pass::run_pass`), so it starts zeroed (free pages,
+    // no copy of the film).
+    let mut back = Film::new(film.width, film.height);
     // A learning render weights its stages by inverse variance (`film::stages`): from its
     // first sample (a resumed one brings its stages along), over the whole image only, and
     // where its state fits in memory (else every sample weighs the same).
@@ -429,15 +426,18 @@ pub fn render_with<L: Learner>(
         checkpoint_error = Some(e);
     }
     let error = error.or(checkpoint_error);
-    let stats = summary(
-        prepared,
-        &film,
-        &planner,
-        passes,
-        counts,
-        render_seconds,
-        learner,
-    );
+    // On the pool: the summary's per-pixel loops (the image mean) use the workers.
+    let stats = pool.install(|| {
+        summary(
+            prepared,
+            &film,
+            &planner,
+            passes,
+            counts,
+            render_seconds,
+            learner,
+        )
+    });
     RenderResult {
         stats: RenderStats {
             partial_pass_rows,
