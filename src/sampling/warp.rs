@@ -2,7 +2,7 @@
 //! (pbrt-v4 §A.5, Mitsuba 3 `warp`). Every sampler here has a chi-square test in `tests`.
 
 use glam::{Vec2, Vec3};
-use std::f32::consts::{FRAC_1_PI, FRAC_PI_2, FRAC_PI_4, PI};
+use std::f32::consts::{FRAC_1_PI, FRAC_PI_4, PI};
 
 /// Shirley–Chiu concentric map from [0,1)² to the unit disk (area-preserving, low distortion).
 #[inline]
@@ -11,12 +11,27 @@ pub fn square_to_disk_concentric(u: Vec2) -> Vec2 {
     if o.x == 0.0 && o.y == 0.0 {
         return Vec2::ZERO;
     }
-    let (r, theta) = if o.x.abs() > o.y.abs() {
-        (o.x, FRAC_PI_4 * (o.y / o.x))
+    // The angle is π/4·t or π/2 − π/4·t with |t| ≤ 1: both need sin and cos on [−π/4, π/4]
+    // only (cos(π/2 − φ) = sin φ), where a short polynomial is exact to f32 rounding.
+    if o.x.abs() > o.y.abs() {
+        let (s, c) = sin_cos_quarter(FRAC_PI_4 * (o.y / o.x));
+        o.x * Vec2::new(c, s)
     } else {
-        (o.y, FRAC_PI_2 - FRAC_PI_4 * (o.x / o.y))
-    };
-    r * Vec2::new(theta.cos(), theta.sin())
+        let (s, c) = sin_cos_quarter(FRAC_PI_4 * (o.x / o.y));
+        o.y * Vec2::new(s, c)
+    }
+}
+
+/// sin x and cos x for |x| ≤ π/4: the minimax polynomials of Cephes' `sinf`/`cosf` kernels
+/// (Moshier), within 2⁻²³ of the true values there (test `quarter_sin_cos_is_accurate`).
+/// The concentric map needs no other range, so it skips libm's range reduction and call:
+/// `sincosf` was 2.5% of a Cornell box render in `perf`.
+#[inline(always)]
+fn sin_cos_quarter(x: f32) -> (f32, f32) {
+    let z = x * x;
+    let s = ((-1.951_529_6e-4 * z + 8.332_161e-3) * z - 1.666_665_5e-1) * z * x + x;
+    let c = ((2.443_315_7e-5 * z - 1.388_731_6e-3) * z + 4.166_664_6e-2) * z * z - 0.5 * z + 1.0;
+    (s, c)
 }
 
 /// Cosine-weighted hemisphere around +Z (Malley's method).
@@ -122,6 +137,37 @@ mod tests {
     use crate::sampling::chi2::{chi2_test_sphere, integrate_sphere};
 
     const TESTS: usize = 3;
+
+    /// The polynomial sin/cos agree with f64 sin/cos to 2⁻²³ (1.2e-7, an ulp of 1) over
+    /// [−π/4, π/4], both ends and zero included, and keep sin² + cos² = 1 as closely.
+    #[test]
+    fn quarter_sin_cos_is_accurate() {
+        use std::f32::consts::FRAC_PI_2;
+        let n = 200_000;
+        let mut worst = 0.0f64;
+        for i in 0..=n {
+            let x = (-FRAC_PI_4 + FRAC_PI_2 * i as f32 / n as f32).clamp(-FRAC_PI_4, FRAC_PI_4);
+            let (s, c) = sin_cos_quarter(x);
+            let (ts, tc) = (x as f64).sin_cos();
+            worst = worst
+                .max((s as f64 - ts).abs())
+                .max((c as f64 - tc).abs())
+                .max(((s as f64).powi(2) + (c as f64).powi(2) - 1.0).abs() / 2.0);
+        }
+        assert!(worst <= 2f64.powi(-23), "worst error {worst:e}");
+        assert_eq!(sin_cos_quarter(0.0), (0.0, 1.0));
+        // A disk point sits on the circle of its square's ring, in the right octant.
+        for u in [
+            Vec2::new(0.9, 0.55),
+            Vec2::new(0.2, 0.97),
+            Vec2::new(0.05, 0.5),
+        ] {
+            let d = square_to_disk_concentric(u);
+            let o = 2.0 * u - Vec2::ONE;
+            let r = o.x.abs().max(o.y.abs());
+            assert!((d.length() - r).abs() < 1e-6, "{u}: {d}");
+        }
+    }
 
     #[test]
     fn chi2_cosine_hemisphere() {
