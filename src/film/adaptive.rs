@@ -538,6 +538,22 @@ mod tests {
         assert_eq!(box_leave_one_out(&[7.0], 1, 1, 2), vec![7.0]);
     }
 
+    /// Sample totals after a pass of `p` over pixels that had 16 samples each, in the left
+    /// and right halves' columns away from the middle edge (the box smooths across it).
+    fn side_totals(p: &Plan, w: u32, h: u32) -> (f64, f64) {
+        let (mut l, mut r) = (0u64, 0u64);
+        for (i, &n) in p.samples.iter().enumerate() {
+            let x = i as u32 % w;
+            if x < w / 2 - 3 {
+                l += n as u64;
+            } else if x >= w / 2 + 3 {
+                r += n as u64;
+            }
+        }
+        let cols = (w / 2 - 3) as u64 * h as u64;
+        ((l + 16 * cols) as f64, (r + 16 * cols) as f64)
+    }
+
     /// nᵢ ∝ σᵢ/√cᵢ: two halves of equal noise, the right one three times as costly per sample,
     /// reach sample totals in the ratio √3 : 1 (cost-aware) and 1 : 1 (not) after a pass that
     /// fills the targets.
@@ -562,19 +578,8 @@ mod tests {
             cost_aware: true,
         };
         let sums = |p: &Plan| {
-            let (mut l, mut r) = (0u64, 0u64);
-            for (i, &n) in p.samples.iter().enumerate() {
-                // Columns away from the cost edge (the box smooths costs across it).
-                let x = i as u32 % w;
-                if x < w / 2 - 3 {
-                    l += n as u64;
-                } else if x >= w / 2 + 3 {
-                    r += n as u64;
-                }
-            }
-            // Totals after the pass: each pixel had 16 samples.
-            let cols = (w / 2 - 3) as u64 * h as u64;
-            (l + 16 * cols) as f64 / (r + 16 * cols) as f64
+            let (l, r) = side_totals(p, w, h);
+            l / r
         };
         let budget = 16 * (w * h) as u64;
         let aware = sums(&plan(&film, &a, budget, 0, 3));
@@ -617,20 +622,10 @@ mod tests {
             estimator: ErrorEstimator::Variance,
             cost_aware: false,
         };
-        let plan = plan(&film, &a, 16 * (w * h) as u64, 0, 3);
-        let (mut l, mut r) = (0u64, 0u64);
-        for (i, &n) in plan.samples.iter().enumerate() {
-            let x = i as u32 % w;
-            if x < w / 2 - 3 {
-                l += n as u64;
-            } else if x >= w / 2 + 3 {
-                r += n as u64;
-            }
-        }
+        let (l, r) = side_totals(&plan(&film, &a, 16 * (w * h) as u64, 0, 3), w, h);
         // Per-sample relative deviations: grey √(0.01·16/15 / 0.26) = 0.2025, blue
         // √(0.25·16/15 / 0.26 / 3) = 0.5843; totals after the pass (16 + n) in that ratio.
-        let cols = (w / 2 - 3) as u64 * h as u64;
-        let ratio = (r + 16 * cols) as f64 / (l + 16 * cols) as f64;
+        let ratio = r / l;
         assert!((ratio - 0.5843 / 0.2025).abs() < 0.2, "{ratio}");
     }
 }
