@@ -237,7 +237,7 @@ impl Accel {
         }
         let r = self.unit_ray(ray);
         let miss = if test_alpha {
-            self.missed(r, |r, id| {
+            self.bvh.ray_traverse_miss(r, |r, id| {
                 let tri = &self.triangles[id];
                 let t = tri.intersect(r);
                 if t < f32::INFINITY && !accept(id, tri.compute_barycentric(r)) {
@@ -246,7 +246,10 @@ impl Accel {
                 t
             })
         } else {
-            self.missed(r, |r, id| self.triangles[id].intersect(r))
+            // obvhs's own traversal: on the thread's reused state (as `closest` uses) occlusion
+            // ran 15% slower in the traversal bench (1M triangles), for reasons not found.
+            self.bvh
+                .ray_traverse_miss(r, |r, id| self.triangles[id].intersect(r))
         };
         !miss
     }
@@ -281,35 +284,6 @@ impl Accel {
         })
     }
 
-    /// obvhs's any-hit traversal (`CwBvh::ray_traverse_miss`) on the thread's reused state:
-    /// true if nothing along `ray` was hit.
-    #[inline(always)]
-    fn missed(
-        &self,
-        ray: obvhs::ray::Ray,
-        mut intersect: impl FnMut(&obvhs::ray::Ray, usize) -> f32,
-    ) -> bool {
-        with_traversal(&self.bvh, ray.direction, |state| {
-            let mut node;
-            let mut miss = true;
-            'outer: {
-                obvhs::traverse!(
-                    self.bvh,
-                    node,
-                    state,
-                    node.intersect_ray(&ray, state.oct_inv4),
-                    {
-                        if intersect(&ray, state.primitive_id as usize) < ray.tmax {
-                            miss = false;
-                            break 'outer;
-                        }
-                    }
-                );
-            }
-            miss
-        })
-    }
-
     /// Bytes held by the BVH nodes and the intersection triangles.
     pub fn memory_bytes(&self) -> usize {
         self.bvh.nodes.capacity() * std::mem::size_of::<obvhs::cwbvh::node::CwBvhNode>()
@@ -317,26 +291,25 @@ impl Accel {
             + self.triangles.capacity() * std::mem::size_of::<RtTriangle>()
     }
 
-    /// Raw obvhs traversal with no wrapper logic, for the benchmark that checks the wrapper's
-    /// overhead.
+    /// Raw obvhs traversal (`CwBvh::ray_traverse`, a fresh state per ray) of the same
+    /// unit-space ray [`Self::intersect`] traces, for the benchmark that checks the wrapper's
+    /// overhead: the same ray, so both find the same hits (distance in unit space, ∞ if none).
     #[doc(hidden)]
     pub fn raw_closest(&self, origin: Vec3A, direction: Vec3A) -> f32 {
         let mut hit = obvhs::ray::RayHit::none();
-        self.bvh.ray_traverse(
-            obvhs::ray::Ray::new_inf(origin * self.to_unit, direction),
-            &mut hit,
-            |r, id| self.triangles[id].intersect(r),
-        );
+        let r = self.unit_ray(&Ray::new(origin.into(), direction.into(), f32::INFINITY));
+        self.bvh
+            .ray_traverse(r, &mut hit, |r, id| self.triangles[id].intersect(r));
         hit.t
     }
 
     /// Raw obvhs occlusion traversal (see [`Self::raw_closest`]).
     #[doc(hidden)]
     pub fn raw_occluded(&self, origin: Vec3A, direction: Vec3A, t_max: f32) -> bool {
-        !self.bvh.ray_traverse_miss(
-            obvhs::ray::Ray::new(origin * self.to_unit, direction, 0.0, t_max * self.to_unit),
-            |r, id| self.triangles[id].intersect(r),
-        )
+        let r = self.unit_ray(&Ray::new(origin.into(), direction.into(), t_max));
+        !self
+            .bvh
+            .ray_traverse_miss(r, |r, id| self.triangles[id].intersect(r))
     }
 }
 
