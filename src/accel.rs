@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 thread_local! {
     /// Each thread's traversal state (a 32-entry node stack and the current groups), reused by
-    /// every query. obvhs's `ray_traverse` builds a fresh one per ray, and zeroing its 256-byte
+    /// every closest-hit query (occlusion uses obvhs's own: see [`Accel::occluded`]). obvhs's `ray_traverse` builds a fresh one per ray, and zeroing its 256-byte
     /// stack was 3% of a Cornell box render (a `memset` per ray); `reinit` only resets the
     /// stack's length.
     static TRAVERSAL: RefCell<Option<Traversal>> = const { RefCell::new(None) };
@@ -515,10 +515,10 @@ mod tests {
         );
     }
 
-    /// The reused per-thread traversal state gives exactly obvhs's own traversal's answers
-    /// (the same triangle and distance for every ray, the same occlusion), also for a query
-    /// made from inside another one (an alpha test that traces: it gets a fresh state) and
-    /// from several threads at once.
+    /// Closest hits on the reused per-thread traversal state are exactly obvhs's own
+    /// traversal's (the same triangle and distance bits for every ray; occlusion agrees too),
+    /// also for a query made from inside another one (an alpha test that traces: it gets a
+    /// fresh state) and from several threads at once.
     #[test]
     fn reused_traversal_state_matches_obvhs() {
         use rand::{RngExt, SeedableRng};

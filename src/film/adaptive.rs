@@ -41,7 +41,6 @@
 //! on the shared indirect_room scene.
 
 use super::{Film, Pixel};
-use glam::DVec3;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -245,8 +244,7 @@ pub fn per_sample_deviations(film: &Film, estimator: ErrorEstimator) -> Vec<f64>
             let rel = match estimator {
                 ErrorEstimator::Variance => {
                     let mean = p.sum() / n;
-                    let var = ((p.sum_sq() / n - mean * mean) * (n / (n - 1.0))).max(DVec3::ZERO);
-                    (var / (mean * mean + ALLOCATION_EPSILON)).element_sum() / 3.0
+                    (p.sample_variance() / (mean * mean + ALLOCATION_EPSILON)).element_sum() / 3.0
                 }
                 ErrorEstimator::TwoBuffer => {
                     let e = pixel_error(p, estimator) as f64;

@@ -195,10 +195,19 @@ impl Pixel {
         if self.count < 2 {
             return Vec3::ZERO;
         }
+        (self.sample_variance() / self.count as f64).as_vec3()
+    }
+
+    /// The unbiased sample variance of one sample, per channel, from the exact sums (0 with
+    /// fewer than two samples).
+    #[inline]
+    pub fn sample_variance(&self) -> DVec3 {
+        if self.count < 2 {
+            return DVec3::ZERO;
+        }
         let n = self.count as f64;
         let mean = self.sum() / n;
-        let var = ((self.sum_sq() / n - mean * mean) * (n / (n - 1.0))).max(DVec3::ZERO);
-        (var / n).as_vec3()
+        ((self.sum_sq() / n - mean * mean) * (n / (n - 1.0))).max(DVec3::ZERO)
     }
 }
 

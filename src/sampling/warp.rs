@@ -156,16 +156,26 @@ mod tests {
         }
         assert!(worst <= 2f64.powi(-23), "worst error {worst:e}");
         assert_eq!(sin_cos_quarter(0.0), (0.0, 1.0));
-        // A disk point sits on the circle of its square's ring, in the right octant.
-        for u in [
-            Vec2::new(0.9, 0.55),
-            Vec2::new(0.2, 0.97),
-            Vec2::new(0.05, 0.5),
-        ] {
-            let d = square_to_disk_concentric(u);
-            let o = 2.0 * u - Vec2::ONE;
-            let r = o.x.abs().max(o.y.abs());
-            assert!((d.length() - r).abs() < 1e-6, "{u}: {d}");
+        // The disk map is Shirley–Chiu's, r·(cos θ, sin θ) with θ from the square's octant,
+        // computed here in f64 with libm, over a grid covering all eight octants.
+        for i in 0..=64 {
+            for j in 0..=64 {
+                let u = Vec2::new(i as f32 / 64.0, j as f32 / 64.0).min(Vec2::splat(0.999_999));
+                let d = square_to_disk_concentric(u);
+                let (ox, oy) = (2.0 * u.x as f64 - 1.0, 2.0 * u.y as f64 - 1.0);
+                let (r, theta) = if ox == 0.0 && oy == 0.0 {
+                    (0.0, 0.0)
+                } else if ox.abs() > oy.abs() {
+                    (ox, std::f64::consts::FRAC_PI_4 * (oy / ox))
+                } else {
+                    (
+                        oy,
+                        std::f64::consts::FRAC_PI_2 - std::f64::consts::FRAC_PI_4 * (ox / oy),
+                    )
+                };
+                let e = Vec2::new((r * theta.cos()) as f32, (r * theta.sin()) as f32);
+                assert!((d - e).abs().max_element() < 1e-6, "{u}: {d} vs {e}");
+            }
         }
     }
 
