@@ -1047,3 +1047,65 @@ fn reference_warns_when_threads_are_capped() {
     assert!(r.stderr.contains("capped to"), "{}", r.stderr);
     assert!(out.exists());
 }
+
+/// A render's first pass renders in place, into the blank film (no back buffer); an interrupt
+/// during it must still drop the whole pass, as one into the back buffer is dropped: the film
+/// holds no sample of it, not the rows that had finished. (An interrupt after a later pass
+/// boundary leaves whole passes: every pixel has as many samples as every other.)
+#[test]
+fn an_interrupt_during_the_first_pass_drops_it_whole() {
+    let config = config_for(
+        &repo().join("scenes/cornell.gltf"),
+        &[
+            "render.width=512",
+            "render.height=512",
+            "render.threads=2",
+            "render.spp=64",
+            "integrator.max_depth=18",
+        ],
+    );
+    let prepared = lodestar::render::prepare(&config).unwrap();
+    let mut first_pass_interrupts = 0;
+    for delay_ms in [20u64, 60] {
+        let cancel = lodestar::render::CancelToken::new();
+        let token = cancel.clone();
+        let stopper = std::thread::spawn(move || {
+            std::thread::sleep(Duration::from_millis(delay_ms));
+            token.cancel();
+        });
+        let r = lodestar::render::render(
+            &prepared,
+            &config,
+            lodestar::render::RenderControl {
+                cancel,
+                ..lodestar::render::RenderControl::quiet()
+            },
+        );
+        stopper.join().unwrap();
+        assert!(
+            r.stats.interrupted,
+            "{delay_ms} ms: {:?}",
+            r.stats.stop_reason
+        );
+        let counts: Vec<u32> = r.film.pixels.iter().map(|p| p.count).collect();
+        let first = counts[0];
+        assert!(
+            counts.iter().all(|&c| c == first),
+            "{delay_ms} ms: pixels with {} to {} samples",
+            counts.iter().min().unwrap(),
+            counts.iter().max().unwrap()
+        );
+        assert_eq!(r.stats.samples, first as u64 * 512 * 512);
+        assert_eq!(r.film.total_samples(), r.stats.samples);
+        if r.stats.passes == 0 {
+            first_pass_interrupts += 1;
+            assert_eq!(r.stats.samples, 0);
+            assert_eq!(r.stats.pixels_without_samples, 512 * 512);
+        }
+    }
+    // A 512² first pass of the Cornell box takes far longer than 20 ms.
+    assert!(
+        first_pass_interrupts > 0,
+        "no interrupt fell in the first pass"
+    );
+}

@@ -265,23 +265,91 @@ impl Film {
 
     /// Samples per pixel, minimum over the film.
     pub fn min_spp(&self) -> u32 {
-        self.pixels.iter().map(|p| p.count).min().unwrap_or(0)
+        self.tally().min_spp
     }
 
     /// Samples rejected as invalid, over the film.
     pub fn invalid_samples(&self) -> u64 {
-        self.pixels.iter().map(|p| p.invalid as u64).sum()
+        self.tally().invalid
     }
 
     /// Total samples taken.
     pub fn total_samples(&self) -> u64 {
-        self.pixels.iter().map(|p| p.count as u64).sum()
+        self.tally().samples
     }
 
     /// Mean radiance over the image ([`estimate`](Self::estimate)'s).
     pub fn mean(&self) -> Vec3 {
         let s: DVec3 = self.estimate().iter().map(|p| p.as_dvec3()).sum();
         (s / self.pixels.len().max(1) as f64).as_vec3()
+    }
+
+    /// The film's sample counts in one sweep (a 256² film is 21 MB: the render driver keeps
+    /// this instead of walking the film for each count; passes tally their rows as they
+    /// finish them, see [`Tally::of_row`]).
+    pub fn tally(&self) -> Tally {
+        let w = (self.width as usize).max(1);
+        let mut t = Tally::EMPTY;
+        for row in self.pixels.chunks(w) {
+            t.merge(&Tally::of_row(row));
+        }
+        if self.pixels.is_empty() {
+            t.min_spp = 0;
+        }
+        t
+    }
+}
+
+/// Sample counts over a set of pixels: what the render driver plans and reports by.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Tally {
+    /// Pixels tallied.
+    pub pixels: u64,
+    /// Valid samples.
+    pub samples: u64,
+    /// Samples rejected as invalid.
+    pub invalid: u64,
+    /// Pixels without a valid sample.
+    pub empty: u64,
+    /// Fewest valid samples of a pixel (`u32::MAX` over no pixel).
+    pub min_spp: u32,
+}
+
+impl Tally {
+    /// The tally of no pixel.
+    pub const EMPTY: Tally = Tally {
+        pixels: 0,
+        samples: 0,
+        invalid: 0,
+        empty: 0,
+        min_spp: u32::MAX,
+    };
+
+    /// The tally of `row`'s pixels.
+    pub fn of_row(row: &[Pixel]) -> Tally {
+        let mut t = Tally::EMPTY;
+        t.pixels = row.len() as u64;
+        for p in row {
+            t.samples += p.count as u64;
+            t.invalid += p.invalid as u64;
+            t.empty += (p.count == 0) as u64;
+            t.min_spp = t.min_spp.min(p.count);
+        }
+        t
+    }
+
+    /// Adds another set of pixels' tally.
+    pub fn merge(&mut self, o: &Tally) {
+        self.pixels += o.pixels;
+        self.samples += o.samples;
+        self.invalid += o.invalid;
+        self.empty += o.empty;
+        self.min_spp = self.min_spp.min(o.min_spp);
+    }
+
+    /// Does no pixel hold a sample, valid or not (so every pixel is empty)?
+    pub fn is_blank(&self) -> bool {
+        self.samples == 0 && self.invalid == 0
     }
 }
 

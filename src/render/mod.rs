@@ -28,7 +28,7 @@ pub use learner::{Learner, LearnerStats, NoLearner};
 pub use prepare::{PrepareError, Prepared, prepare, prepare_scene};
 
 use crate::config::Config;
-use crate::film::Film;
+use crate::film::{Film, Tally};
 use crate::integrator::{PathContext, RayCounts};
 use crate::shard::Shard;
 use pass::{PassFailure, PassInput, RowOrder};
@@ -288,9 +288,11 @@ pub fn render_with<L: Learner>(
         Ok(s) => s,
         Err(failure) => return failure,
     };
+    // The film's sample counts, kept up to date from each pass's own tally (one sweep here).
+    let mut tally = film.tally();
     // Samples the checkpoint brought: not rendered now, so not in this run's samples/s.
-    let resumed_samples = film.total_samples();
-    let mut planner = Planner::from_config(&film, config, control.max_pass_seconds, &resumed);
+    let resumed_samples = tally.samples;
+    let mut planner = Planner::from_config(&tally, config, control.max_pass_seconds, &resumed);
     let target = planner.target();
     let budget = (config.render.time > 0.0).then(|| Duration::from_secs_f64(config.render.time));
     let shard = crate::shard::Shard::parse(&config.render.shard).unwrap_or(Shard::WHOLE);
@@ -298,11 +300,12 @@ pub fn render_with<L: Learner>(
     // computed before the render clock starts.
     let scene =
         (control.checkpoint.as_ref()).map_or_else(String::new, |_| prepared.scene.fingerprint());
-    // The pass renders into this second film; the two swap when a pass completes. Its
-    // contents never matter: a pass copies each row there before adding to it, and only
+    // A pass renders into this second film, made at the first pass that needs it (one into
+    // a blank film renders in place: `pass::Target`); the two swap when a pass completes.
+    // Its contents never matter: a pass copies each row there before adding to it, and only
     // rows a pass finished are ever read (`pass::run_pass`), so it starts zeroed (free pages,
     // no copy of the film).
-    let mut back = Film::new(film.width, film.height);
+    let mut back: Option<Film> = None;
     // A learning render weights its stages by inverse variance (`film::stages`): from its
     // first sample (a resumed one brings its stages along), over the whole image only, and
     // where its state fits in memory (else every sample weighs the same).
@@ -334,7 +337,7 @@ pub fn render_with<L: Learner>(
             break StopReason::TimeBudget;
         }
         // On the pool, so the adaptive planning's per-pixel loops use the idle workers.
-        let (plan, total) = match pool.install(|| planner.next(&film, remaining)) {
+        let (plan, total) = match pool.install(|| planner.next(&film, &tally, remaining)) {
             Ok(p) => p,
             Err(reason) => break reason,
         };
@@ -364,40 +367,56 @@ pub fn render_with<L: Learner>(
             (Some(_), _) => RowOrder::Spread,
             (None, _) => RowOrder::Natural,
         };
-        let run = pass::run_pass(
-            &pool, &film, &mut back, &plan, &input, &*learner, order, &abort,
-        );
+        let in_place = tally.is_blank();
+        let target = if in_place {
+            pass::Target::Blank(&mut film)
+        } else {
+            let back = back.get_or_insert_with(|| Film::new(film.width, film.height));
+            pass::Target::Back { film: &film, back }
+        };
+        let run = pass::run_pass(&pool, target, &plan, &input, &*learner, order, &abort);
         let out = match run {
             Ok(out) => out,
             Err(PassFailure::Aborted(cut))
                 if budget.is_some() && !control.cancel.is_cancelled() =>
             {
-                // The time budget cut the pass: its finished rows are finished work, kept; the
-                // render ends here (the pass is not counted, nor learned from).
-                keep_rows(&mut film, &back, &cut.done);
+                // The time budget cut the pass: its finished rows are finished work, kept (in
+                // place they are in the film already); the render ends here (the pass is not
+                // counted, nor learned from).
+                if let (false, Some(back)) = (in_place, &back) {
+                    keep_rows(&mut film, back, &cut.done);
+                }
                 counts.add(&cut.counts);
                 partial_pass_rows = cut.rows_done();
+                tally = film.tally();
                 break StopReason::TimeBudget;
             }
             Err(failure) => {
+                if in_place && matches!(failure, PassFailure::Aborted(_)) {
+                    // The pass is dropped: the film was blank before it, and is again.
+                    film.pixels.fill(crate::film::Pixel::default());
+                }
                 let (reason, e) = stop_for(failure, &control.cancel, &film);
                 error = e;
                 break reason;
             }
         };
-        std::mem::swap(&mut film, &mut back);
-        film.stages = back.stages.take();
+        if let (false, Some(back)) = (in_place, &mut back) {
+            std::mem::swap(&mut film, back);
+            film.stages = back.stages.take();
+        }
+        tally = out.tally;
         if learning {
             // The learner changes the distributions after a training pass: a stage ends.
             film.close_stage();
         }
         counts.add(&out.counts);
         passes += 1;
-        planner.completed(&film, total, pass_start.elapsed().as_secs_f64(), learning);
+        planner.completed(&tally, total, pass_start.elapsed().as_secs_f64(), learning);
         // Learning is render time: it is inside the clock and the budget. After the last
         // pass nothing would use it, unless a checkpoint keeps the learner for a resume
         // (which must continue as an uninterrupted render would have).
-        let last = planner.budget_spent(&film) || clock.remaining() == Some(0.0);
+        let last = planner.budget_spent(&tally) || clock.remaining() == Some(0.0);
         if !last || control.checkpoint.is_some() {
             learner.after_pass(&film, out.recorders, planner.done);
         }
@@ -411,7 +430,14 @@ pub fn render_with<L: Learner>(
         if let Some(e) = io.periodic(&mut control, &mut clock, &mut last_checkpoint, learner) {
             checkpoint_error = Some(e);
         }
-        progress.update(&status(&film, &planner, passes, &clock, resumed_samples));
+        progress.update(&status(
+            &film,
+            &tally,
+            &planner,
+            passes,
+            &clock,
+            resumed_samples,
+        ));
     };
     progress.finish();
     let render_seconds = clock.start.elapsed().as_secs_f64();
@@ -431,6 +457,7 @@ pub fn render_with<L: Learner>(
         summary(
             prepared,
             &film,
+            &tally,
             &planner,
             passes,
             counts,
@@ -517,12 +544,13 @@ impl PassIo<'_> {
 /// What the progress display shows after a pass.
 fn status(
     film: &Film,
+    tally: &Tally,
     planner: &Planner,
     passes: u32,
     clock: &Clock,
     resumed_samples: u64,
 ) -> progress::Status {
-    let samples = film.total_samples();
+    let samples = tally.samples;
     progress::Status {
         passes,
         spp: planner.done,
@@ -629,16 +657,18 @@ fn write_checkpoint(
     }
 }
 
+#[allow(clippy::too_many_arguments)]
 fn summary<L: Learner>(
     prepared: &Prepared,
     film: &Film,
+    tally: &Tally,
     planner: &Planner,
     passes: u32,
     counts: RayCounts,
     render_seconds: f64,
     learner: &L,
 ) -> RenderStats {
-    let samples = film.total_samples();
+    let samples = tally.samples;
     let n_pixels = (film.width as f64 * film.height as f64).max(1.0);
     let adaptive = planner.is_adaptive();
     RenderStats {
@@ -666,7 +696,7 @@ fn summary<L: Learner>(
             .map_or(0.0, |b| b.build_time().as_secs_f64()),
         light_bvh_bytes: prepared.light_sampler.bvh().map_or(0, |b| b.memory_bytes()),
         mean_spp: samples as f64 / n_pixels,
-        pixels_without_samples: film.pixels.iter().filter(|p| p.count == 0).count() as u64,
+        pixels_without_samples: tally.empty,
         stages: film.stages.as_ref().map(|st| {
             let mut all = st.closed.clone();
             if let (spp, [Some(a), Some(b)]) = st.open_stage(&film.pixels) {
@@ -680,7 +710,7 @@ fn summary<L: Learner>(
         samples_per_second: samples as f64 / render_seconds.max(1e-9),
         rays: counts,
         peak_memory_bytes: peak_memory_bytes(),
-        invalid_samples: film.invalid_samples(),
+        invalid_samples: tally.invalid,
         triangles: prepared.scene.mesh.triangles.len(),
         lights: prepared.lights.len(),
         mean_radiance: film.mean().to_array(),

@@ -6,6 +6,11 @@
 //! copies each row once, in parallel, just before its samples are added to it (the pixels
 //! are then warm in the cache).
 //!
+//! A film that holds no sample yet (a render's first pass) needs no back buffer: what a
+//! dropped pass must restore is the empty pixel, so the pass renders in place
+//! ([`Target::Blank`]) and empties the rows it did not finish. A one-pass render then
+//! allocates one film, not two, and copies nothing.
+//!
 //! Under a time budget a pass the deadline overtakes is *cut* rather than dropped: the rows it
 //! finished are kept ([`PassFailure::Aborted`] says which) and the rest lack its samples. Such
 //! a pass can run its rows in a spread order ([`RowOrder::Spread`]), so the rows a cut keeps
@@ -13,16 +18,18 @@
 
 use super::learner::Learner;
 use super::plan::PassPlan;
-use crate::film::Film;
+use crate::film::{Film, Pixel, Tally};
 use crate::integrator::{PathContext, PathRecorder, PathTracer, RayCounts, SampleResult};
 use crate::sampling::SampleStream;
 use crate::scene::Camera;
 use glam::Vec2;
 use rayon::prelude::*;
 
-/// What a completed pass produced (its pixels are in the back buffer).
+/// What a completed pass produced (its pixels are in the target's film).
 pub struct PassOutput<R> {
     pub counts: RayCounts,
+    /// The sample counts of the film the pass left (every row's, tallied as it finished).
+    pub tally: Tally,
     /// The learner's recorders, one per row, in row order.
     pub recorders: Vec<R>,
 }
@@ -36,7 +43,8 @@ pub enum PassFailure {
 }
 
 /// The rows of an aborted pass that finished before the abort: their pixels in the back
-/// buffer hold the film's plus this pass's samples (the other rows' are unspecified).
+/// buffer hold the film's plus this pass's samples (the other rows' are unspecified; in a
+/// [`Target::Blank`] film the finished rows hold this pass's samples and the others are empty).
 pub struct Cut {
     /// Per row (top to bottom): did it finish?
     pub done: Vec<bool>,
@@ -82,42 +90,60 @@ pub struct PassInput<'a> {
     pub shard: crate::shard::Shard,
 }
 
-/// Renders one pass of `plan` over `film` on `pool` into `back` (a film of the same size,
-/// whose old contents are overwritten row by row), taking rows in `order`; `abort` is polled
-/// per row. On success `back` holds `film` plus this pass's samples; on an abort the finished
-/// rows of `back` do ([`Cut`]), the others are unspecified; on a panic all are unspecified.
+/// Where a pass renders.
+pub enum Target<'a> {
+    /// Into `back` (a film of `film`'s size, whose old contents are overwritten row by row):
+    /// on success it holds `film` plus the pass's samples; `film` is not changed.
+    Back { film: &'a Film, back: &'a mut Film },
+    /// In place, into a film whose pixels hold no sample ([`Tally::is_blank`]): on success
+    /// it holds the pass's samples; on an abort its unfinished rows are still empty, and on a
+    /// panic all its rows are emptied again (as the film was before the pass).
+    Blank(&'a mut Film),
+}
+
+/// Renders one pass of `plan` into `target` on `pool`, taking rows in `order`; `abort` is
+/// polled per row. On success the target's film holds the pass's samples on top of the old
+/// ones; on an abort its finished rows do ([`Cut`]); see [`Target`] for the rest.
 #[allow(clippy::too_many_arguments)]
 pub fn run_pass<L: Learner>(
     pool: &rayon::ThreadPool,
-    film: &Film,
-    back: &mut Film,
+    target: Target,
     plan: &PassPlan,
     input: &PassInput,
     learner: &L,
     order: RowOrder,
     abort: &(dyn Fn() -> bool + Sync),
 ) -> Result<PassOutput<L::Recorder>, PassFailure> {
-    let (w, h) = (film.width, film.height);
-    assert_eq!(
-        (back.width, back.height),
-        (w, h),
-        "back buffer of another size"
-    );
-    // One row: None if `abort` said stop before it began.
-    let render_row = |y: u32, row: &mut [crate::film::Pixel], old: &[crate::film::Pixel]| {
+    let (out, old) = match target {
+        Target::Back { film, back } => {
+            assert_eq!(
+                (back.width, back.height),
+                (film.width, film.height),
+                "back buffer of another size"
+            );
+            (back, Some(film))
+        }
+        Target::Blank(film) => (film, None),
+    };
+    let (w, h) = (out.width, out.height);
+    // One row (`old`: the film's row to copy first; None when the row is blank already): None
+    // if `abort` said stop before it began.
+    let render_row = |y: u32, row: &mut [Pixel], old: Option<&[Pixel]>| {
         if abort() {
             return None;
         }
         let start = (y * w) as usize;
         // The back buffer's row becomes the film's (a row the plan gives no sample is only
         // copied: adaptive passes late in a render touch few rows).
-        row.copy_from_slice(old);
+        if let Some(old) = old {
+            row.copy_from_slice(old);
+        }
         let mut recorder = learner.recorder(y);
         let mut counts = RayCounts::default();
         if let PassPlan::PerPixel(v) = plan
             && v[start..start + w as usize].iter().all(|&n| n == 0)
         {
-            return Some((counts, recorder));
+            return Some((counts, recorder, Tally::of_row(row)));
         }
         for (x, px) in row.iter_mut().enumerate() {
             let pixel = start as u32 + x as u32;
@@ -144,40 +170,41 @@ pub fn run_pass<L: Learner>(
                 px.rays += counts.total() - rays_before;
             }
         }
-        Some((counts, recorder))
+        // Tallied while the row is in the cache (the driver plans by these counts).
+        Some((counts, recorder, Tally::of_row(row)))
     };
+    let w_us = w as usize;
+    let old_row = |y: usize| old.map(|f| &f.pixels[y * w_us..(y + 1) * w_us]);
     let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
         pool.install(|| match order {
             // One row per task: adaptive passes give rows very different amounts of work (the
             // active pixels are scattered), and single-row tasks let the threads share it out.
-            RowOrder::Natural => back
+            RowOrder::Natural => out
                 .pixels
-                .par_chunks_mut(w as usize)
-                .zip(film.pixels.par_chunks(w as usize))
+                .par_chunks_mut(w_us)
                 .enumerate()
                 .with_max_len(1)
-                .map(|(y, (row, old))| render_row(y as u32, row, old))
+                .map(|(y, row)| render_row(y as u32, row, old_row(y)))
                 .collect::<Vec<_>>(),
             RowOrder::Spread => {
-                let mut rows: Vec<_> = back
-                    .pixels
-                    .chunks_mut(w as usize)
-                    .zip(film.pixels.chunks(w as usize))
-                    .enumerate()
-                    .map(|(y, (row, old))| (y as u32, row, old))
-                    .collect();
-                rows.sort_unstable_by_key(|r| spread_key(r.0, h));
-                let mut out: Vec<_> = rows
+                let mut rows: Vec<_> = out.pixels.chunks_mut(w_us).enumerate().collect();
+                rows.sort_unstable_by_key(|r| spread_key(r.0 as u32, h));
+                let mut done: Vec<_> = rows
                     .into_par_iter()
                     .with_max_len(1)
-                    .map(|(y, row, old)| (y, render_row(y, row, old)))
+                    .map(|(y, row)| (y, render_row(y as u32, row, old_row(y))))
                     .collect();
-                out.sort_unstable_by_key(|r| r.0);
-                out.into_iter().map(|r| r.1).collect()
+                done.sort_unstable_by_key(|r| r.0);
+                done.into_iter().map(|r| r.1).collect()
             }
         })
     }));
+    let blank = old.is_none();
     let rows_out = result.map_err(|panic| {
+        if blank {
+            // The film was blank before the pass, and is again.
+            out.pixels.fill(Pixel::default());
+        }
         PassFailure::Panicked(
             panic
                 .downcast_ref::<String>()
@@ -191,20 +218,27 @@ pub fn run_pass<L: Learner>(
             done: rows_out.iter().map(Option::is_some).collect(),
             counts: RayCounts::default(),
         };
-        for (counts, _) in rows_out.iter().flatten() {
+        for (counts, _, _) in rows_out.iter().flatten() {
             cut.counts.add(counts);
         }
+        // A row either finishes or never begins (`abort` is polled between rows), so a blank
+        // target's unfinished rows are untouched: still empty.
         return Err(PassFailure::Aborted(cut));
     }
-    let mut out = PassOutput {
+    let mut pass = PassOutput {
         counts: RayCounts::default(),
+        tally: Tally::EMPTY,
         recorders: Vec::with_capacity(rows_out.len()),
     };
-    for (counts, recorder) in rows_out.into_iter().flatten() {
-        out.counts.add(&counts);
-        out.recorders.push(recorder);
+    for (counts, recorder, tally) in rows_out.into_iter().flatten() {
+        pass.counts.add(&counts);
+        pass.tally.merge(&tally);
+        pass.recorders.push(recorder);
     }
-    Ok(out)
+    if out.pixels.is_empty() {
+        pass.tally.min_spp = 0;
+    }
+    Ok(pass)
 }
 
 /// Traces (global) sample `index` of pixel (x, y): the camera jitter and every later dimension come from

@@ -5,8 +5,8 @@
 //! passes take their per-pixel counts from the error estimate ([`crate::film::adaptive`]).
 
 use super::StopReason;
-use crate::film::Film;
 use crate::film::adaptive::Adaptive;
+use crate::film::{Film, Tally};
 use crate::shard::Shard;
 use std::time::{Duration, Instant};
 
@@ -83,7 +83,7 @@ impl Planner {
     /// the budget is expected to reach; only with `timed`), 0 keeps `min_spp`.
     #[allow(clippy::too_many_arguments)]
     pub fn new(
-        film: &Film,
+        tally: &Tally,
         target: u32,
         timed: bool,
         max_pass: f64,
@@ -93,7 +93,7 @@ impl Planner {
         warmup_share: f64,
     ) -> Self {
         let (passes, last_active) = (resumed.passes, resumed.last_active);
-        let n_pixels = film.width as u64 * film.height as u64;
+        let n_pixels = tally.pixels;
         Self {
             target,
             total_budget: if target == u32::MAX {
@@ -106,7 +106,7 @@ impl Planner {
             seed,
             adaptive,
             timed,
-            done: film.min_spp(),
+            done: tally.min_spp,
             pass_spp: resumed.pass_spp.max(1),
             seconds_per_sample: None,
             adaptive_scale: 1.0,
@@ -130,10 +130,11 @@ impl Planner {
     pub fn next(
         &mut self,
         film: &Film,
+        tally: &Tally,
         remaining: Option<f64>,
     ) -> Result<(PassPlan, u64), StopReason> {
-        let spent = film.total_samples();
-        if self.budget_spent(film) {
+        let spent = tally.samples;
+        if self.budget_spent(tally) {
             return Err(StopReason::SampleBudget);
         }
         // Adaptive renders start with uniform passes up to min_spp (time-sized like any uniform
@@ -189,10 +190,9 @@ impl Planner {
         Ok((PassPlan::PerPixel(p.samples), p.total))
     }
 
-    /// Has the film reached the sample budget (no pass follows)?
-    pub fn budget_spent(&self, film: &Film) -> bool {
-        film.total_samples() >= self.total_budget
-            || (self.adaptive.is_none() && self.done >= self.target)
+    /// Has the film (whose counts `tally` has) reached the sample budget (no pass follows)?
+    pub fn budget_spent(&self, tally: &Tally) -> bool {
+        tally.samples >= self.total_budget || (self.adaptive.is_none() && self.done >= self.target)
     }
 
     /// How long past the deadline a pass of `total` samples may run before it is dropped.
@@ -207,7 +207,7 @@ impl Planner {
     /// The planner for `config`'s budgets and adaptive settings; `max_pass_seconds` is the
     /// wanted pass length (0: 0.5 s).
     pub fn from_config(
-        film: &Film,
+        tally: &Tally,
         config: &crate::config::Config,
         max_pass_seconds: f64,
         resumed: &crate::checkpoint::DriverState,
@@ -241,7 +241,7 @@ impl Planner {
             0.0
         };
         Self::new(
-            film,
+            tally,
             target,
             timed,
             max_pass,
@@ -273,9 +273,9 @@ impl Planner {
     }
 
     /// Records a completed pass of `total` samples that took `seconds`.
-    pub fn completed(&mut self, film: &Film, total: u64, seconds: f64, learning: bool) {
+    pub fn completed(&mut self, tally: &Tally, total: u64, seconds: f64, learning: bool) {
         if self.adaptive_pass {
-            self.done = film.min_spp();
+            self.done = tally.min_spp;
             self.adaptive_passes += 1;
             self.last_active = self.pending_active;
         } else {
@@ -332,14 +332,14 @@ mod tests {
             cost_aware: false,
         };
         let fresh = crate::checkpoint::DriverState::default();
-        let mut planner = Planner::new(&film, 64, false, 0.5, 1, Some(a), &fresh, 0.0);
+        let mut planner = Planner::new(&film.tally(), 64, false, 0.5, 1, Some(a), &fresh, 0.0);
         let before = (planner.adaptive_passes, planner.last_active);
-        let (first, _) = planner.next(&film, None).unwrap();
+        let (first, _) = planner.next(&film, &film.tally(), None).unwrap();
         assert_eq!((planner.adaptive_passes, planner.last_active), before);
         // Planned again after the drop: the very same pass.
-        let (again, total) = planner.next(&film, None).unwrap();
+        let (again, total) = planner.next(&film, &film.tally(), None).unwrap();
         assert_eq!(first, again);
-        planner.completed(&film, total, 0.01, false);
+        planner.completed(&film.tally(), total, 0.01, false);
         assert_eq!(planner.adaptive_passes, before.0 + 1);
     }
 
@@ -362,15 +362,16 @@ mod tests {
             cost_aware: true,
         };
         let fresh = crate::checkpoint::DriverState::default();
-        let mut planner = Planner::new(&film, u32::MAX, true, 0.5, 1, Some(a), &fresh, 0.25);
-        planner.completed(&film, 64, 0.064, false);
-        let (plan, _) = planner.next(&film, Some(6.4)).unwrap();
+        let mut planner =
+            Planner::new(&film.tally(), u32::MAX, true, 0.5, 1, Some(a), &fresh, 0.25);
+        planner.completed(&film.tally(), 64, 0.064, false);
+        let (plan, _) = planner.next(&film, &film.tally(), Some(6.4)).unwrap();
         assert_eq!(planner.adaptive.unwrap().min_spp, 25);
         assert!(matches!(plan, PassPlan::Uniform(n) if n <= 24), "{plan:?}");
         // Without a time budget the warm-up is min_spp, whatever the share asked for.
-        let mut untimed = Planner::new(&film, 64, false, 0.5, 1, Some(a), &fresh, 0.25);
-        untimed.completed(&film, 64, 0.064, false);
-        untimed.next(&film, None).unwrap();
+        let mut untimed = Planner::new(&film.tally(), 64, false, 0.5, 1, Some(a), &fresh, 0.25);
+        untimed.completed(&film.tally(), 64, 0.064, false);
+        untimed.next(&film, &film.tally(), None).unwrap();
         assert_eq!(untimed.adaptive.unwrap().min_spp, 40);
     }
 }
