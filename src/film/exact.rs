@@ -112,6 +112,24 @@ impl ExactSum {
     /// The sum as an `f64` (a fixed function of the state, so as order-independent as it).
     #[inline]
     pub fn value(&self) -> f64 {
+        let low = 32 * (self.top - (BINS as i32 - 1)) + BASE;
+        if (-1022..=1023 - 32 * (BINS as i32 - 1)).contains(&low) {
+            // Every bin's weight is a normal power of two: the very products and sums
+            // `scale` forms below, without its range loops (the image mean computes this
+            // three times per pixel).
+            let mut acc = 0.0;
+            let mut weight = f64::from_bits(((low + 1023) as u64) << 52);
+            for i in (0..BINS).rev() {
+                acc += self.bins[i] as f64 * weight;
+                weight *= 4_294_967_296.0;
+            }
+            return acc;
+        }
+        self.value_by_scaling()
+    }
+
+    /// [`Self::value`] for any top bin (a subnormal or huge bin weight, scaled in steps).
+    fn value_by_scaling(&self) -> f64 {
         let mut acc = 0.0;
         for i in (0..BINS).rev() {
             acc += scale(self.bins[i] as f64, 32 * (self.top - i as i32) + BASE);
@@ -192,6 +210,31 @@ mod tests {
 
     /// The value matches a high-precision sum (f64 pairs summed exactly by two-sum) to a few
     /// f64 ulps, with values from 2⁻³⁰ to 2³⁰, tiny values, subnormals and huge values.
+    /// The fast path of `value` gives the bits of the scaling one, for sums of values of every
+    /// magnitude (subnormal to near overflow, where the fast path does not apply), signed.
+    #[test]
+    fn value_fast_path_matches_scaling() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(11);
+        let mut fast = 0;
+        for k in 0..4000 {
+            let e = rng.random_range(-1074..1020);
+            let n = 1 + k % 7;
+            let mut s = ExactSum::default();
+            for _ in 0..n {
+                let m: f64 = rng.random_range(-1.0..1.0);
+                s.add(scale(m, e - rng.random_range(0..40)));
+            }
+            let (v, slow) = (s.value(), s.value_by_scaling());
+            assert_eq!(v.to_bits(), slow.to_bits(), "{s:?}: {v} vs {slow}");
+            fast += (-1022..=1023 - 64).contains(&(32 * (s.top - 2) + BASE)) as u32;
+        }
+        // Both paths were taken.
+        assert!(
+            fast > 1000 && fast < 3990,
+            "{fast} of 4000 on the fast path"
+        );
+    }
+
     #[test]
     fn value_is_accurate() {
         let exact = |v: &[f64]| {
