@@ -401,7 +401,8 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("s.ckpt");
         let mut f = film();
-        f.start_stages();
+        let tally = f.tally();
+        f.start_stages(&tally);
         f.pixels[1].add(Vec3::splat(2.0), Vec3::ONE, Vec3::Z, 1.0);
         let st = f.stages.as_mut().unwrap();
         st.pixels[1].weighted_sum = DVec3::new(1.0, 2.0, 3.0);

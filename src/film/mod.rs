@@ -250,9 +250,14 @@ impl Film {
         }
     }
 
-    /// Starts weighting stages, the first beginning now.
-    pub fn start_stages(&mut self) {
-        self.stages = Some(Box::new(stages::Stages::new(&self.pixels, self.width)));
+    /// Starts weighting stages, the first beginning now; `tally` is the film's.
+    pub fn start_stages(&mut self, tally: &Tally) {
+        self.stages = Some(Box::new(if tally.is_blank() {
+            // Not read: a new film's pages stay unmapped until the first pass writes them.
+            stages::Stages::blank(self.pixels.len(), self.width)
+        } else {
+            stages::Stages::new(&self.pixels, self.width)
+        }));
     }
 
     /// Ends the current stage if it can be judged (see [`stages::Stages::close`]).
@@ -324,6 +329,17 @@ impl Tally {
         empty: 0,
         min_spp: u32::MAX,
     };
+
+    /// The tally of `pixels` pixels that hold no sample.
+    pub fn blank(pixels: u64) -> Tally {
+        Tally {
+            pixels,
+            samples: 0,
+            invalid: 0,
+            empty: pixels,
+            min_spp: 0,
+        }
+    }
 
     /// The tally of `row`'s pixels.
     pub fn of_row(row: &[Pixel]) -> Tally {

@@ -86,6 +86,15 @@ impl Stages {
         s
     }
 
+    /// [`Self::new`] for `len` pixels that hold no sample.
+    pub fn blank(len: usize, width: u32) -> Self {
+        Self {
+            pixels: vec![StagePixel::default(); len],
+            width,
+            closed: Vec::new(),
+        }
+    }
+
     fn rebase(&mut self, pixels: &[Pixel]) {
         for (s, p) in self.pixels.iter_mut().zip(pixels) {
             s.base_sum = p.sum();

@@ -284,12 +284,19 @@ pub fn render_with<L: Learner>(
     mut control: RenderControl,
     learner: &mut L,
 ) -> RenderResult {
+    let resumed_film = control.resume.is_some();
     let (mut film, resumed, pool) = match start(config, &mut control, learner) {
         Ok(s) => s,
         Err(failure) => return failure,
     };
-    // The film's sample counts, kept up to date from each pass's own tally (one sweep here).
-    let mut tally = film.tally();
+    // The film's sample counts, kept up to date from each pass's own tally (a new film's are
+    // known: it is not read, so its zeroed pages stay unmapped until a pass writes them;
+    // read first, each page would fault twice, the second time flushing every core's TLB).
+    let mut tally = if resumed_film {
+        film.tally()
+    } else {
+        Tally::blank(film.pixels.len() as u64)
+    };
     // Samples the checkpoint brought: not rendered now, so not in this run's samples/s.
     let resumed_samples = tally.samples;
     let mut planner = Planner::from_config(&tally, config, control.max_pass_seconds, &resumed);
@@ -316,7 +323,7 @@ pub fn render_with<L: Learner>(
         && resumed_samples == 0
         && crate::memory::check_fits(stage_bytes, "stage weights").is_ok()
     {
-        film.start_stages();
+        film.start_stages(&tally);
     }
     let progress = progress::Progress::new(control.progress, target, budget);
     let mut clock = Clock::new(budget);

@@ -135,8 +135,13 @@ pub fn run_pass<L: Learner>(
         let start = (y * w) as usize;
         // The back buffer's row becomes the film's (a row the plan gives no sample is only
         // copied: adaptive passes late in a render touch few rows).
-        if let Some(old) = old {
-            row.copy_from_slice(old);
+        match old {
+            Some(old) => row.copy_from_slice(old),
+            // Blank already, but write it before the pass reads it: a zeroed allocation's
+            // untouched pages are the shared zero page, and a read before the first write
+            // maps it, so the write then faults again and flushes every core's TLB (5% of a
+            // 15-spp guided Cornell box render). Written first, a page faults once.
+            None => row.fill(Pixel::default()),
         }
         let mut recorder = learner.recorder(y);
         let mut counts = RayCounts::default();
