@@ -5,12 +5,15 @@
 //! - [`prepare`]: config → scene → BVH and light structures (once).
 //! - [`plan`]: the next pass's per-pixel sample counts (uniform, adaptive, or the fixed
 //!   training schedule while a learner learns).
-//! - [`pass`]: one pass in parallel, returning rows, ray counts and per-row learner recorders.
+//! - [`pass`]: one pass in parallel, returning rows, ray counts, the film's tally and per-row
+//!   learner recorders; [`pass::Films`] holds the image and the back buffer a pass renders
+//!   into (none for a render's first pass, which renders in place into the blank film).
 //! - [`learner`]: the hook a learning technique implements ([`Learner`]): a recorder per worker
 //!   task, an update after each pass (counted as render time), the tracer configuration for the
 //!   next pass, checkpoint state. The driver knows no learner by name; [`render`] picks the
 //!   one the config asks for.
-//! - this module: the loop — plan, run, merge, learn, checkpoint, observe, report. A
+//! - this module: `begin` (film, pool, planner), the loop in [`render_with`] — plan, run,
+//!   learn, checkpoint, observe — and `finish` (last checkpoint, summary). A
 //!   learning render's film also weights its stages (each training pass, then the rest) by
 //!   inverse variance (`film::stages`): a stage ends after every pass the learner learned from.
 //!
@@ -31,7 +34,7 @@ use crate::config::Config;
 use crate::film::{Film, Tally};
 use crate::integrator::{PathContext, RayCounts};
 use crate::shard::Shard;
-use pass::{PassFailure, PassInput, RowOrder};
+use pass::{PassEnd, PassFailure, PassInput, RowOrder};
 use plan::Planner;
 use serde::Serialize;
 use std::path::Path;
@@ -277,6 +280,33 @@ fn failed(film: Film, error: String) -> RenderResult {
     }
 }
 
+/// What a render runs with, from its start to its summary.
+struct Run {
+    films: pass::Films,
+    /// The driver state a resumed checkpoint brought (default: none).
+    resumed: crate::checkpoint::DriverState,
+    pool: rayon::ThreadPool,
+    planner: Planner,
+    budget: Option<Duration>,
+    shard: Shard,
+    /// The scene's fingerprint, for checkpoints (empty without them).
+    scene: String,
+    /// Samples the checkpoint brought: not rendered now, so not in this run's samples/s.
+    resumed_samples: u64,
+}
+
+/// How the pass loop ended, and what it did.
+struct Ended {
+    stop_reason: StopReason,
+    passes: u32,
+    counts: RayCounts,
+    /// Rows kept of a pass the time budget cut (0: none was cut).
+    partial_pass_rows: u32,
+    /// The error that stopped the render, and the last checkpoint write's.
+    error: Option<String>,
+    checkpoint_error: Option<String>,
+}
+
 /// Runs the passes with `learner` updated between them (the caller keeps what it learned).
 pub fn render_with<L: Learner>(
     prepared: &Prepared,
@@ -284,55 +314,14 @@ pub fn render_with<L: Learner>(
     mut control: RenderControl,
     learner: &mut L,
 ) -> RenderResult {
-    let resumed_film = control.resume.is_some();
-    let (mut film, resumed, pool) = match start(config, &mut control, learner) {
-        Ok(s) => s,
-        Err(failure) => return failure,
+    let mut run = match begin(prepared, config, &mut control, learner) {
+        Ok(run) => run,
+        Err(failure) => return *failure,
     };
-    // The film's sample counts, kept up to date from each pass's own tally (a new film's are
-    // known: it is not read, so its zeroed pages stay unmapped until a pass writes them;
-    // read first, each page would fault twice, the second time flushing every core's TLB).
-    let mut tally = if resumed_film {
-        film.tally()
-    } else {
-        Tally::blank(film.pixels.len() as u64)
-    };
-    // Samples the checkpoint brought: not rendered now, so not in this run's samples/s.
-    let resumed_samples = tally.samples;
-    let mut planner = Planner::from_config(&tally, config, control.max_pass_seconds, &resumed);
-    let target = planner.target();
-    let budget = (config.render.time > 0.0).then(|| Duration::from_secs_f64(config.render.time));
-    let shard = crate::shard::Shard::parse(&config.render.shard).unwrap_or(Shard::WHOLE);
-    // Checkpoints say which scene they are of (shards of others are refused by the merge);
-    // computed before the render clock starts.
-    let scene =
-        (control.checkpoint.as_ref()).map_or_else(String::new, |_| prepared.scene.fingerprint());
-    // A pass renders into this second film, made at the first pass that needs it (one into
-    // a blank film renders in place: `pass::Target`); the two swap when a pass completes.
-    // Its contents never matter: a pass copies each row there before adding to it, and only
-    // rows a pass finished are ever read (`pass::run_pass`), so it starts zeroed (free pages,
-    // no copy of the film).
-    let mut back: Option<Film> = None;
-    // A learning render weights its stages by inverse variance (`film::stages`): from its
-    // first sample (a resumed one brings its stages along), over the whole image only, and
-    // where its state fits in memory (else every sample weighs the same).
-    let stage_bytes = film.pixels.len() as u64 * crate::film::stages::Stages::PIXEL_BYTES as u64;
-    if learner.is_learning()
-        && config.guiding.combine == crate::config::StageCombine::InverseVariance
-        && shard.is_whole()
-        && resumed_samples == 0
-        && crate::memory::check_fits(stage_bytes, "stage weights").is_ok()
-    {
-        film.start_stages(&tally);
-    }
-    let progress = progress::Progress::new(control.progress, target, budget);
-    let mut clock = Clock::new(budget);
-    let mut passes = 0u32;
-    // Rows kept of a pass the time budget cut (0: none was cut).
-    let mut partial_pass_rows = 0u32;
-    let mut counts = RayCounts::default();
-    let mut error = None;
-    let mut checkpoint_error: Option<String> = None;
+    let progress = progress::Progress::new(control.progress, run.planner.target(), run.budget);
+    let mut clock = Clock::new(run.budget);
+    let (mut passes, mut counts, mut partial_pass_rows) = (0u32, RayCounts::default(), 0u32);
+    let (mut error, mut checkpoint_error) = (None, None);
     let mut last_checkpoint = Instant::now();
     let base = prepared.tracer(config);
     let stop_reason = loop {
@@ -343,16 +332,18 @@ pub fn render_with<L: Learner>(
         if remaining == Some(0.0) {
             break StopReason::TimeBudget;
         }
+        let (films, planner) = (&mut run.films, &mut run.planner);
         // On the pool, so the adaptive planning's per-pixel loops use the idle workers.
-        let (plan, total) = match pool.install(|| planner.next(&film, &tally, remaining)) {
+        let (plan, total) = match run
+            .pool
+            .install(|| planner.next(&films.film, &films.tally, remaining))
+        {
             Ok(p) => p,
             Err(reason) => break reason,
         };
         let learning = learner.is_learning();
         let pass_start = Instant::now();
-        let hard_deadline = clock
-            .deadline
-            .map(|d| d + planner.slack(total, config.render.time));
+        let hard_deadline = (clock.deadline).map(|d| d + planner.slack(total, config.render.time));
         let cancel = &control.cancel;
         let abort =
             || cancel.is_cancelled() || hard_deadline.is_some_and(|dl| Instant::now() >= dl);
@@ -364,117 +355,145 @@ pub fn render_with<L: Learner>(
             camera: &prepared.camera,
             seed: config.render.seed,
             pass: passes,
-            shard,
+            shard: run.shard,
         };
-        // A timed pass that may not fit the time left (the first of a run, whose cost is not
-        // known yet, or one predicted to overrun) takes its rows in the spread order: if the
-        // deadline cuts it, the rows it keeps are scattered over the image.
-        let order = match (remaining, planner.seconds_per_sample()) {
-            (Some(rem), Some(sps)) if sps * total as f64 <= rem => RowOrder::Natural,
-            (Some(_), _) => RowOrder::Spread,
-            (None, _) => RowOrder::Natural,
+        let job = pass::PassJob {
+            plan: &plan,
+            input: &input,
+            learner: &*learner,
+            order: row_order(remaining, planner.seconds_per_sample(), total),
+            abort: &abort,
         };
-        let in_place = tally.is_blank();
-        let target = if in_place {
-            pass::Target::Blank(&mut film)
-        } else {
-            let back = back.get_or_insert_with(|| Film::new(film.width, film.height));
-            pass::Target::Back { film: &film, back }
-        };
-        let run = pass::run_pass(&pool, target, &plan, &input, &*learner, order, &abort);
-        let out = match run {
-            Ok(out) => out,
-            Err(PassFailure::Aborted(cut))
-                if budget.is_some() && !control.cancel.is_cancelled() =>
-            {
-                // The time budget cut the pass: its finished rows are finished work, kept (in
-                // place they are in the film already); the render ends here (the pass is not
-                // counted, nor learned from).
-                if let (false, Some(back)) = (in_place, &back) {
-                    keep_rows(&mut film, back, &cut.done);
-                }
+        // A pass the time budget cut keeps its finished rows (finished work); the render ends
+        // there (the pass is not counted, nor learned from).
+        let keep_cut = || run.budget.is_some() && !cancel.is_cancelled();
+        let out = match films.run(&run.pool, &job, keep_cut) {
+            PassEnd::Completed(out) => out,
+            PassEnd::Cut(cut) => {
                 counts.add(&cut.counts);
                 partial_pass_rows = cut.rows_done();
-                tally = film.tally();
                 break StopReason::TimeBudget;
             }
-            Err(failure) => {
-                if in_place && matches!(failure, PassFailure::Aborted(_)) {
-                    // The pass is dropped: the film was blank before it, and is again.
-                    film.pixels.fill(crate::film::Pixel::default());
-                }
-                let (reason, e) = stop_for(failure, &control.cancel, &film);
+            PassEnd::Dropped(failure) => {
+                let (reason, e) = stop_for(failure, cancel, &films.film);
                 error = e;
                 break reason;
             }
         };
-        if let (false, Some(back)) = (in_place, &mut back) {
-            std::mem::swap(&mut film, back);
-            film.stages = back.stages.take();
-        }
-        tally = out.tally;
         if learning {
             // The learner changes the distributions after a training pass: a stage ends.
-            film.close_stage();
+            films.film.close_stage();
         }
         counts.add(&out.counts);
         passes += 1;
-        planner.completed(&tally, total, pass_start.elapsed().as_secs_f64(), learning);
+        let seconds = pass_start.elapsed().as_secs_f64();
+        planner.completed(&films.tally, total, seconds, learning);
         // Learning is render time: it is inside the clock and the budget. After the last
         // pass nothing would use it, unless a checkpoint keeps the learner for a resume
         // (which must continue as an uninterrupted render would have).
-        let last = planner.budget_spent(&tally) || clock.remaining() == Some(0.0);
+        let last = planner.budget_spent(&films.tally) || clock.remaining() == Some(0.0);
         if !last || control.checkpoint.is_some() {
-            learner.after_pass(&film, out.recorders, planner.done);
+            learner.after_pass(&films.film, out.recorders, planner.done);
         }
-        let io = PassIo {
-            config,
-            film: &film,
-            planner: &planner,
-            resumed: &resumed,
-            scene: &scene,
-        };
-        if let Some(e) = io.periodic(&mut control, &mut clock, &mut last_checkpoint, learner) {
+        if let Some(e) =
+            run.io(config)
+                .periodic(&mut control, &mut clock, &mut last_checkpoint, learner)
+        {
             checkpoint_error = Some(e);
         }
-        progress.update(&status(
-            &film,
-            &tally,
-            &planner,
-            passes,
-            &clock,
-            resumed_samples,
-        ));
+        progress.update(&status(&run, passes, &clock));
     };
     progress.finish();
-    let render_seconds = clock.start.elapsed().as_secs_f64();
-    let io = PassIo {
-        config,
-        film: &film,
-        planner: &planner,
-        resumed: &resumed,
-        scene: &scene,
+    let ended = Ended {
+        stop_reason,
+        passes,
+        counts,
+        partial_pass_rows,
+        error,
+        checkpoint_error,
     };
-    if let Some(e) = io.last(&control, shard, stop_reason, render_seconds, learner) {
-        checkpoint_error = Some(e);
+    finish(prepared, config, &control, run, ended, clock, learner)
+}
+
+/// A render's start: its film (new or resumed), the learner's restored state, the pool, the
+/// planner and the stages; or, if it cannot start, the failed result.
+fn begin<L: Learner>(
+    prepared: &Prepared,
+    config: &Config,
+    control: &mut RenderControl,
+    learner: &mut L,
+) -> Result<Run, Box<RenderResult>> {
+    let resumed_film = control.resume.is_some();
+    let (film, resumed, pool) = start(config, control, learner).map_err(Box::new)?;
+    // The film's sample counts (a new film's are known: it is not read, so its zeroed pages
+    // stay unmapped until a pass writes them; read first, each page would fault twice, the
+    // second time flushing every core's TLB).
+    let tally = if resumed_film {
+        film.tally()
+    } else {
+        Tally::blank(film.pixels.len() as u64)
+    };
+    let planner = Planner::from_config(&tally, config, control.max_pass_seconds, &resumed);
+    let shard = crate::shard::Shard::parse(&config.render.shard).unwrap_or(Shard::WHOLE);
+    let mut run = Run {
+        films: pass::Films::new(film, tally),
+        resumed,
+        pool,
+        planner,
+        budget: (config.render.time > 0.0).then(|| Duration::from_secs_f64(config.render.time)),
+        shard,
+        // Checkpoints say which scene they are of (shards of others are refused by the
+        // merge); computed before the render clock starts.
+        scene: (control.checkpoint.as_ref())
+            .map_or_else(String::new, |_| prepared.scene.fingerprint()),
+        resumed_samples: tally.samples,
+    };
+    start_stages(&mut run.films, config, shard, &*learner);
+    Ok(run)
+}
+
+impl Run {
+    /// What the between-pass outputs read.
+    fn io<'a>(&'a self, config: &'a Config) -> PassIo<'a> {
+        PassIo {
+            config,
+            film: &self.films.film,
+            planner: &self.planner,
+            resumed: &self.resumed,
+            scene: &self.scene,
+        }
     }
-    let error = error.or(checkpoint_error);
+}
+
+/// A render's end: the last checkpoint and the summary.
+fn finish<L: Learner>(
+    prepared: &Prepared,
+    config: &Config,
+    control: &RenderControl,
+    run: Run,
+    ended: Ended,
+    clock: Clock,
+    learner: &L,
+) -> RenderResult {
+    let render_seconds = clock.start.elapsed().as_secs_f64();
+    let stop_reason = ended.stop_reason;
+    let last = run
+        .io(config)
+        .last(control, run.shard, stop_reason, render_seconds, learner);
+    let error = ended.error.or(last).or(ended.checkpoint_error);
     // On the pool: the summary's per-pixel loops (the image mean) use the workers.
-    let stats = pool.install(|| {
-        summary(
-            prepared,
-            &film,
-            &tally,
-            &planner,
-            passes,
-            counts,
+    let stats = run.pool.install(|| {
+        let counts = RunCounts {
+            passes: ended.passes,
+            rays: ended.counts,
             render_seconds,
-            learner,
-        )
+        };
+        summary(prepared, &run.films, &run.planner, counts, learner)
     });
+    let resumed_samples = run.resumed_samples;
     RenderResult {
         stats: RenderStats {
-            partial_pass_rows,
+            partial_pass_rows: ended.partial_pass_rows,
             stop_reason,
             interrupted: stop_reason == StopReason::Interrupted,
             // This run's samples only: a resumed checkpoint's were rendered before the clock.
@@ -482,8 +501,35 @@ pub fn render_with<L: Learner>(
                 / render_seconds.max(1e-9),
             ..stats
         },
-        film,
+        film: run.films.film,
         error,
+    }
+}
+
+/// A learning render weights its stages by inverse variance (`film::stages`): from its first
+/// sample (a resumed one brings its stages along), over the whole image only, and where its
+/// state fits in memory (else every sample weighs the same).
+fn start_stages<L: Learner>(films: &mut pass::Films, config: &Config, shard: Shard, learner: &L) {
+    let film = &mut films.film;
+    let stage_bytes = film.pixels.len() as u64 * crate::film::stages::Stages::PIXEL_BYTES as u64;
+    if learner.is_learning()
+        && config.guiding.combine == crate::config::StageCombine::InverseVariance
+        && shard.is_whole()
+        && films.tally.samples == 0
+        && crate::memory::check_fits(stage_bytes, "stage weights").is_ok()
+    {
+        film.start_stages(&films.tally);
+    }
+}
+
+/// The order a pass takes its rows in. A timed pass that may not fit the time left (the first
+/// of a run, whose cost is not known yet, or one predicted to overrun) takes them in the
+/// spread order: if the deadline cuts it, the rows it keeps are scattered over the image.
+fn row_order(remaining: Option<f64>, seconds_per_sample: Option<f64>, total: u64) -> RowOrder {
+    match (remaining, seconds_per_sample) {
+        (Some(rem), Some(sps)) if sps * total as f64 <= rem => RowOrder::Natural,
+        (Some(_), _) => RowOrder::Spread,
+        (None, _) => RowOrder::Natural,
     }
 }
 
@@ -549,36 +595,17 @@ impl PassIo<'_> {
 }
 
 /// What the progress display shows after a pass.
-fn status(
-    film: &Film,
-    tally: &Tally,
-    planner: &Planner,
-    passes: u32,
-    clock: &Clock,
-    resumed_samples: u64,
-) -> progress::Status {
-    let samples = tally.samples;
+fn status(run: &Run, passes: u32, clock: &Clock) -> progress::Status {
+    let (film, samples, planner) = (&run.films.film, run.films.tally.samples, &run.planner);
     progress::Status {
         passes,
         spp: planner.done,
         mean_spp: samples as f64 / (film.width as f64 * film.height as f64).max(1.0),
         target: planner.target(),
         seconds: clock.start.elapsed().as_secs_f64(),
-        new_samples: samples - resumed_samples.min(samples),
+        new_samples: samples - run.resumed_samples.min(samples),
         adaptive: (planner.is_adaptive() && planner.adaptive_passes > 0)
             .then_some(planner.last_plan_info),
-    }
-}
-
-/// Copies the rows marked `done` from `back` into `film` (the finished rows of a cut pass).
-fn keep_rows(film: &mut Film, back: &Film, done: &[bool]) {
-    let w = film.width as usize;
-    for ((row, new), _) in (film.pixels.chunks_mut(w))
-        .zip(back.pixels.chunks(w))
-        .zip(done)
-        .filter(|(_, d)| **d)
-    {
-        row.copy_from_slice(new);
     }
 }
 
@@ -664,17 +691,26 @@ fn write_checkpoint(
     }
 }
 
-#[allow(clippy::too_many_arguments)]
+/// What a run did, for its summary.
+struct RunCounts {
+    passes: u32,
+    rays: RayCounts,
+    render_seconds: f64,
+}
+
 fn summary<L: Learner>(
     prepared: &Prepared,
-    film: &Film,
-    tally: &Tally,
+    films: &pass::Films,
     planner: &Planner,
-    passes: u32,
-    counts: RayCounts,
-    render_seconds: f64,
+    run: RunCounts,
     learner: &L,
 ) -> RenderStats {
+    let (film, tally) = (&films.film, &films.tally);
+    let RunCounts {
+        passes,
+        rays: counts,
+        render_seconds,
+    } = run;
     let samples = tally.samples;
     let n_pixels = (film.width as f64 * film.height as f64).max(1.0);
     let adaptive = planner.is_adaptive();

@@ -101,18 +101,89 @@ pub enum Target<'a> {
     Blank(&'a mut Film),
 }
 
-/// Renders one pass of `plan` into `target` on `pool`, taking rows in `order`; `abort` is
-/// polled per row. On success the target's film holds the pass's samples on top of the old
-/// ones; on an abort its finished rows do ([`Cut`]); see [`Target`] for the rest.
-#[allow(clippy::too_many_arguments)]
+/// What one pass renders and how.
+pub struct PassJob<'a, L> {
+    pub plan: &'a PassPlan,
+    pub input: &'a PassInput<'a>,
+    /// The learner whose recorders (one per row) the pass fills.
+    pub learner: &'a L,
+    pub order: RowOrder,
+    /// Polled before each row: stop (interrupt, hard deadline)?
+    pub abort: &'a (dyn Fn() -> bool + Sync),
+}
+
+/// What a finished row gives back.
+type RowOutput<R> = (RayCounts, R, Tally);
+
+/// Renders row `y` of `job` into `row`, first copying `old` there (None: the row is blank
+/// already). None if `abort` said stop before it began (a row either finishes or never begins).
+fn render_row<L: Learner>(
+    job: &PassJob<L>,
+    (w, h): (u32, u32),
+    y: u32,
+    row: &mut [Pixel],
+    old: Option<&[Pixel]>,
+) -> Option<RowOutput<L::Recorder>> {
+    if (job.abort)() {
+        return None;
+    }
+    let start = (y * w) as usize;
+    match old {
+        // The back buffer's row becomes the film's (a row the plan gives no sample is only
+        // copied: adaptive passes late in a render touch few rows).
+        Some(old) => row.copy_from_slice(old),
+        // Blank already, but write it before the pass reads it: a zeroed allocation's
+        // untouched pages are the shared zero page, and a read before the first write maps
+        // it, so the write then faults again and flushes every core's TLB (5% of a 15-spp
+        // guided Cornell box render). Written first, a page faults once. (Zeroed: all-zero
+        // bits are the empty pixel, test `zeroed_pixels_are_empty`; a memset, where `fill`
+        // would copy the 328-byte default pixel by pixel.)
+        None => bytemuck::fill_zeroes(row),
+    }
+    let mut recorder = job.learner.recorder(y);
+    let mut counts = RayCounts::default();
+    if let PassPlan::PerPixel(v) = job.plan
+        && v[start..start + w as usize].iter().all(|&n| n == 0)
+    {
+        return Some((counts, recorder, Tally::of_row(row)));
+    }
+    let input = job.input;
+    for (x, px) in row.iter_mut().enumerate() {
+        let pixel = start as u32 + x as u32;
+        let ctx = PathContext {
+            pixel,
+            pass: input.pass,
+            pixel_estimate: job.learner.pixel_estimate(pixel),
+            plain: job.learner.pixel_plain(pixel),
+        };
+        recorder.begin_pixel(&ctx);
+        for _ in 0..job.plan.samples_of(start + x) {
+            let index = input.shard.sample_index(px.next_index());
+            let rays_before = counts.total();
+            let r = trace_sample(
+                input,
+                (w, h),
+                (x as u32, y),
+                index,
+                &ctx,
+                &mut counts,
+                &mut recorder,
+            );
+            px.add(r.radiance, r.albedo, r.normal, r.depth);
+            px.rays += counts.total() - rays_before;
+        }
+    }
+    // Tallied while the row is in the cache (the driver plans by these counts).
+    Some((counts, recorder, Tally::of_row(row)))
+}
+
+/// Renders one pass of `job` into `target` on `pool`. On success the target's film holds
+/// the pass's samples on top of the old ones; on an abort its finished rows do ([`Cut`]);
+/// see [`Target`] for the rest.
 pub fn run_pass<L: Learner>(
     pool: &rayon::ThreadPool,
     target: Target,
-    plan: &PassPlan,
-    input: &PassInput,
-    learner: &L,
-    order: RowOrder,
-    abort: &(dyn Fn() -> bool + Sync),
+    job: &PassJob<L>,
 ) -> Result<PassOutput<L::Recorder>, PassFailure> {
     let (out, old) = match target {
         Target::Back { film, back } => {
@@ -125,105 +196,56 @@ pub fn run_pass<L: Learner>(
         }
         Target::Blank(film) => (film, None),
     };
-    let (w, h) = (out.width, out.height);
-    // One row (`old`: the film's row to copy first; None when the row is blank already): None
-    // if `abort` said stop before it began.
-    let render_row = |y: u32, row: &mut [Pixel], old: Option<&[Pixel]>| {
-        if abort() {
-            return None;
-        }
-        let start = (y * w) as usize;
-        // The back buffer's row becomes the film's (a row the plan gives no sample is only
-        // copied: adaptive passes late in a render touch few rows).
-        match old {
-            Some(old) => row.copy_from_slice(old),
-            // Blank already, but write it before the pass reads it: a zeroed allocation's
-            // untouched pages are the shared zero page, and a read before the first write
-            // maps it, so the write then faults again and flushes every core's TLB (5% of a
-            // 15-spp guided Cornell box render). Written first, a page faults once.
-            None => row.fill(Pixel::default()),
-        }
-        let mut recorder = learner.recorder(y);
-        let mut counts = RayCounts::default();
-        if let PassPlan::PerPixel(v) = plan
-            && v[start..start + w as usize].iter().all(|&n| n == 0)
-        {
-            return Some((counts, recorder, Tally::of_row(row)));
-        }
-        for (x, px) in row.iter_mut().enumerate() {
-            let pixel = start as u32 + x as u32;
-            let ctx = PathContext {
-                pixel,
-                pass: input.pass,
-                pixel_estimate: learner.pixel_estimate(pixel),
-                plain: learner.pixel_plain(pixel),
-            };
-            recorder.begin_pixel(&ctx);
-            for _ in 0..plan.samples_of(start + x) {
-                let index = input.shard.sample_index(px.next_index());
-                let rays_before = counts.total();
-                let r = trace_sample(
-                    input,
-                    (w, h),
-                    (x as u32, y),
-                    index,
-                    &ctx,
-                    &mut counts,
-                    &mut recorder,
-                );
-                px.add(r.radiance, r.albedo, r.normal, r.depth);
-                px.rays += counts.total() - rays_before;
-            }
-        }
-        // Tallied while the row is in the cache (the driver plans by these counts).
-        Some((counts, recorder, Tally::of_row(row)))
-    };
-    let w_us = w as usize;
-    let old_row = |y: usize| old.map(|f| &f.pixels[y * w_us..(y + 1) * w_us]);
+    let size = (out.width, out.height);
+    let w = size.0 as usize;
+    let old_row = |y: usize| old.map(|f| &f.pixels[y * w..(y + 1) * w]);
     let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-        pool.install(|| match order {
+        pool.install(|| match job.order {
             // One row per task: adaptive passes give rows very different amounts of work (the
             // active pixels are scattered), and single-row tasks let the threads share it out.
             RowOrder::Natural => out
                 .pixels
-                .par_chunks_mut(w_us)
+                .par_chunks_mut(w)
                 .enumerate()
                 .with_max_len(1)
-                .map(|(y, row)| render_row(y as u32, row, old_row(y)))
+                .map(|(y, row)| render_row(job, size, y as u32, row, old_row(y)))
                 .collect::<Vec<_>>(),
             RowOrder::Spread => {
-                let mut rows: Vec<_> = out.pixels.chunks_mut(w_us).enumerate().collect();
-                rows.sort_unstable_by_key(|r| spread_key(r.0 as u32, h));
+                let mut rows: Vec<_> = out.pixels.chunks_mut(w).enumerate().collect();
+                rows.sort_unstable_by_key(|r| spread_key(r.0 as u32, size.1));
                 let mut done: Vec<_> = rows
                     .into_par_iter()
                     .with_max_len(1)
-                    .map(|(y, row)| (y, render_row(y as u32, row, old_row(y))))
+                    .map(|(y, row)| (y, render_row(job, size, y as u32, row, old_row(y))))
                     .collect();
                 done.sort_unstable_by_key(|r| r.0);
                 done.into_iter().map(|r| r.1).collect()
             }
         })
     }));
-    let blank = old.is_none();
-    let rows_out = result.map_err(|panic| {
-        if blank {
-            // The film was blank before the pass, and is again.
-            out.pixels.fill(Pixel::default());
+    match result {
+        Ok(rows) => gather(rows, out.pixels.is_empty()),
+        Err(panic) => {
+            if old.is_none() {
+                // The film was blank before the pass, and is again.
+                bytemuck::fill_zeroes(&mut out.pixels);
+            }
+            Err(PassFailure::Panicked(panic_message(&*panic)))
         }
-        PassFailure::Panicked(
-            panic
-                .downcast_ref::<String>()
-                .cloned()
-                .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
-                .unwrap_or_else(|| "unknown panic".into()),
-        )
-    })?;
-    if rows_out.iter().any(Option::is_none) {
+    }
+}
+
+/// The pass's output from its rows' (in row order), or the [`Cut`] if some did not run.
+fn gather<R>(
+    rows: Vec<Option<RowOutput<R>>>,
+    no_pixels: bool,
+) -> Result<PassOutput<R>, PassFailure> {
+    if rows.iter().any(Option::is_none) {
         let mut cut = Cut {
-            done: rows_out.iter().map(Option::is_some).collect(),
+            done: rows.iter().map(Option::is_some).collect(),
             counts: RayCounts::default(),
         };
-        for (counts, _, _) in rows_out.iter().flatten() {
+        for (counts, _, _) in rows.iter().flatten() {
             cut.counts.add(counts);
         }
         // A row either finishes or never begins (`abort` is polled between rows), so a blank
@@ -233,17 +255,112 @@ pub fn run_pass<L: Learner>(
     let mut pass = PassOutput {
         counts: RayCounts::default(),
         tally: Tally::EMPTY,
-        recorders: Vec::with_capacity(rows_out.len()),
+        recorders: Vec::with_capacity(rows.len()),
     };
-    for (counts, recorder, tally) in rows_out.into_iter().flatten() {
+    for (counts, recorder, tally) in rows.into_iter().flatten() {
         pass.counts.add(&counts);
         pass.tally.merge(&tally);
         pass.recorders.push(recorder);
     }
-    if out.pixels.is_empty() {
+    if no_pixels {
         pass.tally.min_spp = 0;
     }
     Ok(pass)
+}
+
+/// A worker panic's message.
+fn panic_message(panic: &(dyn std::any::Any + Send)) -> String {
+    panic
+        .downcast_ref::<String>()
+        .cloned()
+        .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
+        .unwrap_or_else(|| "unknown panic".into())
+}
+
+/// How a pass of [`Films::run`] ended.
+pub enum PassEnd<R> {
+    /// Completed: its samples are in the image.
+    Completed(PassOutput<R>),
+    /// Cut by the time budget: the rows it finished are in the image, the others lack its
+    /// samples.
+    Cut(Cut),
+    /// Dropped (interrupt, worker failure): the image is as it was before the pass.
+    Dropped(PassFailure),
+}
+
+/// The render's image, the second film its passes render into, and the image's tally.
+pub struct Films {
+    pub film: Film,
+    /// Made at the first pass that needs it: one into a blank film renders in place. Its
+    /// contents never matter: a pass copies each row there before adding to it, and only
+    /// rows a pass finished are ever read, so it starts zeroed (free pages, no copy).
+    back: Option<Film>,
+    /// The image's sample counts, kept from each pass's own tally.
+    pub tally: Tally,
+}
+
+impl Films {
+    pub fn new(film: Film, tally: Tally) -> Self {
+        Films {
+            film,
+            back: None,
+            tally,
+        }
+    }
+
+    /// Runs a pass of `job`; an abort keeps the finished rows if `keep_cut()` says so (asked
+    /// after the pass: an interrupt during it drops it) and drops the pass otherwise.
+    pub fn run<L: Learner>(
+        &mut self,
+        pool: &rayon::ThreadPool,
+        job: &PassJob<L>,
+        keep_cut: impl Fn() -> bool,
+    ) -> PassEnd<L::Recorder> {
+        let in_place = self.tally.is_blank();
+        let film = &mut self.film;
+        let target = if in_place {
+            Target::Blank(film)
+        } else {
+            let back = (self.back).get_or_insert_with(|| Film::new(film.width, film.height));
+            Target::Back { film, back }
+        };
+        match (run_pass(pool, target, job), in_place) {
+            (Ok(out), _) => {
+                if let (false, Some(back)) = (in_place, &mut self.back) {
+                    std::mem::swap(&mut self.film, back);
+                    self.film.stages = back.stages.take();
+                }
+                self.tally = out.tally;
+                PassEnd::Completed(out)
+            }
+            (Err(PassFailure::Aborted(cut)), _) if keep_cut() => {
+                // In place, the finished rows are in the film already.
+                if let (false, Some(back)) = (in_place, &self.back) {
+                    keep_rows(&mut self.film, back, &cut.done);
+                }
+                self.tally = self.film.tally();
+                PassEnd::Cut(cut)
+            }
+            (Err(failure @ PassFailure::Aborted(_)), true) => {
+                // The film was blank before the pass, and is again.
+                bytemuck::fill_zeroes(&mut self.film.pixels);
+                PassEnd::Dropped(failure)
+            }
+            (Err(failure), _) => PassEnd::Dropped(failure),
+        }
+    }
+}
+
+/// Copies the rows marked `done` from `back` into `film` (the finished rows of a cut pass).
+fn keep_rows(film: &mut Film, back: &Film, done: &[bool]) {
+    let w = film.width as usize;
+    for ((row, new), _) in (film.pixels.chunks_mut(w))
+        .zip(back.pixels.chunks(w))
+        .zip(done)
+        .filter(|(_, d)| **d)
+    {
+        row.copy_from_slice(new);
+    }
 }
 
 /// Traces (global) sample `index` of pixel (x, y): the camera jitter and every later dimension come from
