@@ -8,8 +8,9 @@
 //!
 //! A film that holds no sample yet (a render's first pass) needs no back buffer: what a
 //! dropped pass must restore is the empty pixel, so the pass renders in place
-//! ([`Target::Blank`]) and empties the rows it did not finish. A one-pass render then
-//! allocates one film, not two, and copies nothing.
+//! ([`Target::Blank`]): a cut pass's unfinished rows never began, so they are still empty,
+//! and a dropped pass's rows are emptied again. A one-pass render then allocates one film,
+//! not two, and copies nothing.
 //!
 //! Under a time budget a pass the deadline overtakes is *cut* rather than dropped: the rows it
 //! finished are kept ([`PassFailure::Aborted`] says which) and the rest lack its samples. Such
@@ -341,10 +342,14 @@ impl Films {
                 self.tally = self.film.tally();
                 PassEnd::Cut(cut)
             }
-            (Err(failure @ PassFailure::Aborted(_)), true) => {
-                // The film was blank before the pass, and is again.
-                bytemuck::fill_zeroes(&mut self.film.pixels);
-                PassEnd::Dropped(failure)
+            (Err(PassFailure::Aborted(cut)), true) => {
+                // The film was blank before the pass, and is again: the rows that never began
+                // are untouched (and so stay unmapped), the finished ones are emptied.
+                let w = self.film.width as usize;
+                for (row, _) in (self.film.pixels.chunks_mut(w).zip(&cut.done)).filter(|r| *r.1) {
+                    bytemuck::fill_zeroes(row);
+                }
+                PassEnd::Dropped(PassFailure::Aborted(cut))
             }
             (Err(failure), _) => PassEnd::Dropped(failure),
         }
