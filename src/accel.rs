@@ -12,9 +12,9 @@ use std::time::{Duration, Instant};
 
 thread_local! {
     /// Each thread's traversal state (a 32-entry node stack and the current groups), reused by
-    /// every closest-hit query (occlusion uses obvhs's own: see [`Accel::occluded`]). obvhs's `ray_traverse` builds a fresh one per ray, and zeroing its 256-byte
-    /// stack was 3% of a Cornell box render (a `memset` per ray); `reinit` only resets the
-    /// stack's length.
+    /// every closest-hit query (occlusion uses obvhs's own: see [`Accel::occluded`]). obvhs's
+    /// `ray_traverse` builds a fresh one per ray, and zeroing its 256-byte stack was 3% of a
+    /// Cornell box render (a `memset` per ray); `reinit` only resets the stack's length.
     static TRAVERSAL: RefCell<Option<Traversal>> = const { RefCell::new(None) };
 }
 

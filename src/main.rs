@@ -823,15 +823,16 @@ fn run_merge(args: &MergeArgs) -> Result<(), CliError> {
     config.output.stats.clear();
     config.output.spp_map.clear();
     let film = merged.film;
-    let samples = film.total_samples();
+    let tally = film.tally();
+    let samples = tally.samples;
     let n_pixels = (film.width as f64 * film.height as f64).max(1.0);
     let result = render::RenderResult {
         stats: render::RenderStats {
             width: film.width,
             height: film.height,
-            spp: film.min_spp(),
+            spp: tally.min_spp,
             samples,
-            invalid_samples: film.invalid_samples(),
+            invalid_samples: tally.invalid,
             mean_radiance: film.mean().to_array(),
             ..Default::default()
         },

@@ -90,14 +90,14 @@ fn cut_and_dropped_passes_leave_the_image_as_they_should() {
         run(&mut one, &prepared, &config, 0, &never, true),
         PassEnd::Completed(_)
     ));
-    assert_eq!(one.tally, one.film.tally());
-    assert_eq!(one.tally.samples, 2 * (W * H) as u64);
-    let mut two = Films::new(one.film.clone(), one.tally);
+    assert_eq!(*one.tally(), one.film().tally());
+    assert_eq!(one.tally().samples, 2 * (W * H) as u64);
+    let mut two = Films::new(one.film().clone(), *one.tally());
     assert!(matches!(
         run(&mut two, &prepared, &config, 1, &never, true),
         PassEnd::Completed(_)
     ));
-    assert_eq!(two.tally, two.film.tally());
+    assert_eq!(*two.tally(), two.film().tally());
     let empty = vec![Pixel::default(); W as usize];
 
     // First pass (in place), cut by the time budget: its finished rows are the complete
@@ -108,12 +108,12 @@ fn cut_and_dropped_passes_leave_the_image_as_they_should() {
     };
     let done = cut.rows_done() as usize;
     assert!((1..H as usize).contains(&done), "{done} rows finished");
-    for (y, (row, full)) in rows(&f.film).into_iter().zip(rows(&one.film)).enumerate() {
+    for (y, (row, full)) in rows(f.film()).into_iter().zip(rows(one.film())).enumerate() {
         let want = if cut.done[y] { full } else { &empty[..] };
         assert!(same(row, want), "row {y} (finished: {})", cut.done[y]);
     }
-    assert_eq!(f.tally, f.film.tally());
-    assert_eq!(f.tally.samples, 2 * W as u64 * done as u64);
+    assert_eq!(*f.tally(), f.film().tally());
+    assert_eq!(f.tally().samples, 2 * W as u64 * done as u64);
 
     // First pass interrupted: dropped, the film blank again (finished rows emptied).
     let mut f = blank();
@@ -122,8 +122,8 @@ fn cut_and_dropped_passes_leave_the_image_as_they_should() {
     else {
         panic!("the pass was not dropped");
     };
-    assert!(f.film.pixels.iter().all(|p| same(&[*p], &empty[..1])));
-    assert!(f.tally.is_blank() && f.film.tally().is_blank());
+    assert!(f.film().pixels.iter().all(|p| same(&[*p], &empty[..1])));
+    assert!(f.tally().is_blank() && f.film().tally().is_blank());
 
     // First pass with a worker panic: dropped, the film blank again.
     let mut f = blank();
@@ -138,18 +138,18 @@ fn cut_and_dropped_passes_leave_the_image_as_they_should() {
         PassEnd::Dropped(PassFailure::Panicked(m)) => assert!(m.contains("injected"), "{m}"),
         _ => panic!("the panic was not reported"),
     }
-    assert!(f.film.pixels.iter().all(|p| same(&[*p], &empty[..1])));
-    assert!(f.tally.is_blank() && f.film.tally().is_blank());
+    assert!(f.film().pixels.iter().all(|p| same(&[*p], &empty[..1])));
+    assert!(f.tally().is_blank() && f.film().tally().is_blank());
 
     // Second pass (into the back buffer), cut: finished rows have both passes, the others
     // the first pass only.
-    let mut f = Films::new(one.film.clone(), one.tally);
+    let mut f = Films::new(one.film().clone(), *one.tally());
     let PassEnd::Cut(cut) = run(&mut f, &prepared, &config, 1, &stop_after(7), true) else {
         panic!("the second pass was not cut");
     };
     assert!((1..H).contains(&cut.rows_done()));
-    let (after_one, after_two) = (rows(&one.film), rows(&two.film));
-    for (y, row) in rows(&f.film).into_iter().enumerate() {
+    let (after_one, after_two) = (rows(one.film()), rows(two.film()));
+    for (y, row) in rows(f.film()).into_iter().enumerate() {
         let want = if cut.done[y] {
             after_two[y]
         } else {
@@ -157,7 +157,7 @@ fn cut_and_dropped_passes_leave_the_image_as_they_should() {
         };
         assert!(same(row, want), "row {y} (finished: {})", cut.done[y]);
     }
-    assert_eq!(f.tally, f.film.tally());
+    assert_eq!(*f.tally(), f.film().tally());
 
     // Second pass interrupted, and one with a panic: the image is the first pass's.
     for (what, abort) in [
@@ -165,7 +165,7 @@ fn cut_and_dropped_passes_leave_the_image_as_they_should() {
         ("panic", &panics),
     ] {
         calls.store(0, Ordering::SeqCst);
-        let mut f = Films::new(one.film.clone(), one.tally);
+        let mut f = Films::new(one.film().clone(), *one.tally());
         assert!(
             matches!(
                 run(&mut f, &prepared, &config, 1, abort, false),
@@ -173,7 +173,7 @@ fn cut_and_dropped_passes_leave_the_image_as_they_should() {
             ),
             "{what}"
         );
-        assert!(same(&f.film.pixels, &one.film.pixels), "{what}");
-        assert_eq!(f.tally, one.tally, "{what}");
+        assert!(same(&f.film().pixels, &one.film().pixels), "{what}");
+        assert_eq!(*f.tally(), *one.tally(), "{what}");
     }
 }

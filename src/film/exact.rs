@@ -208,8 +208,6 @@ mod tests {
         assert_ne!(v.iter().sum::<f64>(), w.iter().sum::<f64>());
     }
 
-    /// The value matches a high-precision sum (f64 pairs summed exactly by two-sum) to a few
-    /// f64 ulps, with values from 2⁻³⁰ to 2³⁰, tiny values, subnormals and huge values.
     /// The fast path of `value` gives the bits of the scaling one, for sums of values of every
     /// magnitude (subnormal to near overflow, where the fast path does not apply), signed.
     #[test]
@@ -235,6 +233,8 @@ mod tests {
         );
     }
 
+    /// The value matches a high-precision sum (f64 pairs summed exactly by two-sum) to a few
+    /// f64 ulps, with values from 2⁻³⁰ to 2³⁰, tiny values, subnormals and huge values.
     #[test]
     fn value_is_accurate() {
         let exact = |v: &[f64]| {

@@ -336,7 +336,7 @@ pub fn render_with<L: Learner>(
         // On the pool, so the adaptive planning's per-pixel loops use the idle workers.
         let (plan, total) = match run
             .pool
-            .install(|| planner.next(&films.film, &films.tally, remaining))
+            .install(|| planner.next(films.film(), films.tally(), remaining))
         {
             Ok(p) => p,
             Err(reason) => break reason,
@@ -375,25 +375,25 @@ pub fn render_with<L: Learner>(
                 break StopReason::TimeBudget;
             }
             PassEnd::Dropped(failure) => {
-                let (reason, e) = stop_for(failure, cancel, &films.film);
+                let (reason, e) = stop_for(failure, cancel, films.film());
                 error = e;
                 break reason;
             }
         };
         if learning {
             // The learner changes the distributions after a training pass: a stage ends.
-            films.film.close_stage();
+            films.close_stage();
         }
         counts.add(&out.counts);
         passes += 1;
         let seconds = pass_start.elapsed().as_secs_f64();
-        planner.completed(&films.tally, total, seconds, learning);
+        planner.completed(films.tally(), total, seconds, learning);
         // Learning is render time: it is inside the clock and the budget. After the last
         // pass nothing would use it, unless a checkpoint keeps the learner for a resume
         // (which must continue as an uninterrupted render would have).
-        let last = planner.budget_spent(&films.tally) || clock.remaining() == Some(0.0);
+        let last = planner.budget_spent(films.tally()) || clock.remaining() == Some(0.0);
         if !last || control.checkpoint.is_some() {
-            learner.after_pass(&films.film, out.recorders, planner.done);
+            learner.after_pass(films.film(), out.recorders, planner.done);
         }
         if let Some(e) =
             run.io(config)
@@ -457,7 +457,8 @@ impl Run {
     fn io<'a>(&'a self, config: &'a Config) -> PassIo<'a> {
         PassIo {
             config,
-            film: &self.films.film,
+            film: self.films.film(),
+            tally: self.films.tally(),
             planner: &self.planner,
             resumed: &self.resumed,
             scene: &self.scene,
@@ -501,7 +502,7 @@ fn finish<L: Learner>(
                 / render_seconds.max(1e-9),
             ..stats
         },
-        film: run.films.film,
+        film: run.films.into_film(),
         error,
     }
 }
@@ -510,15 +511,14 @@ fn finish<L: Learner>(
 /// sample (a resumed one brings its stages along), over the whole image only, and where its
 /// state fits in memory (else every sample weighs the same).
 fn start_stages<L: Learner>(films: &mut pass::Films, config: &Config, shard: Shard, learner: &L) {
-    let film = &mut films.film;
-    let stage_bytes = film.pixels.len() as u64 * crate::film::stages::Stages::PIXEL_BYTES as u64;
+    let stage_bytes = films.tally().pixels * crate::film::stages::Stages::PIXEL_BYTES as u64;
     if learner.is_learning()
         && config.guiding.combine == crate::config::StageCombine::InverseVariance
         && shard.is_whole()
-        && films.tally.samples == 0
+        && films.tally().samples == 0
         && crate::memory::check_fits(stage_bytes, "stage weights").is_ok()
     {
-        film.start_stages(&films.tally);
+        films.start_stages();
     }
 }
 
@@ -537,6 +537,7 @@ fn row_order(remaining: Option<f64>, seconds_per_sample: Option<f64>, total: u64
 struct PassIo<'a> {
     config: &'a Config,
     film: &'a Film,
+    tally: &'a Tally,
     planner: &'a Planner,
     resumed: &'a crate::checkpoint::DriverState,
     scene: &'a str,
@@ -583,7 +584,7 @@ impl PassIo<'_> {
         learner: &L,
     ) -> Option<String> {
         let (path, _) = control.checkpoint.as_ref()?;
-        if self.film.total_samples() == 0 && (shard.is_whole() || path.exists()) {
+        if self.tally.samples == 0 && (shard.is_whole() || path.exists()) {
             return None;
         }
         let state = crate::checkpoint::DriverState {
@@ -596,7 +597,7 @@ impl PassIo<'_> {
 
 /// What the progress display shows after a pass.
 fn status(run: &Run, passes: u32, clock: &Clock) -> progress::Status {
-    let (film, samples, planner) = (&run.films.film, run.films.tally.samples, &run.planner);
+    let (film, samples, planner) = (run.films.film(), run.films.tally().samples, &run.planner);
     progress::Status {
         passes,
         spp: planner.done,
@@ -705,7 +706,7 @@ fn summary<L: Learner>(
     run: RunCounts,
     learner: &L,
 ) -> RenderStats {
-    let (film, tally) = (&films.film, &films.tally);
+    let (film, tally) = (films.film(), films.tally());
     let RunCounts {
         passes,
         rays: counts,

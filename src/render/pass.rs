@@ -2,8 +2,8 @@
 //! (the back buffer: the row is copied there, then the pass's samples are added), with one
 //! learner recorder per row. The driver swaps the two films only when the whole pass
 //! finished, so an interrupted, timed-out or failed pass is dropped cleanly, never
-//! half-counted. The back buffer lives as long as the render: a pass allocates nothing and
-//! copies each row once, in parallel, just before its samples are added to it (the pixels
+//! half-counted. The back buffer, made at the first pass that needs it, lives as long as the
+//! render: a pass allocates nothing and copies each row once, in parallel, just before its samples are added to it (the pixels
 //! are then warm in the cache).
 //!
 //! A film that holds no sample yet (a render's first pass) needs no back buffer: what a
@@ -92,7 +92,7 @@ pub struct PassInput<'a> {
 }
 
 /// Where a pass renders.
-pub enum Target<'a> {
+enum Target<'a> {
     /// Into `back` (a film of `film`'s size, whose old contents are overwritten row by row):
     /// on success it holds `film` plus the pass's samples; `film` is not changed.
     Back { film: &'a Film, back: &'a mut Film },
@@ -181,7 +181,7 @@ fn render_row<L: Learner>(
 /// Renders one pass of `job` into `target` on `pool`. On success the target's film holds
 /// the pass's samples on top of the old ones; on an abort its finished rows do ([`Cut`]);
 /// see [`Target`] for the rest.
-pub fn run_pass<L: Learner>(
+fn run_pass<L: Learner>(
     pool: &rayon::ThreadPool,
     target: Target,
     job: &PassJob<L>,
@@ -289,24 +289,50 @@ pub enum PassEnd<R> {
     Dropped(PassFailure),
 }
 
-/// The render's image, the second film its passes render into, and the image's tally.
+/// The render's image, the second film its passes render into, and the image's tally. Only
+/// passes change the image's samples, so the tally (which decides whether a pass may render
+/// in place) cannot go stale.
 pub struct Films {
-    pub film: Film,
+    film: Film,
     /// Made at the first pass that needs it: one into a blank film renders in place. Its
     /// contents never matter: a pass copies each row there before adding to it, and only
     /// rows a pass finished are ever read, so it starts zeroed (free pages, no copy).
     back: Option<Film>,
     /// The image's sample counts, kept from each pass's own tally.
-    pub tally: Tally,
+    tally: Tally,
 }
 
 impl Films {
+    /// The image `film`, whose sample counts are `tally`.
     pub fn new(film: Film, tally: Tally) -> Self {
+        debug_assert_eq!(tally.pixels, film.pixels.len() as u64);
         Films {
             film,
             back: None,
             tally,
         }
+    }
+
+    pub fn film(&self) -> &Film {
+        &self.film
+    }
+
+    pub fn tally(&self) -> &Tally {
+        &self.tally
+    }
+
+    pub fn into_film(self) -> Film {
+        self.film
+    }
+
+    /// Starts weighting the image's stages ([`Film::start_stages`]).
+    pub fn start_stages(&mut self) {
+        self.film.start_stages(&self.tally);
+    }
+
+    /// Ends the image's current stage if it can be judged ([`Film::close_stage`]).
+    pub fn close_stage(&mut self) {
+        self.film.close_stage();
     }
 
     /// Runs a pass of `job`; an abort keeps the finished rows if `keep_cut()` says so (asked
