@@ -760,6 +760,9 @@ impl GuidingField {
         if !p.is_finite() {
             return None;
         }
+        // An array indexed by the axis (a load), not `Vec3`'s index (a branch per axis, which
+        // mispredicts at every level: the guiding bench's lookup took 1.6× as long).
+        let q = p.to_array();
         let mut i = 0usize;
         loop {
             let node = self.nodes.get(i)?;
@@ -767,7 +770,7 @@ impl GuidingField {
                 let r = node.index as usize;
                 return (r < self.regions.len()).then_some(r);
             }
-            let next = node.index as usize + usize::from(p[node.axis as usize] >= node.split);
+            let next = node.index as usize + usize::from(q[node.axis as usize] >= node.split);
             // Children always follow their parent; anything else is a corrupt tree.
             if next <= i {
                 return None;
