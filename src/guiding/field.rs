@@ -30,7 +30,7 @@
 //! [`super::samples::SampleStorage::append`]).
 
 use super::product::{COSINE_KAPPA, PRUNE};
-use super::samples::{TrainingSample, luminance};
+use super::samples::{SplitSample, TrainingSample, luminance};
 use super::vmm::{
     DirectionalSample, FitParams, MAX_COMPONENTS, VmfMixture, VmfStatistics, fit_step,
 };
@@ -105,6 +105,9 @@ const MIN_SPLIT_SAMPLES: f64 = 16.0;
 const INHERITED_FIT: f64 = 0.5;
 /// A child starts with this fraction of its parent's radiance-estimate sample count.
 const INHERITED_RADIANCE: f64 = 0.25;
+/// Splits a region must have seen before their children's variance replaces the region's
+/// variance in its split factor (see [`Region::roulette_factors`]).
+const MIN_SPLITS: f64 = 32.0;
 /// Split planes keep this fraction of the leaf's extent away from its faces.
 const SPLIT_MARGIN: f32 = 0.01;
 /// A deeper tree than this is never built, whatever the parameters say.
@@ -162,6 +165,12 @@ pub struct Region {
     cost_sum: f64,
     #[serde(default)]
     outgoing_count: f64,
+    /// Splits made here: Σ of their children's sample variance of the outgoing radiance
+    /// ([`SplitSample`]) and their count (inherited share included).
+    #[serde(default)]
+    split_variance_sum: f64,
+    #[serde(default)]
+    split_count: f64,
     /// [`Region::roulette_factors`] as of the last update (derived; rebuilt after a
     /// checkpoint is read), so a vertex does no division or square root for it.
     #[serde(skip)]
@@ -329,6 +338,8 @@ impl Region {
             outgoing_sq: 0.0,
             cost_sum: 0.0,
             outgoing_count: 0.0,
+            split_variance_sum: 0.0,
+            split_count: 0.0,
             roulette: None,
             selection: None,
             product_bins: Vec::new(),
@@ -537,7 +548,15 @@ impl Region {
             self.cost_sum / n,
         );
         let moment = (m2 / c).sqrt() as f32;
-        let variance = ((m2 - m1 * m1).max(0.0) / c).sqrt() as f32;
+        // What a split averages away is the variance at the vertex it splits, not the spread
+        // of the outgoing radiance over the region's vertices that m2 − m1² also holds: the
+        // splits made here measure it directly (their children are independent given the
+        // vertex), once there are enough of them; never above the region's variance.
+        let mut spread = (m2 - m1 * m1).max(0.0);
+        if self.split_count >= MIN_SPLITS {
+            spread = spread.min(self.split_variance_sum / self.split_count);
+        }
+        let variance = (spread / c).sqrt() as f32;
         (moment > 0.0 && moment.is_finite()).then_some((moment, variance))
     }
 
@@ -611,6 +630,8 @@ impl Region {
         c.outgoing_sq = self.outgoing_sq * INHERITED_RADIANCE;
         c.cost_sum = self.cost_sum * INHERITED_RADIANCE;
         c.outgoing_count = self.outgoing_count * INHERITED_RADIANCE;
+        c.split_variance_sum = self.split_variance_sum * INHERITED_RADIANCE;
+        c.split_count = self.split_count * INHERITED_RADIANCE;
         c.roulette = c.compute_roulette_factors();
         c.selection = self.selection;
         c.product_bins = self.product_bins.clone();
@@ -899,6 +920,32 @@ impl GuidingField {
             });
         self.samples_total += accepted as u64;
         self.updates += 1;
+        self.rebuild_views();
+    }
+
+    /// Learns from the splits of a pass (taken in order), after [`Self::update_from`] on its
+    /// training samples: each split's children's variance goes to the leaf it was made in,
+    /// and the leaves' roulette factors are recomputed (see [`Region::roulette_factors`]).
+    pub fn add_splits(&mut self, parts: &[&[SplitSample]]) {
+        let mut touched = vec![false; self.regions.len()];
+        for s in parts.iter().flat_map(|p| p.iter()) {
+            if !(s.variance >= 0.0) || !s.variance.is_finite() {
+                continue;
+            }
+            let Some(r) = self.leaf_index(s.position) else {
+                continue;
+            };
+            let region = &mut self.regions[r];
+            region.split_variance_sum += f64::from(s.variance);
+            region.split_count += 1.0;
+            touched[r] = true;
+        }
+        if !touched.contains(&true) {
+            return;
+        }
+        for (region, _) in self.regions.iter_mut().zip(&touched).filter(|(_, t)| **t) {
+            region.roulette = region.compute_roulette_factors();
+        }
         self.rebuild_views();
     }
 
@@ -1594,6 +1641,48 @@ mod tests {
         assert!(
             (v - (1.0f32 / 3.0).sqrt()).abs() < 1e-5,
             "variance factor {v}"
+        );
+
+        // Splits made here measure the variance a split averages away. Fewer than
+        // MIN_SPLITS leave the region's variance in charge; then their mean variance (0.25
+        // here) replaces it, and a split variance above the region's is capped by it.
+        let at = |v: f32| SplitSample {
+            position: Vec3::splat(0.5),
+            variance: v,
+        };
+        let few = vec![at(0.25); MIN_SPLITS as usize - 1];
+        field.add_splits(&[&few[..]]);
+        let (_, v) = field
+            .lookup_view(Vec3::splat(0.5))
+            .unwrap()
+            .0
+            .roulette_factors(0.0)
+            .unwrap();
+        assert!((v - (1.0f32 / 3.0).sqrt()).abs() < 1e-5, "{v}");
+        // NaN and negative variances are ignored; the last valid one reaches MIN_SPLITS.
+        field.add_splits(&[&[at(f32::NAN), at(-1.0)], &[at(0.25)]]);
+        let (m2, v) = field
+            .lookup_view(Vec3::splat(0.5))
+            .unwrap()
+            .0
+            .roulette_factors(0.0)
+            .unwrap();
+        assert!(
+            (m2 - m).abs() < 1e-6,
+            "the moment factor stays: {m2} vs {m}"
+        );
+        assert!((v - (0.25f32 / 3.0).sqrt()).abs() < 1e-5, "{v}");
+        let mut capped = field.clone();
+        capped.add_splits(&[&vec![at(1e6); 1000][..]]);
+        let (_, v) = capped
+            .lookup_view(Vec3::splat(0.5))
+            .unwrap()
+            .0
+            .roulette_factors(0.0)
+            .unwrap();
+        assert!(
+            (v - (1.0f32 / 3.0).sqrt()).abs() < 1e-5,
+            "capped at the region's: {v}"
         );
     }
 }

@@ -37,5 +37,5 @@ pub mod samples;
 pub mod vmm;
 
 pub use field::{FieldParams, GuidingField, Region, RegionView, UpdateBuffers};
-pub use samples::{SampleStorage, StrategyRecord, TrainingSample};
+pub use samples::{SampleStorage, SplitSample, StrategyRecord, TrainingSample};
 pub use vmm::{DirectionalSample, FitParams, VmfLobe, VmfMixture, VmfStatistics, fit_step};

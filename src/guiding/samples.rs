@@ -67,6 +67,16 @@ impl TrainingSample {
     }
 }
 
+/// A split a path tree made at a vertex: where, and its children's sample variance of the
+/// radiance leaving the vertex (albedo-normalised luminance; see
+/// [`crate::integrator::recorder::RecordedVertex::split_variance`]). Only renders that split
+/// record these, so the training samples of the others stay as they were.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct SplitSample {
+    pub position: Vec3,
+    pub variance: f32,
+}
+
 /// A growable buffer of training samples (one per render thread), merged in row order by the
 /// caller with [`SampleStorage::append`] so the field's input — and therefore its state — does
 /// not depend on the thread count.

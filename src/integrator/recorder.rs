@@ -28,6 +28,14 @@ pub struct RecordedVertex {
     /// Vertices of the path tree from this vertex on, itself included (set when the camera
     /// sample ends): what continuing the path here cost.
     pub cost: u32,
+    /// On the first child of a split (set when the camera sample ends; the children of a
+    /// split share their parent, and only a split gives a parent more than one child): the
+    /// sample variance of the children's albedo-normalised outgoing luminance (see
+    /// [`RecordedVertex::outgoing`]). The children are independent given the vertex, so this
+    /// is an unbiased estimate of the variance a split can average away — the conditional
+    /// variance at this vertex, without the spread of the outgoing radiance over a region's
+    /// vertices that a region's moments also contain. `None` elsewhere.
+    pub split_variance: Option<f32>,
 }
 
 impl RecordedVertex {
@@ -59,6 +67,8 @@ pub trait VertexSink {
 /// when the sample ends.
 pub struct IncidentRecorder<S> {
     current: Vec<RecordedVertex>,
+    /// Scratch for [`Self::set_split_variances`].
+    order: Vec<u32>,
     /// Is the current camera sample recorded (the sink wants it)?
     active: bool,
     pub sink: S,
@@ -68,6 +78,7 @@ impl<S: VertexSink> IncidentRecorder<S> {
     pub fn new(sink: S) -> Self {
         Self {
             current: Vec::new(),
+            order: Vec::new(),
             active: sink.wants_current(),
             sink,
         }
@@ -82,6 +93,69 @@ impl<S: VertexSink> IncidentRecorder<S> {
             v.incident_mis += u;
             through = v.parent;
         }
+    }
+}
+
+impl<S> IncidentRecorder<S> {
+    /// Sets [`RecordedVertex::split_variance`] on the first child of every split of the
+    /// current tree. Trees are small (a few vertices; at most the integrator's tree caps), and
+    /// a vertex with no split has one child, so the common case is one pass that finds no
+    /// group larger than one.
+    fn set_split_variances(&mut self) {
+        let n = self.current.len();
+        // A path that did not split is a chain: every vertex the child of the one before.
+        let chain = self
+            .current
+            .iter()
+            .enumerate()
+            .all(|(i, v)| v.parent == i.checked_sub(1).map(|p| p as VertexId));
+        if chain {
+            return;
+        }
+        // Children per parent (`None`: the camera ray's hits).
+        let mut order = std::mem::take(&mut self.order);
+        order.clear();
+        order.extend(0..n as u32);
+        order.sort_by_key(|&i| {
+            self.current[i as usize]
+                .parent
+                .map_or(0, |p| u64::from(p) + 1)
+        });
+        let key = |v: &RecordedVertex| v.parent.map_or(0, |p| u64::from(p) + 1);
+        let mut a = 0;
+        while a < n {
+            let k = key(&self.current[order[a] as usize]);
+            let mut b = a + 1;
+            while b < n && key(&self.current[order[b] as usize]) == k {
+                b += 1;
+            }
+            if b - a >= 2 {
+                let group = &order[a..b];
+                let values = group.iter().map(|&i| {
+                    let v = &self.current[i as usize];
+                    let albedo = v.vertex.albedo;
+                    if albedo > 0.0 {
+                        f64::from(crate::color::luminance(v.outgoing()) / albedo)
+                    } else {
+                        0.0
+                    }
+                });
+                let (mut s1, mut s2) = (0.0f64, 0.0f64);
+                for o in values {
+                    s1 += o;
+                    s2 += o * o;
+                }
+                let m = (b - a) as f64;
+                let variance = ((s2 - s1 * s1 / m) / (m - 1.0)).max(0.0) as f32;
+                // The group in tree order: its first child is the lowest index.
+                let first = group.iter().copied().min().unwrap_or(group[0]) as usize;
+                if variance.is_finite() {
+                    self.current[first].split_variance = Some(variance);
+                }
+            }
+            a = b;
+        }
+        self.order = order;
     }
 }
 
@@ -106,6 +180,7 @@ impl<S: VertexSink> PathRecorder for IncidentRecorder<S> {
             incident_mis: Vec3::ZERO,
             distance: 0.0,
             cost: 1,
+            split_variance: None,
         });
         (self.current.len() - 1) as VertexId
     }
@@ -137,6 +212,7 @@ impl<S: VertexSink> PathRecorder for IncidentRecorder<S> {
                 self.current[p as usize].cost += c;
             }
         }
+        self.set_split_variances();
         for v in &self.current {
             self.sink.take(v);
         }
@@ -193,6 +269,33 @@ mod tests {
             adjoint: None,
             pixel_estimate: None,
             albedo: 0.5,
+        }
+    }
+
+    /// A chain has no split; the children of a split (a parent's vertices) carry their sample
+    /// variance of the albedo-normalised outgoing luminance on the first of them only.
+    #[test]
+    fn a_split_records_its_childrens_variance_once() {
+        let mut r = IncidentRecorder::new(Keep(Vec::new()));
+        let a = r.record_vertex(None, &vertex(0.0));
+        let b = r.record_vertex(Some(a), &vertex(0.0));
+        r.record_vertex(Some(b), &vertex(0.0));
+        r.end_path(Vec3::ZERO);
+        assert!(r.sink.0.iter().all(|v| v.split_variance.is_none()));
+        r.sink.0.clear();
+
+        // a splits its next vertex into three children with light samples 0.2, 0.4 and 0.9
+        // (albedo 0.5: outgoing 0.4, 0.8, 1.8; mean 1, sample variance 1.04 / 2).
+        let a = r.record_vertex(None, &vertex(0.0));
+        let b1 = r.record_vertex(Some(a), &vertex(0.2));
+        r.record_vertex(Some(b1), &vertex(0.0));
+        r.record_vertex(Some(a), &vertex(0.4));
+        r.record_vertex(Some(a), &vertex(0.9));
+        r.end_path(Vec3::ZERO);
+        let v: Vec<Option<f32>> = r.sink.0.iter().map(|x| x.split_variance).collect();
+        assert!(matches!(v[1], Some(x) if (x - 0.52).abs() < 1e-6), "{v:?}");
+        for i in [0, 2, 3, 4] {
+            assert_eq!(v[i], None, "{v:?}");
         }
     }
 

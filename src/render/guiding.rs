@@ -17,7 +17,7 @@
 use super::learner::{Learner, LearnerStats, TrialOutcome};
 use crate::config::Config;
 use crate::film::Film;
-use crate::guiding::{FieldParams, GuidingField, StrategyRecord, TrainingSample};
+use crate::guiding::{FieldParams, GuidingField, SplitSample, StrategyRecord, TrainingSample};
 use crate::integrator::recorder::{IncidentRecorder, RecordedVertex, VertexSink};
 use crate::integrator::scatter::AdjointKind;
 use crate::integrator::{GuideField, PathTracer};
@@ -27,6 +27,8 @@ use std::time::Instant;
 /// Collects one row's training samples.
 pub struct GuidingSink {
     samples: Vec<TrainingSample>,
+    /// The splits of the kept camera samples (empty unless the render splits).
+    splits: Vec<SplitSample>,
     /// Keep a camera sample's vertices with this probability (subsampling to the per-pass cap).
     keep: f32,
     key: u64,
@@ -91,6 +93,7 @@ impl GuidingSink {
     fn new(keep: f32, key: u64, in_trial: bool) -> Self {
         let mut s = Self {
             samples: Vec::new(),
+            splits: Vec::new(),
             keep,
             key,
             counter: 0,
@@ -162,6 +165,12 @@ impl VertexSink for GuidingSink {
                 outgoing,
                 cost: v.cost as f32,
             });
+            if let Some(variance) = v.split_variance {
+                self.splits.push(SplitSample {
+                    position: x.position,
+                    variance,
+                });
+            }
         }
     }
     fn begin_pixel(&mut self, ctx: &crate::integrator::PathContext) {
@@ -479,6 +488,8 @@ impl Learner for GuidingLearner {
             self.samples_per_camera_sample = n as f64 / kept as f64;
         }
         self.field.update_from(&parts, &mut self.buffers);
+        let splits: Vec<&[SplitSample]> = recorders.iter().map(|r| &r.sink.splits[..]).collect();
+        self.field.add_splits(&splits);
         self.training_samples += n as u64;
         self.passes += 1;
         // Guiding with learned selection (alone or with efficiency-aware roulette, whose
