@@ -527,11 +527,14 @@ impl Region {
     }
 
     /// The efficiency-aware roulette's per-vertex factors here: (√(E[L_o²] / E[C]),
-    /// √(Var[L_o] / E[C])), the root second moment and the root variance of the
-    /// (albedo-normalised) radiance leaving a vertex towards the previous one, each over the
-    /// root of the cost (vertices) of the path tree from it — Rath et al. 2022's M₂/C and V/C.
-    /// `None` below `min_samples` samples (inherited share included) or where no light left.
-    /// Computed once per update.
+    /// √(V / E[C])), the root second moment and the root variance of the (albedo-normalised)
+    /// radiance leaving a vertex towards the previous one, each over the root of the cost
+    /// (vertices) of the path tree from it — Rath et al. 2022's M₂/C and V/C. V is the
+    /// region's Var[L_o] until it has seen [`MIN_SPLITS`] splits, then the smaller of that and
+    /// the mean variance of the splits' children (the variance at a vertex, which is what a
+    /// split averages away; see [`GuidingField::add_splits`]). `None` below `min_samples`
+    /// samples (inherited share included) or where no light left. Computed after each update
+    /// and after [`GuidingField::add_splits`].
     #[inline]
     pub fn roulette_factors(&self, min_samples: f64) -> Option<(f32, f32)> {
         self.roulette.filter(|_| self.outgoing_count >= min_samples)
@@ -927,6 +930,9 @@ impl GuidingField {
     /// training samples: each split's children's variance goes to the leaf it was made in,
     /// and the leaves' roulette factors are recomputed (see [`Region::roulette_factors`]).
     pub fn add_splits(&mut self, parts: &[&[SplitSample]]) {
+        if parts.iter().all(|p| p.is_empty()) {
+            return;
+        }
         let mut touched = vec![false; self.regions.len()];
         for s in parts.iter().flat_map(|p| p.iter()) {
             if !(s.variance >= 0.0) || !s.variance.is_finite() {

@@ -31,10 +31,12 @@ pub struct RecordedVertex {
     /// On the first child of a split (set when the camera sample ends; the children of a
     /// split share their parent, and only a split gives a parent more than one child): the
     /// sample variance of the children's albedo-normalised outgoing luminance (see
-    /// [`RecordedVertex::outgoing`]). The children are independent given the vertex, so this
-    /// is an unbiased estimate of the variance a split can average away — the conditional
-    /// variance at this vertex, without the spread of the outgoing radiance over a region's
-    /// vertices that a region's moments also contain. `None` elsewhere.
+    /// [`RecordedVertex::outgoing`]). Given the vertex the children are independent draws
+    /// (while the tree's caps do not bind: a cap reached in one child's subtree limits the
+    /// splits of the children after it), so this estimates the variance a split can average
+    /// away — the conditional variance at this vertex, without the spread of the outgoing
+    /// radiance over a region's vertices that a region's moments also contain. `None`
+    /// elsewhere, and where a child's value is not finite.
     pub split_variance: Option<f32>,
 }
 
@@ -98,9 +100,9 @@ impl<S: VertexSink> IncidentRecorder<S> {
 
 impl<S> IncidentRecorder<S> {
     /// Sets [`RecordedVertex::split_variance`] on the first child of every split of the
-    /// current tree. Trees are small (a few vertices; at most the integrator's tree caps), and
-    /// a vertex with no split has one child, so the common case is one pass that finds no
-    /// group larger than one.
+    /// current tree. A tree without a split is a chain, which one pass over it recognises (the
+    /// common case, and all of it in renders that do not split); others are small (at most
+    /// the integrator's tree caps) and are grouped by parent.
     fn set_split_variances(&mut self) {
         let n = self.current.len();
         // A path that did not split is a chain: every vertex the child of the one before.
@@ -146,11 +148,12 @@ impl<S> IncidentRecorder<S> {
                     s2 += o * o;
                 }
                 let m = (b - a) as f64;
-                let variance = ((s2 - s1 * s1 / m) / (m - 1.0)).max(0.0) as f32;
-                // The group in tree order: its first child is the lowest index.
-                let first = group.iter().copied().min().unwrap_or(group[0]) as usize;
-                if variance.is_finite() {
-                    self.current[first].split_variance = Some(variance);
+                let variance = (s2 - s1 * s1 / m) / (m - 1.0);
+                // The stable sort keeps a group in tree order: its first child comes first.
+                // A non-finite child (checked before the clamp, which would turn NaN into 0)
+                // leaves the split unmeasured.
+                if s1.is_finite() && s2.is_finite() && variance.is_finite() {
+                    self.current[group[0] as usize].split_variance = Some(variance.max(0.0) as f32);
                 }
             }
             a = b;
@@ -297,6 +300,14 @@ mod tests {
         for i in [0, 2, 3, 4] {
             assert_eq!(v[i], None, "{v:?}");
         }
+        r.sink.0.clear();
+
+        // A child whose value is not finite leaves the split unmeasured (not a variance of 0).
+        let a = r.record_vertex(None, &vertex(0.0));
+        r.record_vertex(Some(a), &vertex(0.2));
+        r.record_vertex(Some(a), &vertex(f32::INFINITY));
+        r.end_path(Vec3::ZERO);
+        assert!(r.sink.0.iter().all(|v| v.split_variance.is_none()));
     }
 
     /// A tree a → (b → d, c): costs are subtree sizes (4, 2, 1, 1), and a vertex's outgoing

@@ -69,8 +69,10 @@ pub struct TerminationContext {
     /// known: the adjoint of Vorba & Křivánek 2016. For efficiency-aware roulette: the root
     /// second moment over root cost of the radiance leaving the vertex.
     pub adjoint: Option<f32>,
-    /// Efficiency-aware roulette: the root variance over root cost of the same (what a split
-    /// is judged by); `None` for other policies.
+    /// Efficiency-aware roulette: the root variance over root cost of the same — once the
+    /// region has seen enough splits, the variance at a vertex that its splits measured (what a
+    /// split is judged by; see [`crate::guiding::Region::roulette_factors`]); `None` for other
+    /// policies.
     pub adjoint_spread: Option<f32>,
 }
 

@@ -165,12 +165,16 @@ impl VertexSink for GuidingSink {
                 outgoing,
                 cost: v.cost as f32,
             });
-            if let Some(variance) = v.split_variance {
-                self.splits.push(SplitSample {
-                    position: x.position,
-                    variance,
-                });
-            }
+        }
+        // Every measured split, whatever its first child sampled (a filter on one of the
+        // values inside the variance would select the splits it averages).
+        if self.keep_current
+            && let Some(variance) = v.split_variance
+        {
+            self.splits.push(SplitSample {
+                position: x.position,
+                variance,
+            });
         }
     }
     fn begin_pixel(&mut self, ctx: &crate::integrator::PathContext) {
