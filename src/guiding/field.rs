@@ -1656,23 +1656,20 @@ mod tests {
             position: Vec3::splat(0.5),
             variance: v,
         };
+        let factors = |f: &GuidingField| {
+            f.lookup_view(Vec3::splat(0.5))
+                .unwrap()
+                .0
+                .roulette_factors(0.0)
+                .unwrap()
+        };
         let few = vec![at(0.25); MIN_SPLITS as usize - 1];
         field.add_splits(&[&few[..]]);
-        let (_, v) = field
-            .lookup_view(Vec3::splat(0.5))
-            .unwrap()
-            .0
-            .roulette_factors(0.0)
-            .unwrap();
+        let (_, v) = factors(&field);
         assert!((v - (1.0f32 / 3.0).sqrt()).abs() < 1e-5, "{v}");
         // NaN and negative variances are ignored; the last valid one reaches MIN_SPLITS.
         field.add_splits(&[&[at(f32::NAN), at(-1.0)], &[at(0.25)]]);
-        let (m2, v) = field
-            .lookup_view(Vec3::splat(0.5))
-            .unwrap()
-            .0
-            .roulette_factors(0.0)
-            .unwrap();
+        let (m2, v) = factors(&field);
         assert!(
             (m2 - m).abs() < 1e-6,
             "the moment factor stays: {m2} vs {m}"
@@ -1680,12 +1677,7 @@ mod tests {
         assert!((v - (0.25f32 / 3.0).sqrt()).abs() < 1e-5, "{v}");
         let mut capped = field.clone();
         capped.add_splits(&[&vec![at(1e6); 1000][..]]);
-        let (_, v) = capped
-            .lookup_view(Vec3::splat(0.5))
-            .unwrap()
-            .0
-            .roulette_factors(0.0)
-            .unwrap();
+        let (_, v) = factors(&capped);
         assert!(
             (v - (1.0f32 / 3.0).sqrt()).abs() < 1e-5,
             "capped at the region's: {v}"

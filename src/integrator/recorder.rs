@@ -310,6 +310,38 @@ mod tests {
         assert!(r.sink.0.iter().all(|v| v.split_variance.is_none()));
     }
 
+    /// The split variance is unbiased for the children's variance: over 20 000 splits into 3
+    /// children with light samples u ~ U[0, 1) (albedo 0.5: outgoing 2u, variance 1/3), the
+    /// mean estimate is within 4 standard errors of 1/3 (dividing by m instead of m − 1
+    /// would give 2/9, about 90 standard errors off).
+    #[test]
+    fn split_variance_is_unbiased() {
+        use crate::sampling::rng::{mix64, to_unit_f32};
+        let mut r = IncidentRecorder::new(Keep(Vec::new()));
+        let n = 20_000u64;
+        for k in 0..n {
+            let a = r.record_vertex(None, &vertex(0.0));
+            for c in 0..3 {
+                r.record_vertex(Some(a), &vertex(to_unit_f32(mix64(k * 3 + c + 1))));
+            }
+            r.end_path(Vec3::ZERO);
+        }
+        let v: Vec<f64> = r
+            .sink
+            .0
+            .iter()
+            .filter_map(|x| x.split_variance.map(f64::from))
+            .collect();
+        assert_eq!(v.len() as u64, n, "one measurement per split");
+        let mean = v.iter().sum::<f64>() / n as f64;
+        let sd = (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt();
+        let se = sd / (n as f64).sqrt();
+        assert!(
+            (mean - 1.0 / 3.0).abs() < 4.0 * se,
+            "mean {mean}, expected 1/3 ± {se}"
+        );
+    }
+
     /// A tree a → (b → d, c): costs are subtree sizes (4, 2, 1, 1), and a vertex's outgoing
     /// radiance is its light sample plus weight × what its direction brought.
     #[test]
