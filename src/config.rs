@@ -143,6 +143,10 @@ pub struct GuidingConfig {
     /// Vertices whose BSDF has no diffuse part and a GGX roughness below this are not guided
     /// (a narrow lobe is better sampled by the BSDF).
     pub min_roughness: f32,
+    /// Parallax compensation (Ruppert et al. 2020): each region's lobes learn how far away
+    /// their light is, and a vertex sees them turned towards where that light is from its
+    /// own position (see [`crate::guiding::FieldParams::parallax`]).
+    pub parallax: bool,
     /// Try the learned technique against the plain path tracer in one training pass (an
     /// eighth of the pixels plain; time-budgeted renders only) and switch it off for the rest of the render if the plain tracer's
     /// relative variance × cost per sample is lower. `false` keeps the technique whatever it
@@ -164,6 +168,7 @@ impl Default for GuidingConfig {
             training_passes: 8,
             max_samples_per_pass: 1_000_000,
             min_roughness: 0.1,
+            parallax: false,
             verify: true,
             combine: StageCombine::InverseVariance,
         }

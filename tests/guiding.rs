@@ -19,10 +19,18 @@ fn render(config: &Config) -> (Film, lodestar::render::RenderStats) {
 }
 
 /// The combinations the comparisons run.
-const VARIANTS: [(&str, &[&str]); 6] = [
+const VARIANTS: [(&str, &[&str]); 7] = [
     (
         "guided",
         &["guiding.enabled=true", "guiding.selection=\"fixed\""],
+    ),
+    (
+        "guided with parallax",
+        &[
+            "guiding.enabled=true",
+            "guiding.selection=\"fixed\"",
+            "guiding.parallax=true",
+        ],
     ),
     ("learned selection", &["guiding.enabled=true"]),
     ("adjoint", &["integrator.rr=\"adjoint\""]),
@@ -84,9 +92,9 @@ fn guided_and_adjoint_renders_converge_to_the_plain_image_on_cornell() {
     // In the Cornell box the light is direct (next-event estimation covers it) and the
     // indirect light broad: the learned selection turns the guide off in most regions.
     assert!(
-        shares[1] < 0.5 * shares[0],
+        shares[2] < 0.5 * shares[0],
         "learned guided share {} vs fixed {}",
-        shares[1],
+        shares[2],
         shares[0]
     );
 }
@@ -105,7 +113,7 @@ fn guided_adjoint_converges_on_the_indirect_room() {
     ];
     let (plain, _) = render(&shared("indirect_room", &base));
     let mut all: Vec<&str> = base.to_vec();
-    all.extend_from_slice(VARIANTS[3].1);
+    all.extend_from_slice(VARIANTS[4].1);
     let mut c = shared("indirect_room", &all);
     c.render.seed = 3;
     let (guided, stats) = render(&c);
@@ -147,10 +155,14 @@ fn closed_furnace_is_exact_with_guiding_and_adjoint_roulette() {
 }
 
 /// A guided, adjoint-rouletted render at a fixed spp is the same, bit for bit, with 1, 2 and
-/// 3 threads (the field is merged in row order and trained on a fixed schedule).
+/// 3 threads (the field is merged in row order and trained on a fixed schedule); with and
+/// without parallax compensation.
 #[test]
 fn guided_render_is_independent_of_the_thread_count() {
-    for rr in ["integrator.rr=\"adjoint\"", "integrator.rr=\"efficiency\""] {
+    for (rr, parallax) in [
+        ("integrator.rr=\"adjoint\"", "guiding.parallax=false"),
+        ("integrator.rr=\"efficiency\"", "guiding.parallax=true"),
+    ] {
         let mut films = Vec::new();
         for threads in ["1", "2", "3"] {
             let t = format!("render.threads={threads}");
@@ -165,6 +177,7 @@ fn guided_render_is_independent_of_the_thread_count() {
                     rr,
                     "integrator.splitting=true",
                     "guiding.split_threshold=1000",
+                    parallax,
                     &t,
                 ],
             );
@@ -193,12 +206,11 @@ fn guided_render_is_independent_of_the_thread_count() {
 /// estimate and the schedule's position are in the checkpoint.
 #[test]
 fn guided_resume_is_bit_identical() {
-    for rr in ["integrator.rr=\"adjoint\"", "integrator.rr=\"efficiency\""] {
-        guided_resume_is_bit_identical_with(rr);
-    }
+    guided_resume_is_bit_identical_with("integrator.rr=\"adjoint\"", "guiding.parallax=false");
+    guided_resume_is_bit_identical_with("integrator.rr=\"efficiency\"", "guiding.parallax=true");
 }
 
-fn guided_resume_is_bit_identical_with(rr: &str) {
+fn guided_resume_is_bit_identical_with(rr: &str, parallax: &str) {
     let d = tempfile::tempdir().unwrap();
     let scene = shared_scenes().join("cornell/cornell.gltf");
     let args = [
@@ -214,6 +226,8 @@ fn guided_resume_is_bit_identical_with(rr: &str) {
         "integrator.splitting=true",
         "--set",
         "guiding.split_threshold=500",
+        "--set",
+        parallax,
         "--set",
         "integrator.max_depth=8",
         "-q",

@@ -32,7 +32,8 @@
 use super::product::{COSINE_KAPPA, PRUNE};
 use super::samples::{SplitSample, TrainingSample, luminance};
 use super::vmm::{
-    DirectionalSample, FitParams, MAX_COMPONENTS, VmfMixture, VmfStatistics, fit_step,
+    DirectionalSample, FitParams, MAX_COMPONENTS, VmfMixture, VmfStatistics,
+    fit_step_with_distances, shift_source,
 };
 use glam::Vec3;
 use rayon::prelude::*;
@@ -69,6 +70,13 @@ pub struct FieldParams {
     /// nothing samples or integrates them — efficiency-aware roulette without guiding needs
     /// only the regions' radiance moments — which skips the EM, the update's main cost.
     pub directional: bool,
+    /// Parallax compensation (Ruppert et al. 2020, §4): each region learns its mixture as
+    /// seen from a pivot (the mean position of its first samples) with a source distance per
+    /// lobe, and a vertex elsewhere in the region sees every lobe turned towards the lobe's
+    /// source ([`VmfMixture::parallax_into`]), so a region larger than its distance to the
+    /// light still guides towards it. Off: the mixture is taken to be the same at every
+    /// point of the region.
+    pub parallax: bool,
 }
 
 /// A guided vertex's extra cost (lookup, cosine product, mixture sampling and two mixture
@@ -95,6 +103,7 @@ impl Default for FieldParams {
             learn_selection: false,
             guided_cost: GUIDED_VERTEX_COST,
             directional: true,
+            parallax: false,
         }
     }
 }
@@ -185,6 +194,10 @@ pub struct Region {
     product_bins: Vec<u16>,
     #[serde(skip)]
     products: Vec<CachedProduct>,
+    /// Parallax: the point the mixture is learnt from (see [`FieldParams::parallax`]); `None`
+    /// without parallax, or before the region's first samples.
+    #[serde(default)]
+    pivot: Option<[f32; 3]>,
 }
 
 /// The guide of one normal bin: the mixture × cosine product, whether it is one (if not, the
@@ -211,6 +224,10 @@ pub struct RegionView {
     outgoing_count: f64,
     samples_seen: u64,
     incident: Vec3,
+    /// Parallax: the region's pivot, and whether any lobe has a finite source distance
+    /// (only then does a vertex turn the lobes, see [`RegionView::parallax_offset`]).
+    pivot: Vec3,
+    parallax: bool,
     /// The region's cached normal bins, sorted (its [`CachedProduct`]s in the same order).
     bins: [u16; MAX_CACHED_BINS],
 }
@@ -232,8 +249,18 @@ impl RegionView {
             outgoing_count: r.outgoing_count,
             samples_seen: r.samples_seen,
             incident: r.incident_radiance_integral(),
+            pivot: r.pivot.map_or(Vec3::ZERO, Vec3::from_array),
+            parallax: r.pivot.is_some() && r.mixture.has_parallax(),
             bins,
         }
+    }
+
+    /// Parallax: the offset (pivot − `p`) a vertex at `p` sees the region's mixtures and
+    /// cached products from ([`VmfMixture::parallax_into`]); `None` where the region has no
+    /// parallax to compensate.
+    #[inline]
+    pub fn parallax_offset(&self, p: Vec3) -> Option<Vec3> {
+        self.parallax.then(|| self.pivot - p)
     }
 
     /// [`Region::is_trained`].
@@ -344,7 +371,34 @@ impl Region {
             selection: None,
             product_bins: Vec::new(),
             products: Vec::new(),
+            pivot: None,
         }
+    }
+
+    /// Parallax: the pivot the region's mixture is learnt from (see
+    /// [`FieldParams::parallax`]).
+    pub fn pivot(&self) -> Option<Vec3> {
+        self.pivot.map(Vec3::from_array)
+    }
+
+    /// The mean of the positions recorded since the region was created (`None` without any).
+    fn position_mean(&self) -> Option<[f32; 3]> {
+        let n = self.position_count;
+        let c = self.centre();
+        let m: [f32; 3] = std::array::from_fn(|a| (c[a] + self.position_sum[a] / n) as f32);
+        (n > 0.0 && m.iter().all(|x| x.is_finite())).then_some(m)
+    }
+
+    /// A child's own pivot: the mean of its first positions, with the inherited mixture and
+    /// statistics moved there from the parent's pivot (a child without positions keeps the
+    /// parent's).
+    fn take_own_pivot(&mut self) {
+        let (Some(old), Some(new)) = (self.pivot, self.position_mean()) else {
+            return;
+        };
+        let offset = Vec3::from_array(old) - Vec3::from_array(new);
+        self.mixture.move_pivot(&mut self.stats, offset);
+        self.pivot = Some(new);
     }
 
     /// The guide's cosine product for normal `n`, if this region caches its bin.
@@ -433,6 +487,19 @@ impl Region {
     fn judge_selection(&mut self, batch: &[TrainingSample], cost: f32) {
         let stride = batch.len().div_ceil(SELECTION_MAX_SAMPLES).max(1);
         let mut exact = self.mixture.clone();
+        let mut seen = self.mixture.clone();
+        // The guide as a vertex at `p` sees it (parallax-compensated where the region is).
+        let pivot = self
+            .pivot
+            .map(Vec3::from_array)
+            .filter(|_| self.mixture.has_parallax());
+        let pdf_at = |m: &VmfMixture, seen: &mut VmfMixture, p: Vec3, w: Vec3| match pivot {
+            Some(o) => {
+                m.parallax_into(o - p, seen);
+                seen.pdf(w)
+            }
+            None => m.pdf(w),
+        };
         let (mut n, mut mean) = (0usize, 0.0f64);
         let mut second = [0.0f64; SELECTION_CANDIDATES.len()];
         for s in batch.iter().step_by(stride) {
@@ -449,16 +516,17 @@ impl Region {
                 continue;
             }
             // The guide exactly as the tracer will build it (cached bin or exact product).
+            let (p, w) = (s.position, s.direction);
             let p_guide = match self.cached_product(st.normal) {
-                Some(c) => c.mixture.pdf(s.direction),
+                Some(c) => pdf_at(&c.mixture, &mut seen, p, w),
                 None => {
                     let (is_product, _) =
                         self.mixture
                             .product_into(st.normal, COSINE_KAPPA, PRUNE, &mut exact);
                     if is_product {
-                        exact.pdf(s.direction)
+                        pdf_at(&exact, &mut seen, p, w)
                     } else {
-                        self.mixture.pdf(s.direction)
+                        pdf_at(&self.mixture, &mut seen, p, w)
                     }
                 }
             };
@@ -639,16 +707,35 @@ impl Region {
         c.selection = self.selection;
         c.product_bins = self.product_bins.clone();
         c.products = self.products.clone();
+        c.pivot = self.pivot;
         c
     }
 
-    /// Learns from this update's samples (all valid).
-    fn train(&mut self, batch: &[TrainingSample], fit: &FitParams, directional: bool) {
+    /// Learns from this update's samples (all valid). With `parallax` (and `directional`),
+    /// the region takes its pivot from its positions if it has none yet, and every sample's
+    /// direction and source distance are re-expressed from the pivot: light from the point
+    /// x + ω t (x the vertex, t the distance) arrives at the pivot o from the direction of
+    /// x + ω t − o (Ruppert et al. 2020, §4).
+    fn train(
+        &mut self,
+        batch: &[TrainingSample],
+        fit: &FitParams,
+        directional: bool,
+        parallax: bool,
+    ) {
         if batch.is_empty() {
             return;
         }
         self.samples_seen += batch.len() as u64;
+        if directional && parallax && self.pivot.is_none() {
+            self.pivot = self.position_mean();
+        }
+        let pivot = self
+            .pivot
+            .filter(|_| directional && parallax)
+            .map(Vec3::from_array);
         let mut samples = Vec::with_capacity(if directional { batch.len() } else { 0 });
+        let mut inv_distances = Vec::with_capacity(if pivot.is_some() { batch.len() } else { 0 });
         for s in batch {
             let Some(q) = s.radiance_over_pdf() else {
                 continue;
@@ -664,14 +751,26 @@ impl Region {
                 self.outgoing_count += 1.0;
             }
             if directional {
+                let mut dir = s.direction;
+                if let Some(o) = pivot {
+                    let d = s.inv_distance();
+                    let (seen, d) = if d > 0.0 {
+                        shift_source(dir.normalize_or_zero(), d, s.position - o).unwrap_or((dir, d))
+                    } else {
+                        (dir, 0.0)
+                    };
+                    dir = seen;
+                    inv_distances.push(d);
+                }
                 samples.push(DirectionalSample {
-                    dir: s.direction,
+                    dir,
                     weight: luminance(q),
                 });
             }
         }
         if directional {
-            fit_step(&mut self.mixture, &mut self.stats, &samples, fit);
+            let d = pivot.is_some().then_some(&inv_distances[..]);
+            fit_step_with_distances(&mut self.mixture, &mut self.stats, &samples, d, fit);
         }
         self.roulette = self.compute_roulette_factors();
     }
@@ -906,14 +1005,14 @@ impl GuidingField {
         }
         let fit = self.params.fit;
         let (learn, cost) = (self.params.learn_selection, self.params.guided_cost);
-        let directional = self.params.directional;
+        let (directional, parallax) = (self.params.directional, self.params.parallax);
         let sorted = &buffers.sorted;
         self.regions
             .par_iter_mut()
             .zip(ranges.par_iter())
             .for_each(|(region, &(a, b))| {
                 let batch = &sorted[a..b];
-                region.train(batch, &fit, directional);
+                region.train(batch, &fit, directional, parallax);
                 if directional && region.is_trained() && !batch.is_empty() {
                     region.cache_products(batch);
                     if learn {
@@ -1007,6 +1106,10 @@ impl GuidingField {
         sorted[m..b].copy_from_slice(pending);
         left.add_positions(sorted[a..m].iter().map(|s| s.position));
         right.add_positions(sorted[m..b].iter().map(|s| s.position));
+        if self.params.parallax && self.params.directional {
+            left.take_own_pivot();
+            right.take_own_pivot();
+        }
 
         self.nodes[node] = Node {
             axis: axis as u32,
@@ -1100,8 +1203,37 @@ impl GuidingField {
         for (a, c) in SELECTION_CANDIDATES.iter().zip(&selection[1..]) {
             s += &format!(", {a}: {c}");
         }
+        s += " regions\n";
+        let pivots = self.regions.iter().filter(|r| r.pivot.is_some()).count();
+        if pivots > 0 {
+            // The source distances the lobes learnt (weight over 1%; 0 = infinitely far).
+            let mut distances: Vec<f32> = self
+                .regions
+                .iter()
+                .filter(|r| r.pivot.is_some())
+                .flat_map(|r| {
+                    let m = &r.mixture;
+                    (0..m.len())
+                        .filter(|&j| m.lobe(j).is_some_and(|l| l.weight > 0.01))
+                        .map(|j| m.inv_distance(j))
+                        .filter(|&d| d > 0.0)
+                        .map(|d| 1.0 / d)
+                        .collect::<Vec<_>>()
+                })
+                .collect();
+            distances.sort_unstable_by(f32::total_cmp);
+            let median = distances
+                .get(distances.len() / 2)
+                .copied()
+                .unwrap_or(f32::INFINITY);
+            s += &format!(
+                "parallax     {pivots} regions with a pivot; lobes' source distance median {median:.3} \
+                 ({} lobes at a finite distance)\n",
+                distances.len()
+            );
+        }
         s += &format!(
-            " regions\ncached       {bins} guide products ({:.1} per region)\nmemory       {:.2} MiB\n",
+            "cached       {bins} guide products ({:.1} per region)\nmemory       {:.2} MiB\n",
             bins as f64 / n.max(1) as f64,
             self.memory_bytes() as f64 / (1024.0 * 1024.0)
         );
@@ -1682,5 +1814,114 @@ mod tests {
             (v - (1.0f32 / 3.0).sqrt()).abs() < 1e-5,
             "capped at the region's: {v}"
         );
+    }
+
+    /// A small light (3° wide from everywhere) near a unit box at `NEAR_LIGHT`: sample `i`
+    /// at a uniform position, its direction drawn from a narrow lobe around the light's
+    /// direction (with its exact pdf), radiance 1 inside the light's cone, at the light's
+    /// distance.
+    const NEAR_LIGHT: Vec3 = Vec3::new(0.5, 0.5, 1.3);
+
+    fn near_light_sample(seed: u64, i: u64) -> TrainingSample {
+        use crate::guiding::vmm::{lobe_pdf, sample_lobe};
+        let position = Vec3::new(
+            uniform(seed, i, 0),
+            uniform(seed, i, 1),
+            uniform(seed, i, 2),
+        );
+        let to = NEAR_LIGHT - position;
+        let mu = to.normalize();
+        let direction = sample_lobe(
+            mu,
+            500.0,
+            Vec2::new(uniform(seed, i, 3), uniform(seed, i, 4)),
+        );
+        let lit = direction.dot(mu) > 3f32.to_radians().cos();
+        TrainingSample {
+            position,
+            direction,
+            radiance: if lit { Vec3::ONE } else { Vec3::ZERO },
+            pdf: lobe_pdf(mu, 500.0, direction),
+            distance: to.length(),
+            ..Default::default()
+        }
+    }
+
+    /// The guide's density towards the light at `p`, as a vertex there sees it.
+    fn density_towards_light(field: &GuidingField, p: Vec3) -> f32 {
+        let (view, region) = field.lookup_view(p).expect("inside");
+        let w = (NEAR_LIGHT - p).normalize();
+        match view.parallax_offset(p) {
+            Some(offset) => {
+                let mut seen = VmfMixture::uniform();
+                region.mixture().parallax_into(offset, &mut seen);
+                seen.pdf(w)
+            }
+            None => region.mixture().pdf(w),
+        }
+    }
+
+    /// Parallax compensation: with a light close to the box, one region's mixture cannot point
+    /// at it from everywhere (its direction changes by about 90° across the box), but with
+    /// parallax every point of the region — and of the children a split gives — sees lobes
+    /// turned onto the light: the density towards it is many times higher at every test point
+    /// and of the order of the light cone's own (≈ 116 sr⁻¹; the fitted lobes are narrower). Off, no region
+    /// has a pivot.
+    #[test]
+    fn parallax_points_every_vertex_at_a_near_light() {
+        let train = |parallax: bool, threshold: usize| {
+            let params = FieldParams {
+                parallax,
+                components: 8,
+                ..small_params(threshold)
+            };
+            let mut field = GuidingField::new(Vec3::ZERO, Vec3::ONE, params);
+            for b in 0..6 {
+                let batch: Vec<_> = (0..6000)
+                    .map(|i| near_light_sample(4, b * 6000 + i))
+                    .collect();
+                field.update(&batch);
+            }
+            field
+        };
+        for threshold in [1_000_000, 3000] {
+            let (off, on) = (train(false, threshold), train(true, threshold));
+            assert!(off.regions().iter().all(|r| r.pivot().is_none()));
+            assert!(on.regions().iter().all(|r| r.pivot().is_some()));
+            if threshold < 100_000 {
+                assert!(on.leaf_count() >= 8, "{} leaves", on.leaf_count());
+            }
+            let (mut worst_ratio, mut worst_on) = (f32::MAX, f32::MAX);
+            for i in 0..27u64 {
+                let p = Vec3::new(
+                    0.1 + 0.4 * (i % 3) as f32,
+                    0.1 + 0.4 * ((i / 3) % 3) as f32,
+                    0.1 + 0.4 * (i / 9) as f32,
+                );
+                let (a, b) = (
+                    density_towards_light(&off, p),
+                    density_towards_light(&on, p),
+                );
+                worst_ratio = worst_ratio.min(b / a);
+                worst_on = worst_on.min(b);
+            }
+            println!(
+                "threshold {threshold}: worst on/off {worst_ratio:.2}, worst on {worst_on:.1}"
+            );
+            // Measured: 173× and 181 sr⁻¹ in one region, 29× and 145 sr⁻¹ with splits.
+            let (min_ratio, min_on) = if threshold > 100_000 {
+                (20.0, 60.0)
+            } else {
+                (5.0, 50.0)
+            };
+            assert!(
+                worst_ratio > min_ratio,
+                "threshold {threshold}: on/off {worst_ratio}"
+            );
+            assert!(
+                worst_on > min_on,
+                "threshold {threshold}: density {worst_on}"
+            );
+        }
     }
 }

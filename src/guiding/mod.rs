@@ -38,4 +38,7 @@ pub mod vmm;
 
 pub use field::{FieldParams, GuidingField, Region, RegionView, UpdateBuffers};
 pub use samples::{SampleStorage, SplitSample, StrategyRecord, TrainingSample};
-pub use vmm::{DirectionalSample, FitParams, VmfLobe, VmfMixture, VmfStatistics, fit_step};
+pub use vmm::{
+    DirectionalSample, FitParams, VmfLobe, VmfMixture, VmfStatistics, fit_step,
+    fit_step_with_distances,
+};

@@ -29,6 +29,23 @@ pub struct TrainingSample {
     /// Vertices of the path tree from this vertex on (itself included): the cost of
     /// continuing a path here. 0 = not recorded.
     pub cost: f32,
+    /// Distance along `direction` to where the light came from (the next vertex; ∞: from
+    /// outside the scene), for parallax compensation. 0 or not finite-positive = unknown
+    /// (the sample then counts as light from infinitely far).
+    pub distance: f32,
+}
+
+impl TrainingSample {
+    /// 1 / [`Self::distance`], 0 where the distance is infinite or unknown.
+    #[inline]
+    pub fn inv_distance(&self) -> f32 {
+        let d = 1.0 / self.distance;
+        if self.distance > 0.0 && d.is_finite() {
+            d
+        } else {
+            0.0
+        }
+    }
 }
 
 /// A training sample's view of the vertex's sampling strategies: enough to estimate, for any

@@ -143,6 +143,28 @@ fn kappa_from_one_minus_mean_cosine(d: f64) -> f32 {
     sanitize_kappa(kappa.min(f64::from(KAPPA_MAX)) as f32)
 }
 
+/// A source seen from elsewhere: the point y = o + μ/d (direction μ, unit, and inverse
+/// distance d > 0 from an origin o) seen from o − `offset`, as (direction, inverse distance):
+/// y − (o − offset) = offset + μ/d ∝ μ + offset·d, at distance |μ + offset·d| / d. `None`
+/// where the new origin is (numerically) the source itself or the result is not finite.
+#[inline]
+pub fn shift_source(mean: Vec3, inv_distance: f32, offset: Vec3) -> Option<(Vec3, f32)> {
+    let v = mean + offset * inv_distance;
+    let l2 = v.length_squared();
+    if !(l2 > 1e-12) || !l2.is_finite() {
+        return None;
+    }
+    let inv = l2.sqrt().recip();
+    let d = inv_distance * inv;
+    d.is_finite().then_some((v * inv, d))
+}
+
+/// [`shift_source`], or the lobe unchanged where that has no answer.
+#[inline(always)]
+fn turned(mean: Vec3, inv_distance: f32, offset: Vec3) -> (Vec3, f32) {
+    shift_source(mean, inv_distance, offset).unwrap_or((mean, inv_distance))
+}
+
 /// One lobe of a mixture, as handed in and out.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct VmfLobe {
@@ -165,6 +187,10 @@ pub struct VmfMixture {
     /// Lobe by lobe (not field by field): a vertex's pdf and sampling read the first `len`
     /// lobes, which then share as few cache lines as they can.
     lobes: [Packed; MAX_COMPONENTS],
+    /// Parallax (Ruppert et al. 2020, §4): per lobe, 1 / the distance from the mixture's
+    /// pivot to where the lobe's light comes from (0: infinitely far, or not learnt). Apart
+    /// from `lobes`, which the density loop reads: only [`Self::parallax_into`] needs it.
+    inv_distance: [f32; MAX_COMPONENTS],
 }
 
 /// One lobe of a [`VmfMixture`] as stored.
@@ -258,6 +284,7 @@ impl VmfMixture {
                 weight: 0.0,
                 scale: 0.0,
             }; MAX_COMPONENTS],
+            inv_distance: [0.0; MAX_COMPONENTS],
         }
     }
 
@@ -308,6 +335,8 @@ impl VmfMixture {
             m.lobes[j].kappa = kappa;
             m.lobes[j].weight = weight;
             m.lobes[j].scale = scale;
+            // A product lobe's light comes from where its mixture lobe's does.
+            m.inv_distance[j] = self.inv_distance[i];
             m.len += 1;
             total += weight;
         }
@@ -326,6 +355,7 @@ impl VmfMixture {
                 m.lobes[kept].kappa = m.lobes[i].kappa;
                 m.lobes[kept].weight = m.lobes[i].weight;
                 m.lobes[kept].scale = m.lobes[i].scale;
+                m.inv_distance[kept] = m.inv_distance[i];
                 kept_total += m.lobes[i].weight;
                 kept += 1;
             }
@@ -381,6 +411,95 @@ impl VmfMixture {
         (0..self.len).filter_map(|i| self.lobe(i))
     }
 
+    /// Lobe `i`'s inverse source distance (see [`Self::parallax_into`]; 0 past the end).
+    pub fn inv_distance(&self, i: usize) -> f32 {
+        if i < self.len {
+            self.inv_distance[i]
+        } else {
+            0.0
+        }
+    }
+
+    /// Sets every lobe's inverse source distance (non-finite and negative values become 0).
+    pub fn set_inv_distances(&mut self, inv_distances: &[f32]) {
+        for (d, &v) in self.inv_distance[..self.len].iter_mut().zip(inv_distances) {
+            *d = if v >= 0.0 && v.is_finite() { v } else { 0.0 };
+        }
+    }
+
+    /// Does any lobe have a finite source distance (so that [`Self::parallax_into`] moves
+    /// it)?
+    #[inline]
+    pub fn has_parallax(&self) -> bool {
+        self.inv_distance[..self.len].iter().any(|&d| d > 0.0)
+    }
+
+    /// Writes into `m` this mixture as seen from a point `offset` away from its pivot
+    /// (`offset` = pivot − point): parallax compensation after Ruppert et al. 2020, §4. Lobe j
+    /// stands for light from the point y_j = pivot + μ_j / d_j (d_j its inverse distance), so
+    /// from the point its mean is the direction of y_j − point, ∝ μ_j + offset·d_j; κ and the
+    /// weights are kept, so `m` is an exact mixture (a valid density for sampling and MIS,
+    /// whatever the geometry). Lobes at infinity (d_j = 0) and lobes whose source is the point
+    /// itself keep their mean.
+    #[inline]
+    pub fn parallax_into(&self, offset: Vec3, m: &mut VmfMixture) {
+        // One pass that copies and turns (this runs at every guided vertex of a region
+        // with parallax: 3% of a guided indirect_room render).
+        m.len = self.len;
+        let n = self.len.min(MAX_COMPONENTS);
+        for ((dst, dd), (src, &d)) in m.lobes[..n]
+            .iter_mut()
+            .zip(&mut m.inv_distance[..n])
+            .zip(self.lobes[..n].iter().zip(&self.inv_distance[..n]))
+        {
+            *dst = *src;
+            *dd = d;
+            if d > 0.0 {
+                let (mean, d) = turned(src.mean, d, offset);
+                dst.mean = mean;
+                *dd = d;
+            }
+        }
+    }
+
+    /// [`Self::parallax_into`] in place.
+    #[inline]
+    pub fn parallax_in_place(&mut self, offset: Vec3) {
+        let n = self.len.min(MAX_COMPONENTS);
+        for (l, d) in self.lobes[..n].iter_mut().zip(&mut self.inv_distance[..n]) {
+            if *d > 0.0 {
+                (l.mean, *d) = turned(l.mean, *d, offset);
+            }
+        }
+    }
+
+    /// Moves the mixture's pivot by `-offset` (`offset` = old pivot − new pivot) with
+    /// [`Self::parallax_in_place`], and its EM statistics with it: each lobe's direction sum
+    /// turns to the new mean keeping its length (its mean cosine), and its inverse-distance
+    /// sum follows the new distance. Used when a guiding region's child takes a pivot of its
+    /// own.
+    pub fn move_pivot(&mut self, stats: &mut VmfStatistics, offset: Vec3) {
+        for j in 0..self.len {
+            let d = self.inv_distance[j];
+            if !(d > 0.0) {
+                continue;
+            }
+            let Some((mean, d)) = shift_source(self.lobes[j].mean, d, offset) else {
+                continue;
+            };
+            self.lobes[j].mean = mean;
+            self.inv_distance[j] = d;
+            let s = stats.direction_sums[j];
+            let length = (s[0] * s[0] + s[1] * s[1] + s[2] * s[2]).sqrt();
+            stats.direction_sums[j] = [
+                length * f64::from(mean.x),
+                length * f64::from(mean.y),
+                length * f64::from(mean.z),
+            ];
+            stats.inv_distance_sums[j] = stats.weight_sums[j] * f64::from(d);
+        }
+    }
+
     /// Solid-angle density of the mixture at the unit direction `w`.
     #[inline]
     pub fn pdf(&self, w: Vec3) -> f32 {
@@ -417,6 +536,9 @@ impl VmfMixture {
 struct MixtureState {
     /// (mean, κ, weight) per lobe.
     lobes: Vec<([f32; 3], f32, f32)>,
+    /// Inverse source distance per lobe (empty: none learnt, all 0).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    inv_distances: Vec<f32>,
 }
 
 impl From<VmfMixture> for MixtureState {
@@ -426,6 +548,11 @@ impl From<VmfMixture> for MixtureState {
                 .lobes()
                 .map(|l| (l.mean.to_array(), l.kappa, l.weight))
                 .collect(),
+            inv_distances: if m.has_parallax() {
+                m.inv_distance[..m.len].to_vec()
+            } else {
+                Vec::new()
+            },
         }
     }
 }
@@ -443,13 +570,29 @@ impl TryFrom<MixtureState> for VmfMixture {
                 weight,
             })
             .collect();
-        VmfMixture::from_lobes(&lobes).ok_or_else(|| {
+        let mut m = VmfMixture::from_lobes(&lobes).ok_or_else(|| {
             format!(
                 "invalid vMF mixture: {} lobes (1 to {MAX_COMPONENTS} with finite means, κ and \
                  non-negative weights summing to more than 0 expected)",
                 lobes.len()
             )
-        })
+        })?;
+        if !s.inv_distances.is_empty() {
+            if s.inv_distances.len() != lobes.len()
+                || s.inv_distances
+                    .iter()
+                    .any(|d| !(*d >= 0.0) || !d.is_finite())
+            {
+                return Err(format!(
+                    "invalid vMF mixture: {} inverse distances for {} lobes (one finite, \
+                     non-negative value per lobe expected)",
+                    s.inv_distances.len(),
+                    lobes.len()
+                ));
+            }
+            m.set_inv_distances(&s.inv_distances);
+        }
+        Ok(m)
     }
 }
 
@@ -522,6 +665,11 @@ impl Default for FitParams {
 pub struct VmfStatistics {
     weight_sums: [f64; MAX_COMPONENTS],
     direction_sums: [[f64; 3]; MAX_COMPONENTS],
+    /// Per lobe, the blended `Σ γ_j w d / Σ w` of the samples' inverse source distances d
+    /// (parallax; see [`fit_step_with_distances`]): over the weight sum, the lobe's
+    /// weighted harmonic mean distance, inverted.
+    #[serde(default = "zero_sums")]
+    inv_distance_sums: [f64; MAX_COMPONENTS],
     /// Sum over batches of Kish's effective sample size (Σw)² / Σw²: what the priors are
     /// weighed against, so a batch whose weight sits in one sample counts as one sample.
     evidence: f64,
@@ -535,6 +683,10 @@ pub struct VmfStatistics {
     /// count-weighted blend weighs the previous statistics by.
     #[serde(default)]
     samples: f64,
+}
+
+fn zero_sums() -> [f64; MAX_COMPONENTS] {
+    [0.0; MAX_COMPONENTS]
 }
 
 impl VmfStatistics {
@@ -577,6 +729,7 @@ impl VmfStatistics {
         Self {
             weight_sums: self.weight_sums,
             direction_sums: self.direction_sums,
+            inv_distance_sums: self.inv_distance_sums,
             evidence: self.evidence * f,
             total_weight: self.total_weight * f,
             sample_count: (self.sample_count as f64 * f).round() as u64,
@@ -612,10 +765,30 @@ pub fn fit_step(
     samples: &[DirectionalSample],
     params: &FitParams,
 ) {
+    fit_step_with_distances(mixture, stats, samples, None, params);
+}
+
+/// [`fit_step`] that also learns each lobe's source distance for parallax compensation
+/// (Ruppert et al. 2020, §4): `inv_distances[i]` is 1 / the distance from the mixture's pivot
+/// to the point sample i's light came from (0: infinitely far), and the M-step sets lobe j's
+/// inverse distance to Σ γ_j w d / Σ γ_j w over the blended statistics — the inverse of the
+/// responsibility- and radiance-weighted harmonic mean distance, which the near sources
+/// dominate, as the parallax of a lobe is theirs. `None` is exactly [`fit_step`].
+pub fn fit_step_with_distances(
+    mixture: &mut VmfMixture,
+    stats: &mut VmfStatistics,
+    samples: &[DirectionalSample],
+    inv_distances: Option<&[f32]>,
+    params: &FitParams,
+) {
+    let distance = |i: usize| -> f32 {
+        let d = inv_distances.and_then(|d| d.get(i)).copied().unwrap_or(0.0);
+        if d >= 0.0 && d.is_finite() { d } else { 0.0 }
+    };
     // Accepted samples, directions normalised; weights in f64.
-    let mut accepted: Vec<(Vec3, f64)> = Vec::with_capacity(samples.len());
+    let mut accepted: Vec<(Vec3, f64, f32)> = Vec::with_capacity(samples.len());
     let (mut sum_w, mut sum_w2) = (0.0f64, 0.0f64);
-    for s in samples {
+    for (i, s) in samples.iter().enumerate() {
         if !(s.weight > 0.0) || !s.weight.is_finite() || !s.dir.is_finite() {
             continue;
         }
@@ -624,9 +797,10 @@ pub fn fit_step(
             continue;
         }
         let w = f64::from(s.weight);
-        accepted.push((s.dir / length, w));
+        accepted.push((s.dir / length, w, distance(i)));
         sum_w += w;
     }
+    let parallax = inv_distances.is_some();
     // Every sample counts towards the batch's size, zero-valued ones included: radiance
     // weights L/p are unbiased whatever p was, so batches estimate the same integrals and a
     // batch's share of the blend is its share of the samples.
@@ -638,7 +812,7 @@ pub fn fit_step(
         stats.samples += n_batch;
         return;
     }
-    for (_, w) in &mut accepted {
+    for (_, w, _) in &mut accepted {
         *w /= sum_w;
         sum_w2 += *w * *w;
     }
@@ -672,12 +846,16 @@ pub fn fit_step(
 
     let mut s0 = [0.0f64; MAX_COMPONENTS];
     let mut s1 = [[0.0f64; 3]; MAX_COMPONENTS];
+    let mut s2 = stats.inv_distance_sums;
     for _ in 0..params.iterations.max(1) {
-        let (b0, b1) = batch_statistics(mixture, &accepted);
+        let (b0, b1, b2) = batch_statistics(mixture, &accepted, parallax);
         for j in 0..k {
             s0[j] = (1.0 - eta) * stats.weight_sums[j] + eta * batch_scale * b0[j];
             for c in 0..3 {
                 s1[j][c] = (1.0 - eta) * stats.direction_sums[j][c] + eta * batch_scale * b1[j][c];
+            }
+            if parallax {
+                s2[j] = (1.0 - eta) * stats.inv_distance_sums[j] + eta * batch_scale * b2[j];
             }
         }
         // The M-step takes normalised sums.
@@ -694,9 +872,20 @@ pub fn fit_step(
             }
         }
         m_step(mixture, &n0, &n1, evidence, params);
+        if parallax {
+            for j in 0..k {
+                let d = s2[j] / s0[j];
+                mixture.inv_distance[j] = if s0[j] > 0.0 && d >= 0.0 && d.is_finite() {
+                    d as f32
+                } else {
+                    0.0
+                };
+            }
+        }
     }
     stats.weight_sums = s0;
     stats.direction_sums = s1;
+    stats.inv_distance_sums = s2;
     stats.evidence = evidence;
     stats.total_weight += sum_w;
     stats.sample_count += accepted.len() as u64;
@@ -704,11 +893,18 @@ pub fn fit_step(
     stats.samples += n_batch;
 }
 
-/// E-step: Σ w γ_j and Σ w γ_j ω over the (normalised-weight) batch.
+/// E-step: Σ w γ_j, Σ w γ_j ω and (with `parallax`) Σ w γ_j d over the (normalised-weight)
+/// batch.
+#[allow(clippy::type_complexity)]
 fn batch_statistics(
     mixture: &VmfMixture,
-    accepted: &[(Vec3, f64)],
-) -> ([f64; MAX_COMPONENTS], [[f64; 3]; MAX_COMPONENTS]) {
+    accepted: &[(Vec3, f64, f32)],
+    parallax: bool,
+) -> (
+    [f64; MAX_COMPONENTS],
+    [[f64; 3]; MAX_COMPONENTS],
+    [f64; MAX_COMPONENTS],
+) {
     let k = mixture.len;
     let mut log_scale = [f32::NEG_INFINITY; MAX_COMPONENTS];
     for (l, s) in log_scale
@@ -721,8 +917,9 @@ fn batch_statistics(
     }
     let mut b0 = [0.0f64; MAX_COMPONENTS];
     let mut b1 = [[0.0f64; 3]; MAX_COMPONENTS];
+    let mut b2 = [0.0f64; MAX_COMPONENTS];
     let mut log_p = [0.0f32; MAX_COMPONENTS];
-    for &(dir, w) in accepted {
+    for &(dir, w, inv_distance) in accepted {
         let mut max = f32::NEG_INFINITY;
         for j in 0..k {
             log_p[j] =
@@ -747,8 +944,14 @@ fn batch_statistics(
                 b1[j][c] += g * d[c];
             }
         }
+        if parallax {
+            let d = f64::from(inv_distance);
+            for j in 0..k {
+                b2[j] += scale * f64::from(log_p[j]) * d;
+            }
+        }
     }
-    (b0, b1)
+    (b0, b1, b2)
 }
 
 /// M-step: the MAP mixture from blended statistics (see [`fit_step`]).
@@ -1468,5 +1671,158 @@ mod tests {
             serde_json::to_string(&a).expect("json"),
             serde_json::to_string(&b).expect("json")
         );
+    }
+
+    /// Parallax: a lobe with a finite source distance, seen from elsewhere, points at its
+    /// source from there (exact geometry), keeps κ and its weight (so the density stays
+    /// normalised), and lobes at infinity do not move; moving the pivot and back is the
+    /// identity.
+    #[test]
+    fn parallax_turns_lobes_towards_their_sources() {
+        let mut m = test_mixture();
+        let n = m.len();
+        // Lobe 0 sees a source 2 away, lobe 1 one 0.5 away, the others are far away.
+        let mut d = vec![0.0f32; n];
+        d[0] = 0.5;
+        d[1] = 2.0;
+        m.set_inv_distances(&d);
+        assert!(m.has_parallax());
+        let pivot = Vec3::new(0.3, -0.2, 0.1);
+        let sources = [0, 1].map(|j| pivot + m.lobe(j).unwrap().mean / d[j]);
+        let mut seen = VmfMixture::uniform();
+        for i in 0..64u64 {
+            let x = Vec3::new(
+                uniform(7, i, 0) - 0.5,
+                uniform(7, i, 1) - 0.5,
+                uniform(7, i, 2) - 0.5,
+            );
+            m.parallax_into(pivot - x, &mut seen);
+            assert_eq!(seen.len(), n);
+            for j in 0..n {
+                let (a, b) = (m.lobe(j).unwrap(), seen.lobe(j).unwrap());
+                assert_eq!((a.kappa, a.weight), (b.kappa, b.weight), "lobe {j}");
+                if let Some(source) = sources.get(j) {
+                    let to = *source - x;
+                    let miss = (b.mean - to.normalize()).length();
+                    assert!(miss < 1e-5, "lobe {j} at {x}: {miss}");
+                    let dist = 1.0 / seen.inv_distance(j);
+                    assert!((dist / to.length() - 1.0).abs() < 1e-4, "lobe {j}: {dist}");
+                } else {
+                    assert_eq!(a.mean, b.mean, "lobe {j} is at infinity");
+                }
+            }
+            if i == 0 {
+                let total = integrate_sphere(|w| seen.pdf(w), 64, 128);
+                assert!((total - 1.0).abs() < 1e-3, "seen from {x}: {total}");
+            }
+        }
+        // Moving the pivot there and back.
+        let mut stats = VmfStatistics::new();
+        stats.weight_sums[..n].fill(0.1);
+        for (j, &dj) in d.iter().enumerate() {
+            stats.direction_sums[j] = (m.lobe(j).unwrap().mean * 0.05).as_dvec3().to_array();
+            stats.inv_distance_sums[j] = 0.1 * f64::from(dj);
+        }
+        let (mut moved, mut moved_stats) = (m.clone(), stats.clone());
+        let offset = Vec3::new(0.2, 0.1, -0.3);
+        moved.move_pivot(&mut moved_stats, offset);
+        let length = |v: [f64; 3]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        for j in 0..n {
+            let r = moved_stats.direction_sums[j];
+            assert!((length(r) - 0.05).abs() < 1e-6, "the mean cosine is kept");
+            let mean = moved.lobe(j).unwrap().mean.as_dvec3();
+            assert!((glam::DVec3::from_array(r) / length(r) - mean).length() < 1e-6);
+            let ratio = moved_stats.inv_distance_sums[j] / moved_stats.weight_sums[j];
+            assert!((ratio - f64::from(moved.inv_distance(j))).abs() < 1e-6);
+        }
+        moved.move_pivot(&mut moved_stats, -offset);
+        for j in 0..n {
+            let (a, b) = (m.lobe(j).unwrap(), moved.lobe(j).unwrap());
+            assert!((a.mean - b.mean).length() < 1e-5, "lobe {j}");
+            assert!((m.inv_distance(j) - moved.inv_distance(j)).abs() < 1e-5);
+        }
+        // A point at a lobe's source keeps the lobe's mean.
+        m.parallax_into(pivot - sources[1], &mut seen);
+        assert_eq!(seen.lobe(1).unwrap().mean, m.lobe(1).unwrap().mean);
+    }
+
+    /// EM learns each lobe's source distance: two sources in different directions at
+    /// distances 1 and 4 from the pivot (every sample of a source sees it at its own distance,
+    /// 0.9–1.1× the source's) give each lobe the inverse of the weighted harmonic mean distance
+    /// of its own source's samples; `fit_step` (no distances) leaves them at 0.
+    #[test]
+    fn em_learns_the_source_distance_of_each_lobe() {
+        let (a, b) = (Vec3::Z, Vec3::X);
+        let draw = |i: u64| {
+            let (mu, base) = if i.is_multiple_of(2) {
+                (a, 1.0f32)
+            } else {
+                (b, 4.0)
+            };
+            let dir = sample_lobe(mu, 200.0, u2(21, i));
+            let distance = base * (0.9 + 0.2 * uniform(22, i, 0));
+            (DirectionalSample { dir, weight: 1.0 }, 1.0 / distance)
+        };
+        let expected = |base: f32| {
+            // E[1/(base·U)], U uniform on [0.9, 1.1].
+            (1.1f32 / 0.9).ln() / (0.2 * base)
+        };
+        let mut m = VmfMixture::new_fibonacci(8, 5.0);
+        let mut stats = VmfStatistics::new();
+        let mut plain = m.clone();
+        let mut plain_stats = VmfStatistics::new();
+        for batch in 0..8u64 {
+            let (samples, d): (Vec<_>, Vec<_>) = (0..4000).map(|i| draw(batch * 4000 + i)).unzip();
+            fit_step_with_distances(
+                &mut m,
+                &mut stats,
+                &samples,
+                Some(&d),
+                &FitParams::default(),
+            );
+            fit_step(
+                &mut plain,
+                &mut plain_stats,
+                &samples,
+                &FitParams::default(),
+            );
+        }
+        assert!(!plain.has_parallax());
+        for (mu, base) in [(a, 1.0f32), (b, 4.0)] {
+            // The weight-averaged inverse distance of the lobes near the source.
+            let (mut wd, mut w) = (0.0f32, 0.0f32);
+            for j in 0..m.len() {
+                let l = m.lobe(j).unwrap();
+                if angle_degrees(l.mean, mu) < 15.0 {
+                    wd += l.weight * m.inv_distance(j);
+                    w += l.weight;
+                }
+            }
+            assert!(w > 0.4, "the lobes near {mu} hold {w}");
+            let got = wd / w;
+            let want = expected(base);
+            assert!(
+                (got / want - 1.0).abs() < 0.03,
+                "source at {base}: 1/d {got}, expected {want}"
+            );
+        }
+        // Distances survive serialisation; invalid ones are rejected.
+        let back: VmfMixture = serde_json::from_str(&serde_json::to_string(&m).unwrap()).unwrap();
+        for j in 0..m.len() {
+            assert_eq!(back.inv_distance(j), m.inv_distance(j));
+        }
+        assert!(
+            serde_json::from_str::<VmfMixture>(r#"{"lobes":[[[0,0,1],1,1]],"inv_distances":[-1]}"#)
+                .is_err()
+        );
+        assert!(
+            serde_json::from_str::<VmfMixture>(
+                r#"{"lobes":[[[0,0,1],1,1]],"inv_distances":[1,2]}"#
+            )
+            .is_err()
+        );
+        let one: VmfMixture =
+            serde_json::from_str(r#"{"lobes":[[[0,0,1],1,1]],"inv_distances":[0.5]}"#).unwrap();
+        assert_eq!(one.inv_distance(0), 0.5);
     }
 }

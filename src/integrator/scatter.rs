@@ -141,10 +141,24 @@ impl GuideField<'_> {
         if !guide {
             return (Scatter::new(bsdf), l);
         }
-        let distribution: &VmfMixture = match cached {
-            Some(c) => &c.mixture,
-            None if product => scratch,
-            None => region.mixture(),
+        // Parallax: the region's lobes turned towards their sources as seen from `p` (a
+        // copy in `scratch`, or `scratch`'s exact product turned in place).
+        let distribution: &VmfMixture = match (view.parallax_offset(p), cached) {
+            (None, Some(c)) => &c.mixture,
+            (None, None) if product => scratch,
+            (None, None) => region.mixture(),
+            (Some(offset), Some(c)) => {
+                c.mixture.parallax_into(offset, scratch);
+                scratch
+            }
+            (Some(offset), None) if product => {
+                scratch.parallax_in_place(offset);
+                scratch
+            }
+            (Some(offset), None) => {
+                region.mixture().parallax_into(offset, scratch);
+                scratch
+            }
         };
         let scatter = Scatter::guided(
             bsdf,

@@ -164,6 +164,7 @@ impl VertexSink for GuidingSink {
                 },
                 outgoing,
                 cost: v.cost as f32,
+                distance: v.distance,
             });
         }
         // Every measured split, whatever its first child sampled (a filter on one of the
@@ -285,6 +286,7 @@ impl GuidingLearner {
             components: g.components,
             split_threshold: g.split_threshold,
             learn_selection: g.selection == crate::config::GuideSelection::Learned,
+            parallax: g.parallax,
             // Efficiency-aware roulette alone reads no mixture.
             directional: g.enabled
                 || config.roulette() != crate::integrator::RouletteKind::Efficiency,
