@@ -82,6 +82,13 @@ fn guided_and_adjoint_renders_converge_to_the_plain_image_on_cornell() {
                 l.guided_share
             );
         }
+        // The summary says which model guided.
+        assert_eq!(
+            l.name.contains("(parallax)"),
+            name.contains("parallax"),
+            "{name}: {}",
+            l.name
+        );
         shares.push(l.guided_share);
         if name.ends_with("efficiency") {
             // Throughput roulette (the fallback) never splits: these splits are the policy's.

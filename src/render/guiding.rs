@@ -578,17 +578,20 @@ impl Learner for GuidingLearner {
     }
 
     fn stats(&self) -> Option<LearnerStats> {
+        let name = match (self.sample_directions, self.adjoint, self.efficiency) {
+            (true, true, true) => "guiding + efficiency-aware roulette",
+            (true, true, false) => "guiding + adjoint roulette",
+            (true, false, _) => "guiding",
+            (false, _, true) => "efficiency-aware roulette (field trained, directions not guided)",
+            _ => "adjoint roulette (field trained, directions not guided)",
+        };
+        let parallax = self.sample_directions && self.field.params().parallax;
         Some(LearnerStats {
-            name: match (self.sample_directions, self.adjoint, self.efficiency) {
-                (true, true, true) => "guiding + efficiency-aware roulette",
-                (true, true, false) => "guiding + adjoint roulette",
-                (true, false, _) => "guiding",
-                (false, _, true) => {
-                    "efficiency-aware roulette (field trained, directions not guided)"
-                }
-                _ => "adjoint roulette (field trained, directions not guided)",
-            }
-            .into(),
+            name: if parallax {
+                name.replacen("guiding", "guiding (parallax)", 1)
+            } else {
+                name.into()
+            },
             update_seconds: self.update_seconds,
             training_samples: self.training_samples,
             nodes: self.field.node_count(),
