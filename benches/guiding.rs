@@ -1,5 +1,6 @@
 //! The cost of path guiding's building blocks, single-threaded: a 16-lobe vMF mixture's `pdf`
-//! and `sample` (what every guided bounce pays, once or twice), one `fit_step` on a 4096-sample
+//! and `sample` (what every guided bounce pays, once or twice), its parallax turn
+//! (`parallax_into`, what a guided bounce in a parallax region pays), one `fit_step` on a 4096-sample
 //! batch (what an update pays per region), and `GuidingField::lookup` in a trained field of a
 //! few hundred leaves (once per bounce).
 //!
@@ -135,6 +136,27 @@ fn guiding(c: &mut Criterion) {
                     .iter()
                     .map(|&(u, u2)| mixture.sample(u, u2))
                     .fold(Vec3::ZERO, |a, w| a + w)
+            })
+        })
+    });
+    // Parallax: the turn a guided vertex of a parallax region makes (every lobe at a finite
+    // distance), for N points.
+    let mut near = mixture.clone();
+    near.set_inv_distances(&[0.5; 16]);
+    let offsets: Vec<Vec3> = (0..N as u64)
+        .map(|i| square_to_uniform_sphere(uniform2(i, 50)) * uniform(i, 51))
+        .collect();
+    group.bench_function("mixture16/parallax", |b| {
+        b.iter_custom(|iters| {
+            time(iters, wall, || {
+                let mut seen = VmfMixture::uniform();
+                offsets
+                    .iter()
+                    .map(|&o| {
+                        near.parallax_into(o, &mut seen);
+                        seen.lobe(0).map_or(0.0, |l| l.mean.x)
+                    })
+                    .sum::<f32>()
             })
         })
     });
