@@ -145,7 +145,8 @@ pub struct GuidingConfig {
     pub min_roughness: f32,
     /// Parallax compensation (Ruppert et al. 2020): each region's lobes learn how far away
     /// their light is, and a vertex sees them turned towards where that light is from its
-    /// own position (see [`crate::guiding::FieldParams::parallax`]).
+    /// own position (see [`crate::guiding::FieldParams::parallax`]). Only with `enabled`:
+    /// roulette alone samples no directions.
     pub parallax: bool,
     /// Try the learned technique against the plain path tracer in one training pass (an
     /// eighth of the pixels plain; time-budgeted renders only) and switch it off for the rest of the render if the plain tracer's

@@ -33,7 +33,7 @@ use super::product::{COSINE_KAPPA, PRUNE};
 use super::samples::{SplitSample, TrainingSample, luminance};
 use super::vmm::{
     DirectionalSample, FitParams, MAX_COMPONENTS, VmfMixture, VmfStatistics,
-    fit_step_with_distances, shift_source,
+    fit_step_with_distances, turned,
 };
 use glam::Vec3;
 use rayon::prelude::*;
@@ -755,7 +755,7 @@ impl Region {
                 if let Some(o) = pivot {
                     let d = s.inv_distance();
                     let (seen, d) = if d > 0.0 {
-                        shift_source(dir.normalize_or_zero(), d, s.position - o).unwrap_or((dir, d))
+                        turned(dir.normalize_or_zero(), d, s.position - o)
                     } else {
                         (dir, 0.0)
                     };

@@ -161,7 +161,7 @@ pub fn shift_source(mean: Vec3, inv_distance: f32, offset: Vec3) -> Option<(Vec3
 
 /// [`shift_source`], or the lobe unchanged where that has no answer.
 #[inline(always)]
-fn turned(mean: Vec3, inv_distance: f32, offset: Vec3) -> (Vec3, f32) {
+pub(crate) fn turned(mean: Vec3, inv_distance: f32, offset: Vec3) -> (Vec3, f32) {
     shift_source(mean, inv_distance, offset).unwrap_or((mean, inv_distance))
 }
 
@@ -443,23 +443,11 @@ impl VmfMixture {
     /// itself keep their mean.
     #[inline]
     pub fn parallax_into(&self, offset: Vec3, m: &mut VmfMixture) {
-        // One pass that copies and turns (this runs at every guided vertex of a region
-        // with parallax: 3% of a guided indirect_room render).
-        m.len = self.len;
         let n = self.len.min(MAX_COMPONENTS);
-        for ((dst, dd), (src, &d)) in m.lobes[..n]
-            .iter_mut()
-            .zip(&mut m.inv_distance[..n])
-            .zip(self.lobes[..n].iter().zip(&self.inv_distance[..n]))
-        {
-            *dst = *src;
-            *dd = d;
-            if d > 0.0 {
-                let (mean, d) = turned(src.mean, d, offset);
-                dst.mean = mean;
-                *dd = d;
-            }
-        }
+        m.len = self.len;
+        m.lobes[..n].copy_from_slice(&self.lobes[..n]);
+        m.inv_distance[..n].copy_from_slice(&self.inv_distance[..n]);
+        m.parallax_in_place(offset);
     }
 
     /// [`Self::parallax_into`] in place.
@@ -473,8 +461,9 @@ impl VmfMixture {
         }
     }
 
-    /// Moves the mixture's pivot by `-offset` (`offset` = old pivot − new pivot) with
-    /// [`Self::parallax_in_place`], and its EM statistics with it: each lobe's direction sum
+    /// Moves the mixture's pivot by `-offset` (`offset` = old pivot − new pivot), turning the
+    /// lobes as [`Self::parallax_in_place`] does, and its EM statistics with it: each lobe's
+    /// direction sum
     /// turns to the new mean keeping its length (its mean cosine), and its inverse-distance
     /// sum follows the new distance. Used when a guiding region's child takes a pivot of its
     /// own.
@@ -937,17 +926,15 @@ fn batch_statistics(
         // total ≥ 1: the largest term is e⁰.
         let scale = w / f64::from(total);
         let d = [f64::from(dir.x), f64::from(dir.y), f64::from(dir.z)];
+        let inv_distance = f64::from(inv_distance);
         for j in 0..k {
             let g = scale * f64::from(log_p[j]);
             b0[j] += g;
             for c in 0..3 {
                 b1[j][c] += g * d[c];
             }
-        }
-        if parallax {
-            let d = f64::from(inv_distance);
-            for j in 0..k {
-                b2[j] += scale * f64::from(log_p[j]) * d;
+            if parallax {
+                b2[j] += g * inv_distance;
             }
         }
     }

@@ -286,7 +286,8 @@ impl GuidingLearner {
             components: g.components,
             split_threshold: g.split_threshold,
             learn_selection: g.selection == crate::config::GuideSelection::Learned,
-            parallax: g.parallax,
+            // Parallax shapes how directions are sampled: nothing to learn without guiding.
+            parallax: g.parallax && g.enabled,
             // Efficiency-aware roulette alone reads no mixture.
             directional: g.enabled
                 || config.roulette() != crate::integrator::RouletteKind::Efficiency,
@@ -821,6 +822,24 @@ mod tests {
             r.sink.end_sample(Vec3::ONE);
         }
         assert_eq!(r.sink.kept_samples, 0);
+    }
+
+    /// Parallax is learnt only where directions are guided: adjoint roulette alone trains the
+    /// field without pivots.
+    #[test]
+    fn parallax_only_with_guiding() {
+        for (enabled, parallax, expected) in [
+            (true, true, true),
+            (true, false, false),
+            (false, true, false),
+        ] {
+            let mut config = Config::default();
+            config.guiding.enabled = enabled;
+            config.guiding.parallax = parallax;
+            config.integrator.rr = crate::integrator::RouletteKind::Adjoint;
+            let l = GuidingLearner::new(&config, (Vec3::ZERO, Vec3::ONE));
+            assert_eq!(l.field.params().parallax, expected, "{enabled} {parallax}");
+        }
     }
 
     /// A training pass's sample buffers go to the next pass's recorders, emptied with their
