@@ -143,6 +143,39 @@ impl Node {
     }
 }
 
+/// Two levels of the kd-tree as one step of the render-time walk (derived from the nodes,
+/// see [`GuidingField::rebuild_views`]). A lookup is a chain of dependent loads and compares:
+/// the binary walk pays a node load, a coordinate load and a compare in series per level,
+/// while a step's three compares (a node's and both its children's) run side by side, so the
+/// chain is about half as long. 16 bytes, four to a cache line: the walk is bound by loads
+/// as much as by compares (three levels per step, 40 bytes with their padding, were slower
+/// than two). The four grandchildren are consecutive steps from the `first` index, so the
+/// next index is computed without another load.
+#[derive(Clone, Copy, Debug)]
+#[repr(C, align(16))]
+struct WideNode {
+    /// Split positions: the node's, its left child's, its right child's.
+    split: [f32; 3],
+    /// Bits 0–24: `first` (the region, for a leaf); 25–30: the three split axes, two bits
+    /// each; 31: leaf.
+    packed: u32,
+}
+
+/// Levels of the kd-tree per [`WideNode`].
+const WIDE_LEVELS: usize = 2;
+/// Mask of `first` in [`WideNode::packed`].
+const WIDE_FIRST: u32 = (1 << 25) - 1;
+const WIDE_LEAF: u32 = 1 << 31;
+
+impl WideNode {
+    fn leaf(region: u32) -> Self {
+        WideNode {
+            split: [0.0; 3],
+            packed: WIDE_LEAF | (region & WIDE_FIRST),
+        }
+    }
+}
+
 /// A leaf of the field: the directional distribution of incident light in a box of space, and
 /// how much light arrives there.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -201,12 +234,15 @@ pub struct Region {
 }
 
 /// The guide of one normal bin: the mixture × cosine product, whether it is one (if not, the
-/// mixture itself), and ∫ mixture · cosine lobe.
+/// mixture itself), and ∫ mixture · cosine lobe. In this order (`repr(C)`): a vertex reads the
+/// flag and the integral first, which then share a cache line with the mixture's first
+/// lobes (after the mixture, 900 bytes on, they were a cache miss of their own).
 #[derive(Clone, Debug)]
+#[repr(C)]
 pub struct CachedProduct {
-    pub mixture: VmfMixture,
     pub is_product: bool,
     pub integral: f32,
+    pub mixture: VmfMixture,
 }
 
 /// What a path vertex reads of a region, packed in one cache-line-aligned record apart from
@@ -807,6 +843,9 @@ pub struct GuidingField {
     /// [`GuidingField::rebuild_caches`]).
     #[serde(skip)]
     views: Vec<RegionView>,
+    /// The tree as [`WideNode`]s for lookups (derived like `views`; empty: walk `nodes`).
+    #[serde(skip)]
+    wide: Vec<WideNode>,
     samples_total: u64,
     updates: u64,
 }
@@ -844,6 +883,7 @@ impl GuidingField {
             max: hi.to_array(),
             nodes: vec![Node::leaf(0)],
             views: vec![RegionView::of(&region)],
+            wide: vec![WideNode::leaf(0)],
             regions: vec![region],
             samples_total: 0,
             updates: 0,
@@ -865,7 +905,7 @@ impl GuidingField {
     /// for a non-finite `p` (or a corrupt deserialised tree).
     #[inline]
     pub fn lookup(&self, p: Vec3) -> Option<&Region> {
-        self.leaf_index(p).and_then(|r| self.regions.get(r))
+        self.find_leaf(p).and_then(|r| self.regions.get(r))
     }
 
     /// [`Self::lookup`] for the path loop: the region's [`RegionView`] (one cache line for
@@ -874,10 +914,48 @@ impl GuidingField {
     /// [`Self::rebuild_caches`].
     #[inline]
     pub fn lookup_view(&self, p: Vec3) -> Option<(&RegionView, &Region)> {
-        let r = self.leaf_index(p)?;
+        let r = self.find_leaf(p)?;
         Some((self.views.get(r)?, self.regions.get(r)?))
     }
 
+    /// The leaf (region index) containing `p`, by the [`WideNode`] walk where it is built,
+    /// else by [`Self::leaf_index`] (the same leaf). Only for reads between updates (the wide
+    /// nodes are rebuilt at the end of every change to the tree).
+    #[inline]
+    fn find_leaf(&self, p: Vec3) -> Option<usize> {
+        if self.wide.is_empty() {
+            return self.leaf_index(p);
+        }
+        if !p.is_finite() {
+            return None;
+        }
+        // Four coordinates, so an axis masked to two bits indexes without a bounds check.
+        let q = p.extend(0.0).to_array();
+        let mut i = 0usize;
+        loop {
+            let n = self.wide.get(i)?;
+            let w = n.packed;
+            let first = (w & WIDE_FIRST) as usize;
+            if w & WIDE_LEAF != 0 {
+                return (first < self.regions.len()).then_some(first);
+            }
+            // All three compares, independent of each other; then the node's picks the
+            // child whose compare counts.
+            let axis = |k: u32| ((w >> (25 + 2 * k)) & 3) as usize;
+            let c0 = q[axis(0)] >= n.split[0];
+            let c1 = q[axis(1)] >= n.split[1];
+            let c2 = q[axis(2)] >= n.split[2];
+            let next = first + 2 * usize::from(c0) + usize::from(if c0 { c2 } else { c1 });
+            // Children always follow their parent; anything else is a corrupt tree.
+            if next <= i {
+                return None;
+            }
+            i = next;
+        }
+    }
+
+    /// The leaf containing `p` by the binary walk over the nodes (the tree as stored; what
+    /// an update routes its samples with while it changes the tree).
     #[inline]
     fn leaf_index(&self, p: Vec3) -> Option<usize> {
         if !p.is_finite() {
@@ -936,6 +1014,71 @@ impl GuidingField {
 
     fn rebuild_views(&mut self) {
         self.views = self.regions.iter().map(RegionView::of).collect();
+        self.wide = self.build_wide().unwrap_or_default();
+    }
+
+    /// The nodes as [`WideNode`]s, breadth first (a wide node's four grandchildren are
+    /// consecutive, so the walk computes the next index). A node above the bottom level
+    /// that is a leaf takes the split −∞ (every finite coordinate is ≥ it) and hands itself
+    /// to both its slots below, so every path through a wide node that reaches it ends in it.
+    /// `None` for a tree that is not well formed (the walk then uses the nodes, which guard
+    /// themselves).
+    fn build_wide(&self) -> Option<Vec<WideNode>> {
+        let nodes = &self.nodes;
+        let mut wide = vec![WideNode::leaf(0)];
+        // (wide slot, node) pairs to fill, in order.
+        let mut queue = std::collections::VecDeque::from([(0usize, 0usize)]);
+        while let Some((slot, root)) = queue.pop_front() {
+            let n = nodes.get(root)?;
+            if n.axis >= LEAF {
+                if n.index > WIDE_FIRST {
+                    return None;
+                }
+                wide[slot] = WideNode::leaf(n.index);
+                continue;
+            }
+            let first = u32::try_from(wide.len())
+                .ok()
+                .filter(|&f| f <= WIDE_FIRST)?;
+            let mut node = WideNode {
+                split: [f32::NEG_INFINITY; 3],
+                packed: first,
+            };
+            // The tree's nodes at heap slots 0..3 of this step, then the four below them.
+            let mut level = vec![root];
+            let mut j = 0;
+            for _ in 0..WIDE_LEVELS {
+                let mut below = Vec::with_capacity(2 * level.len());
+                for &k in &level {
+                    let n = nodes.get(k)?;
+                    if n.axis >= LEAF {
+                        below.extend([k, k]);
+                    } else {
+                        let c = n.index as usize;
+                        // Children follow their parent (as `leaf_index` requires).
+                        if c <= k || c + 1 >= nodes.len() {
+                            return None;
+                        }
+                        node.packed |= n.axis << (25 + 2 * j);
+                        node.split[j] = n.split;
+                        below.extend([c, c + 1]);
+                    }
+                    j += 1;
+                }
+                level = below;
+            }
+            wide[slot] = node;
+            // A well-formed tree gives at most four wide nodes per node; more means nodes
+            // that share children (a corrupt checkpoint), which could expand without bound.
+            if wide.len() > 4 * nodes.len() + 4 {
+                return None;
+            }
+            for k in level {
+                queue.push_back((wide.len(), k));
+                wide.push(WideNode::leaf(0));
+            }
+        }
+        Some(wide)
     }
 
     /// Learns from one batch of samples (see [`GuidingField::update_from`]).
@@ -1141,6 +1284,7 @@ impl GuidingField {
             + self.nodes.capacity() * std::mem::size_of::<Node>()
             + self.regions.capacity() * std::mem::size_of::<Region>()
             + self.views.capacity() * std::mem::size_of::<RegionView>()
+            + self.wide.capacity() * std::mem::size_of::<WideNode>()
             + self
                 .regions
                 .iter()
@@ -1500,6 +1644,88 @@ mod tests {
             relative(mean)
         );
         assert!(relative(mean) < 0.04, "mean {mean} vs {expected}");
+    }
+
+    /// The wide walk of lookups finds the leaf of the binary walk over the stored nodes,
+    /// everywhere: in unbalanced trees (samples crowded into a corner and onto a wall, so
+    /// leaves sit at every depth and wide nodes end in leaves at every level), outside the
+    /// bounds, and on the split planes themselves (where `>=` decides).
+    #[test]
+    fn wide_walk_finds_the_leaf_of_the_binary_walk() {
+        let crowded = |seed: u64| {
+            let mut field = GuidingField::new(Vec3::ZERO, Vec3::ONE, small_params(300));
+            for b in 0..4 {
+                let samples: Vec<_> = batch(seed, b * 6000, 6000, two_halves)
+                    .into_iter()
+                    .enumerate()
+                    .map(|(i, s)| {
+                        let mut p = s.position.powf(3.0);
+                        if i % 3 == 0 {
+                            p.z = 0.3;
+                        }
+                        TrainingSample { position: p, ..s }
+                    })
+                    .collect();
+                field.update(&samples);
+            }
+            field
+        };
+        for (field, uneven) in [
+            (crowded(11), true),
+            (crowded(12), true),
+            (trained_two_halves(), false),
+        ] {
+            assert!(field.leaf_count() > 20, "{}", field.leaf_count());
+            assert!(!field.wide.is_empty());
+            let depths: Vec<u32> = field.regions.iter().map(|r| r.depth()).collect();
+            let residue = |p| depths.iter().any(|&d| d as usize % WIDE_LEVELS == p);
+            assert!(!uneven || (0..WIDE_LEVELS).all(residue), "{depths:?}");
+            let mut points: Vec<Vec3> = (0..20_000)
+                .map(|i| {
+                    let u = Vec3::new(uniform(13, i, 0), uniform(13, i, 1), uniform(13, i, 2));
+                    if i % 2 == 0 {
+                        u.powf(3.0)
+                    } else {
+                        u * 1.4 - Vec3::splat(0.2)
+                    }
+                })
+                .collect();
+            for (k, n) in field
+                .nodes
+                .iter()
+                .enumerate()
+                .filter(|(_, n)| n.axis < LEAF)
+            {
+                let mut p = points[k];
+                p[n.axis as usize] = n.split;
+                points.push(p);
+            }
+            for p in points {
+                assert_eq!(field.find_leaf(p), field.leaf_index(p), "{p}");
+            }
+            assert_eq!(field.find_leaf(Vec3::NAN), None);
+        }
+        // A corrupt tree whose nodes share children (node k's are k + 1 and k + 2: 2^40 paths)
+        // is not expanded; lookups fall back to the guarded binary walk.
+        let mut field = trained_two_halves();
+        let n = 42;
+        field.nodes = (0..n)
+            .map(|k| match k {
+                k if k + 2 < n => Node {
+                    axis: (k % 3) as u32,
+                    split: 0.5,
+                    index: k as u32 + 1,
+                },
+                k => Node::leaf(k + 2 - n),
+            })
+            .collect();
+        field.rebuild_views();
+        assert!(field.wide.is_empty());
+        for i in 0..100 {
+            let p = Vec3::new(uniform(14, i, 0), uniform(14, i, 1), uniform(14, i, 2));
+            assert!(field.lookup(p).is_some());
+            assert_eq!(field.find_leaf(p), field.leaf_index(p));
+        }
     }
 
     #[test]

@@ -176,12 +176,16 @@ pub struct VmfLobe {
     pub weight: f32,
 }
 
-/// A mixture of at most [`MAX_COMPONENTS`] vMF lobes with weights summing to 1, stored in
-/// fixed arrays (structure of arrays, so the density loop streams through them). Always has
+/// A mixture of at most [`MAX_COMPONENTS`] vMF lobes with weights summing to 1, stored in a
+/// fixed array, lobe by lobe (so the density loop streams through its first lines). Always has
 /// at least one lobe, finite parameters, unit means and normalised weights: every constructor
 /// and the fit maintain that, and deserialisation checks it.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(into = "MixtureState", try_from = "MixtureState")]
+// In declaration order: `len`, which every density and sampling loop reads, beside the
+// first lobes (Rust's own layout put it after both arrays, 900 bytes on: a cache line more
+// per guided vertex).
+#[repr(C)]
 pub struct VmfMixture {
     len: usize,
     /// Lobe by lobe (not field by field): a vertex's pdf and sampling read the first `len`
