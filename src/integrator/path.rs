@@ -479,7 +479,7 @@ impl<'a> PathTracer<'a> {
         let u_dir = st.stream.next_2d();
         let sample = scatter.sample(wo, u_lobe, u_dir);
         let mut id = 0;
-        if R::ENABLED {
+        if R::ENABLED && recorder.recording() {
             let at = VertexAt {
                 p: sh.p,
                 ns,

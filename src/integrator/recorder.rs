@@ -224,6 +224,11 @@ impl<S: VertexSink> PathRecorder for IncidentRecorder<S> {
         self.active = self.sink.wants_current();
     }
 
+    #[inline(always)]
+    fn recording(&self) -> bool {
+        self.active
+    }
+
     fn begin_pixel(&mut self, ctx: &super::PathContext) {
         self.sink.begin_pixel(ctx);
         // The sink may decide per pixel (the trial records only the technique's pixels).
