@@ -76,7 +76,8 @@ pub trait Learner: Sync {
 
     /// Will `after_pass` still change anything? While it will, the driver keeps pass sizes on a
     /// fixed schedule (1, 2, 4, … spp) so a render with a sample budget stays a function of
-    /// the seed and the sample count only.
+    /// the seed and the sample count only. Once false it stays false: the driver then runs
+    /// passes without the learner's recorders (see [`Frozen`]) and hands `after_pass` none.
     fn is_learning(&self) -> bool;
 
     /// Learner state for a checkpoint (None: nothing to keep).
@@ -107,5 +108,73 @@ impl Learner for NoLearner {
     fn after_pass(&mut self, _film: &Film, _recorders: Vec<NoRecorder>, _spp: u32) {}
     fn is_learning(&self) -> bool {
         false
+    }
+}
+
+/// A learner that has stopped learning, for the passes after: its tracer configuration and
+/// pixel context (the adjoint window's pixel estimate), with no recorder. The path loop is
+/// then the plain one (`NoRecorder` builds no vertex and makes no call): with the learner's
+/// recorder, even recording nothing, the loop kept its calls and checks, and a guided cornell
+/// render whose trial had switched guiding off rendered 3–10% fewer samples per second than
+/// the plain tracer.
+pub struct Frozen<'a, L>(pub &'a L);
+
+impl<L: Learner> Learner for Frozen<'_, L> {
+    type Recorder = NoRecorder;
+    #[inline]
+    fn recorder(&self, _row: u32) -> NoRecorder {
+        NoRecorder
+    }
+    fn configure<'a>(&'a self, tracer: &mut PathTracer<'a>) {
+        self.0.configure(tracer);
+    }
+    #[inline]
+    fn pixel_estimate(&self, pixel: u32) -> Option<f32> {
+        self.0.pixel_estimate(pixel)
+    }
+    #[inline]
+    fn pixel_plain(&self, pixel: u32) -> bool {
+        self.0.pixel_plain(pixel)
+    }
+    fn after_pass(&mut self, _film: &Film, _recorders: Vec<NoRecorder>, _spp: u32) {}
+    fn is_learning(&self) -> bool {
+        false
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A learner with a pixel context of its own.
+    struct Context;
+    impl Learner for Context {
+        type Recorder = NoRecorder;
+        fn recorder(&self, _row: u32) -> NoRecorder {
+            NoRecorder
+        }
+        fn configure<'a>(&'a self, _tracer: &mut PathTracer<'a>) {}
+        fn pixel_estimate(&self, pixel: u32) -> Option<f32> {
+            (!pixel.is_multiple_of(3)).then_some(pixel as f32 * 0.5)
+        }
+        fn pixel_plain(&self, pixel: u32) -> bool {
+            pixel.is_multiple_of(2)
+        }
+        fn after_pass(&mut self, _film: &Film, _recorders: Vec<NoRecorder>, _spp: u32) {}
+        fn is_learning(&self) -> bool {
+            false
+        }
+    }
+
+    #[test]
+    fn frozen_keeps_the_pixel_context_and_records_nothing() {
+        let inner = Context;
+        let frozen = Frozen(&inner);
+        for pixel in 0..64 {
+            assert_eq!(frozen.pixel_estimate(pixel), inner.pixel_estimate(pixel));
+            assert_eq!(frozen.pixel_plain(pixel), inner.pixel_plain(pixel));
+        }
+        assert!(!frozen.is_learning());
+        const { assert!(!<Frozen<'_, Context> as Learner>::Recorder::ENABLED) };
     }
 }

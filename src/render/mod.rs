@@ -357,17 +357,32 @@ pub fn render_with<L: Learner>(
             pass: passes,
             shard: run.shard,
         };
-        let job = pass::PassJob {
-            plan: &plan,
-            input: &input,
-            learner: &*learner,
-            order: row_order(remaining, planner.seconds_per_sample(), total),
-            abort: &abort,
-        };
+        let order = row_order(remaining, planner.seconds_per_sample(), total);
         // A pass the time budget cut keeps its finished rows (finished work); the render ends
         // there (the pass is not counted, nor learned from).
         let keep_cut = || run.budget.is_some() && !cancel.is_cancelled();
-        let out = match films.run(&run.pool, &job, keep_cut) {
+        let end = if learning {
+            let job = pass::PassJob {
+                plan: &plan,
+                input: &input,
+                learner: &*learner,
+                order,
+                abort: &abort,
+            };
+            films.run(&run.pool, &job, keep_cut)
+        } else {
+            // Nothing learns from this pass: the plain path loop, without recorders.
+            let frozen = learner::Frozen(&*learner);
+            let job = pass::PassJob {
+                plan: &plan,
+                input: &input,
+                learner: &frozen,
+                order,
+                abort: &abort,
+            };
+            films.run(&run.pool, &job, keep_cut).without_recorders()
+        };
+        let out = match end {
             PassEnd::Completed(out) => out,
             PassEnd::Cut(cut) => {
                 counts.add(&cut.counts);

@@ -289,6 +289,22 @@ pub enum PassEnd<R> {
     Dropped(PassFailure),
 }
 
+impl<R> PassEnd<R> {
+    /// The same end with the recorders dropped (as another recorder type, of which there are
+    /// then none): for a pass whose learner had stopped learning.
+    pub fn without_recorders<S>(self) -> PassEnd<S> {
+        match self {
+            PassEnd::Completed(out) => PassEnd::Completed(PassOutput {
+                counts: out.counts,
+                tally: out.tally,
+                recorders: Vec::new(),
+            }),
+            PassEnd::Cut(cut) => PassEnd::Cut(cut),
+            PassEnd::Dropped(failure) => PassEnd::Dropped(failure),
+        }
+    }
+}
+
 /// The render's image, the second film its passes render into, and the image's tally. Only
 /// passes change the image's samples, so the tally (which decides whether a pass may render
 /// in place) cannot go stale.
