@@ -177,3 +177,91 @@ fn cut_and_dropped_passes_leave_the_image_as_they_should() {
         assert_eq!(*f.tally(), *one.tally(), "{what}");
     }
 }
+
+/// A learner that learns from its first `learning` passes only, counting the recorders it
+/// makes and the vertices they see.
+struct FirstPasses {
+    learning: u32,
+    passes: u32,
+    recorders_made: AtomicUsize,
+    vertices: usize,
+    recorders_handed: Vec<usize>,
+}
+
+struct Counting(usize);
+
+impl lodestar::integrator::PathRecorder for Counting {
+    const ENABLED: bool = true;
+    fn record_vertex(
+        &mut self,
+        _parent: Option<lodestar::integrator::VertexId>,
+        _vertex: &lodestar::integrator::PathVertex,
+    ) -> lodestar::integrator::VertexId {
+        self.0 += 1;
+        0
+    }
+    fn end_path(&mut self, _radiance: glam::Vec3) {}
+}
+
+impl lodestar::render::Learner for FirstPasses {
+    type Recorder = Counting;
+    fn recorder(&self, _row: u32) -> Counting {
+        self.recorders_made.fetch_add(1, Ordering::Relaxed);
+        Counting(0)
+    }
+    fn configure<'a>(&'a self, _tracer: &mut lodestar::integrator::PathTracer<'a>) {}
+    fn after_pass(&mut self, _film: &Film, recorders: Vec<Counting>, _spp: u32) {
+        self.recorders_handed.push(recorders.len());
+        self.vertices += recorders.iter().map(|r| r.0).sum::<usize>();
+        if !recorders.is_empty() {
+            self.passes += 1;
+        }
+    }
+    fn is_learning(&self) -> bool {
+        self.passes < self.learning
+    }
+}
+
+/// Once a learner stops learning, the driver renders the passes after without its
+/// recorders (`render::learner::Frozen`): none is made, `after_pass` is handed none, and the
+/// image is the one the same tracer renders without a learner.
+#[test]
+fn passes_after_learning_run_without_the_learners_recorders() {
+    let (mut config, prepared) = prepared();
+    config.render.spp = 15;
+    config.render.threads = 2;
+    let mut learner = FirstPasses {
+        learning: 2,
+        passes: 0,
+        recorders_made: AtomicUsize::new(0),
+        vertices: 0,
+        recorders_handed: Vec::new(),
+    };
+    let r = lodestar::render::render_with(
+        &prepared,
+        &config,
+        lodestar::render::RenderControl::quiet(),
+        &mut learner,
+    );
+    assert!(r.error.is_none(), "{:?}", r.error);
+    // Passes of 1 and 2 spp learning, then at least one more.
+    assert!(r.stats.passes >= 3, "{} passes", r.stats.passes);
+    let rows = H as usize;
+    assert_eq!(learner.recorders_made.into_inner(), 2 * rows);
+    assert_eq!(learner.recorders_handed[..2], [rows, rows]);
+    assert!(learner.recorders_handed[2..].iter().all(|&n| n == 0));
+    // Every camera sample of the two learning passes records at least its first vertex.
+    assert!(
+        learner.vertices >= 3 * (W * H) as usize,
+        "{}",
+        learner.vertices
+    );
+    let plain = lodestar::render::render_with(
+        &prepared,
+        &config,
+        lodestar::render::RenderControl::quiet(),
+        &mut NoLearner,
+    );
+    assert_eq!(r.film.mean(), plain.film.mean());
+    assert_eq!(r.stats.rays.extension, plain.stats.rays.extension);
+}

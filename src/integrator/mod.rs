@@ -132,9 +132,10 @@ pub trait PathRecorder {
     fn ray_hit(&mut self, _id: VertexId, _t: f32, _le: Vec3, _c: Vec3) {}
     /// The camera sample is done; `radiance` is its estimate.
     fn end_path(&mut self, radiance: Vec3);
-    /// Does the current camera sample record its vertices? (A learner that subsamples, or
-    /// has stopped learning, skips most: the path loop then builds no vertex for them, which
-    /// was 2–3% of a render whose learner had stopped.)
+    /// Does the current camera sample record its vertices? (A learner that subsamples its
+    /// training samples skips most camera samples of a pass: the path loop then builds no
+    /// vertex for them. A learner that has stopped gets no recorder at all, see
+    /// `render::learner::Frozen`.)
     #[inline(always)]
     fn recording(&self) -> bool {
         Self::ENABLED

@@ -370,8 +370,8 @@ impl Learner for GuidingLearner {
     fn before_pass(&mut self, camera_samples: u64) {
         self.pass_samples = camera_samples;
         if !self.is_learning() {
-            // Nothing learns from this pass: its recorders record nothing (no cost once
-            // training has stopped or the trial has switched the technique off).
+            // Nothing learns from this pass (the driver runs it without recorders, see
+            // `Frozen`; were one made, it would record nothing).
             self.keep = 0.0;
             return;
         }
