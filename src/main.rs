@@ -720,6 +720,15 @@ fn run_render(args: &RenderArgs) -> Result<(), CliError> {
                         trial_figure(t.technique),
                         trial_figure(t.plain)
                     );
+                    if t.with_splitting.is_some() {
+                        eprintln!(
+                            "{}: splitting {} after the trial (relative variance × seconds per sample roulette only {}, with splitting {})",
+                            l.name,
+                            if t.splitting_off { "kept off" } else { "on" },
+                            trial_figure(t.technique),
+                            trial_figure(t.with_splitting)
+                        );
+                    }
                 }
                 if let Some(p) = stopped {
                     eprintln!(

@@ -421,6 +421,42 @@ fn the_trial_keeps_guiding_where_it_pays_and_only_under_a_time_budget() {
     assert_eq!(room.learner.unwrap().trial, None);
 }
 
+/// With splitting on, a time-budgeted render trains with roulette only until the trial,
+/// which measures splitting in a part of its pixels (so paths split) and whose verdict
+/// follows the two figures. Without splitting there is no such arm and no split.
+#[test]
+fn the_trial_judges_splitting_under_a_time_budget() {
+    let base = [
+        "render.width=48",
+        "render.height=48",
+        "integrator.max_depth=18",
+        "guiding.enabled=true",
+        "render.spp=0",
+        "render.time=3",
+    ];
+    let mut split = base.to_vec();
+    split.push("integrator.splitting=true");
+    let (_, s) = render(&shared("indirect_room", &split));
+    let t = s
+        .learner
+        .expect("a learner ran")
+        .trial
+        .expect("a trial ran");
+    let (without, with) = (t.technique.unwrap(), t.with_splitting.unwrap());
+    assert!(with > 0.0 && without > 0.0, "{t:?}");
+    assert_eq!(t.splitting_off, t.kept && without <= with, "{t:?}");
+    // The trial pass split in its arm.
+    assert!(s.rays.splits > 0, "{:?}", s.rays);
+    let (_, s) = render(&shared("indirect_room", &base));
+    let t = s
+        .learner
+        .expect("a learner ran")
+        .trial
+        .expect("a trial ran");
+    assert_eq!((t.with_splitting, t.splitting_off), (None, false));
+    assert_eq!(s.rays.splits, 0);
+}
+
 /// `lodestar info --checkpoint`: the report of a guided render's field names its regions,
 /// their learned selection probabilities (one count per region) and the training passes.
 #[test]

@@ -192,6 +192,7 @@ fn recorded_incident_radiance_adds_up_to_the_sample() {
                     pass: 0,
                     pixel_estimate: with_window.then_some(0.2),
                     plain: false,
+                    split: false,
                 };
                 let mut counts = Default::default();
                 let r = tracer.li(

@@ -37,6 +37,9 @@ pub struct PathContext {
     /// Render this pixel with the plain tracer (the learner's trial of its technique against
     /// the plain path tracer, [`PathTracer::plain_termination`]).
     pub plain: bool,
+    /// Render this pixel with the technique's splitting, held back elsewhere until the trial
+    /// has judged it ([`PathTracer::split_termination`]).
+    pub split: bool,
 }
 
 /// One scattering vertex of a path, as a recorder sees it.

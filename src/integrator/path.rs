@@ -70,6 +70,10 @@ pub struct PathTracer<'a> {
     /// traced without guide or adjoint under this policy (a learner's trial, see
     /// `render::guiding`). None: every pixel uses this tracer as it is.
     pub plain_termination: Option<Termination>,
+    /// The technique's termination with splitting, for pixels whose context says `split`
+    /// (the trial's judge of splitting, which the other pixels hold back until then). None:
+    /// every pixel uses this tracer's.
+    pub split_termination: Option<Termination>,
     test_alpha: bool,
 }
 
@@ -163,6 +167,7 @@ impl<'a> PathTracer<'a> {
             adjoint: None,
             guide: None,
             plain_termination: None,
+            split_termination: None,
             test_alpha,
         }
     }
@@ -321,9 +326,21 @@ impl<'a> PathTracer<'a> {
                 adjoint: None,
                 guide: None,
                 plain_termination: None,
+                split_termination: None,
                 ..self.clone()
             };
             return plain.li(ray, ctx, stream, counts, recorder);
+        }
+        if ctx.split
+            && let Some(termination) = self.split_termination
+        {
+            let tracer = PathTracer {
+                termination,
+                plain_termination: None,
+                split_termination: None,
+                ..self.clone()
+            };
+            return tracer.li(ray, ctx, stream, counts, recorder);
         }
         let mut out = SampleResult::default();
         let mut acc = Accumulator {

@@ -251,6 +251,29 @@ impl Termination {
         }
     }
 
+    /// Can this policy split paths?
+    pub fn splits(&self) -> bool {
+        match *self {
+            Termination::Window { splitting, .. } | Termination::Efficiency { splitting, .. } => {
+                splitting
+            }
+            _ => false,
+        }
+    }
+
+    /// The same policy with splitting off (roulette only): what the trial measures a
+    /// splitting technique against, and what renders after the trial found splitting does not
+    /// pay.
+    pub fn without_splitting(mut self) -> Self {
+        match &mut self {
+            Termination::Window { splitting, .. } | Termination::Efficiency { splitting, .. } => {
+                *splitting = false
+            }
+            _ => {}
+        }
+        self
+    }
+
     /// Sets the image-level factors of the efficiency-aware policy (no-op for others): the
     /// gain, ε and the mean vertices of a camera sample (which bounds its split trees to
     /// [`EFFICIENCY_TREE_BUDGET`] times that).

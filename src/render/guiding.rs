@@ -38,25 +38,31 @@ pub struct GuidingSink {
     kept_samples: u64,
     kept_vertices: u64,
     decision_vertices: u64,
-    /// Is this the trial pass? Then the sink measures it: per part (0: the learned technique,
-    /// 1: the plain tracer) and for the current pixel.
+    /// Is this the trial pass? Then the sink measures it: per part ([`ARM_TECHNIQUE`],
+    /// [`ARM_PLAIN`], [`ARM_SPLIT`]) and for the current pixel.
     in_trial: bool,
-    trial: [TrialHalf; 2],
+    trial: [TrialHalf; 3],
     pixel: PixelMoments,
 }
 
 /// One pixel's samples in the current pass: count, sum and sum of squares of the luminance,
-/// its estimate from earlier passes, which part of the trial it is in and when its last
-/// sample ended.
+/// its estimate from earlier passes, which part of the trial it is in (its arm) and when its
+/// last sample ended.
 #[derive(Clone, Copy, Default)]
 struct PixelMoments {
     n: u32,
     s1: f64,
     s2: f64,
     estimate: Option<f32>,
-    plain: bool,
+    arm: usize,
     started: Option<Instant>,
 }
+
+/// The trial's parts: the technique (with roulette only, for one that splits), the plain path
+/// tracer, and (for a technique that splits) the technique with its splitting.
+const ARM_TECHNIQUE: usize = 0;
+const ARM_PLAIN: usize = 1;
+const ARM_SPLIT: usize = 2;
 
 /// What a trial pass measured in one half of the pixels: the sum over pixels of the relative
 /// per-sample variance of the pass's own samples (over Ĩ² + ε, relMSE's normalisation), the
@@ -102,7 +108,7 @@ impl GuidingSink {
             kept_vertices: 0,
             decision_vertices: 0,
             in_trial,
-            trial: [TrialHalf::default(); 2],
+            trial: [TrialHalf::default(); 3],
             pixel: PixelMoments::default(),
         };
         s.keep_current = s.draw();
@@ -118,7 +124,7 @@ impl GuidingSink {
             let e = p.estimate.map_or(p.s1 / n, f64::from);
             let r = var / (e * e + crate::compare::metrics::REL_MSE_EPSILON);
             if r.is_finite() {
-                let h = &mut self.trial[p.plain as usize];
+                let h = &mut self.trial[p.arm];
                 h.relative_variance += r;
                 h.pixels += 1;
             }
@@ -182,7 +188,13 @@ impl VertexSink for GuidingSink {
         if self.in_trial {
             self.flush_pixel();
             self.pixel.estimate = ctx.pixel_estimate;
-            self.pixel.plain = ctx.plain;
+            self.pixel.arm = if ctx.plain {
+                ARM_PLAIN
+            } else if ctx.split {
+                ARM_SPLIT
+            } else {
+                ARM_TECHNIQUE
+            };
             self.pixel.started = Some(Instant::now());
             // A plain pixel's samples are not recorded: the plain half's time is then what a
             // plain render's samples cost (recording is a cost of the technique).
@@ -193,7 +205,7 @@ impl VertexSink for GuidingSink {
         if let Some(t) = self.pixel.started {
             // This sample's time: since the pixel's previous sample ended (or it began).
             let now = Instant::now();
-            let h = &mut self.trial[self.pixel.plain as usize];
+            let h = &mut self.trial[self.pixel.arm];
             h.seconds += (now - t).as_secs_f64();
             h.samples += 1;
             self.pixel.started = Some(now);
@@ -206,7 +218,7 @@ impl VertexSink for GuidingSink {
         }
         self.kept_samples += self.keep_current as u64;
         self.counter += 1;
-        self.keep_current = !self.pixel.plain && self.draw();
+        self.keep_current = self.pixel.arm != ARM_PLAIN && self.draw();
     }
 }
 
@@ -254,6 +266,8 @@ pub struct GuidingLearner {
     /// tracer's termination policy; the trial's outcome once decided.
     verify: bool,
     plain_termination: crate::integrator::Termination,
+    /// Does the configured termination split? Then the trial also judges splitting.
+    splits: bool,
     trial: Option<TrialOutcome>,
     /// Worker threads, and the seconds of the last update (the trial charges the technique
     /// that training time per camera sample, in thread-seconds).
@@ -340,6 +354,13 @@ impl GuidingLearner {
                 config.integrator.rr_window,
                 false,
             ),
+            splits: crate::integrator::Termination::new(
+                config.roulette(),
+                config.integrator.rr_depth,
+                config.integrator.rr_window,
+                config.integrator.splitting,
+            )
+            .splits(),
             trial: None,
         }
     }
@@ -357,6 +378,31 @@ impl GuidingLearner {
     /// Has the trial switched the technique off?
     fn plain_won(&self) -> bool {
         self.trial.is_some_and(|t| !t.kept)
+    }
+
+    /// Has the trial kept splitting off (the technique kept, with roulette only)?
+    fn splitting_off(&self) -> bool {
+        self.trial.is_some_and(|t| t.kept && t.splitting_off)
+    }
+
+    /// Is splitting held back, because a trial is still to judge it? Splitting that does not
+    /// pay can cost several times the time per sample and, learned from, skews the roulette's
+    /// statistics (the costs of split trees), so until the trial the technique trains with
+    /// roulette only, and the trial weighs splitting in a part of its pixels. Without a trial
+    /// (a sample budget, `guiding.verify = false`, or training ending before one) it splits
+    /// as configured.
+    fn holds_splitting(&self) -> bool {
+        self.splits && self.verify && self.trial.is_none() && self.is_learning()
+    }
+
+    /// The trial's arm of `pixel`: by a hash of the pixel index, an eighth of the pixels
+    /// plain and, for a technique that splits, three eighths with splitting.
+    fn trial_arm(&self, pixel: u32) -> usize {
+        match mix64(self.seed ^ mix64(u64::from(pixel) | 1 << 40)) & 7 {
+            0 => ARM_PLAIN,
+            1..=3 if self.splits => ARM_SPLIT,
+            _ => ARM_TECHNIQUE,
+        }
     }
 
     pub fn field(&self) -> &GuidingField {
@@ -400,7 +446,8 @@ impl Learner for GuidingLearner {
             tracer.termination = self.plain_termination;
             return;
         }
-        if self.trial_due() {
+        let trial = self.trial_due();
+        if trial {
             tracer.plain_termination = Some(self.plain_termination);
         }
         if self.field.updates() > 0 {
@@ -419,13 +466,27 @@ impl Learner for GuidingLearner {
         tracer
             .termination
             .set_efficiency(self.gain, self.epsilon, self.mean_vertices);
+        if self.splitting_off() {
+            tracer.termination = tracer.termination.without_splitting();
+        } else if self.holds_splitting() {
+            if trial {
+                tracer.split_termination = Some(tracer.termination);
+            }
+            tracer.termination = tracer.termination.without_splitting();
+        }
     }
 
     fn pixel_plain(&self, pixel: u32) -> bool {
         // An eighth of the pixels: enough to measure (8k at 256²), and the pass loses
         // little where the technique is the better one (a plain pixel there costs several
         // times a guided one's variance).
-        self.trial_due() && mix64(self.seed ^ mix64(u64::from(pixel) | 1 << 40)) & 7 == 0
+        self.trial_due() && self.trial_arm(pixel) == ARM_PLAIN
+    }
+
+    fn pixel_split(&self, pixel: u32) -> bool {
+        // Three eighths: the arm that judges splitting is the technique's own (recorded, so
+        // the field also learns from split paths before it decides).
+        self.trial_due() && self.splits && self.trial_arm(pixel) == ARM_SPLIT
     }
 
     fn pixel_estimate(&self, pixel: u32) -> Option<f32> {
@@ -441,28 +502,25 @@ impl Learner for GuidingLearner {
         }
         let t0 = Instant::now();
         if self.trial_due() {
-            let mut halves = [TrialHalf::default(); 2];
+            let mut arms = [TrialHalf::default(); 3];
             for r in &mut recorders {
                 r.sink.flush_pixel();
-                halves[0].add(&r.sink.trial[0]);
-                halves[1].add(&r.sink.trial[1]);
+                for (arm, h) in arms.iter_mut().zip(&r.sink.trial) {
+                    arm.add(h);
+                }
             }
             let training = self.last_update_seconds * self.threads as f64
-                / (halves[0].samples + halves[1].samples).max(1) as f64;
-            let (technique, plain) = (
-                halves[0].inefficiency(training),
-                halves[1].inefficiency(0.0),
-            );
-            let kept = match (technique, plain) {
-                (Some(t), Some(p)) => t <= p,
-                _ => true,
-            };
-            self.trial = Some(TrialOutcome {
-                pass: self.passes + 1,
+                / arms.iter().map(|a| a.samples).sum::<u64>().max(1) as f64;
+            let technique = arms[ARM_TECHNIQUE].inefficiency(training);
+            let plain = arms[ARM_PLAIN].inefficiency(0.0);
+            let with_splitting = arms[ARM_SPLIT].inefficiency(training);
+            self.trial = Some(decide_trial(
+                self.passes + 1,
                 technique,
                 plain,
-                kept,
-            });
+                with_splitting,
+            ));
+            let kept = self.trial.is_some_and(|t| t.kept);
             if !kept {
                 // The plain path tracer renders the rest: nothing more to learn.
                 self.passes += 1;
@@ -601,6 +659,36 @@ impl Learner for GuidingLearner {
             stopped_after: self.stopped_after,
             trial: self.trial,
         })
+    }
+}
+
+/// The trial's verdict from each arm's relative variance × cost per camera sample (lower is
+/// better; None: too few pixels to tell): the technique stays unless the plain tracer beats
+/// the better of its arms (roulette only, and with splitting where it splits), and splitting
+/// stays off unless its arm is the better (an arm too small to judge keeps it as
+/// configured).
+fn decide_trial(
+    pass: u32,
+    technique: Option<f64>,
+    plain: Option<f64>,
+    with_splitting: Option<f64>,
+) -> TrialOutcome {
+    let splitting_off = matches!((technique, with_splitting), (Some(t), Some(s)) if t <= s);
+    let best = match (technique, with_splitting) {
+        (Some(t), Some(s)) => Some(t.min(s)),
+        (t, s) => t.or(s),
+    };
+    let kept = match (best, plain) {
+        (Some(t), Some(p)) => t <= p,
+        _ => true,
+    };
+    TrialOutcome {
+        pass,
+        technique,
+        plain,
+        kept,
+        with_splitting,
+        splitting_off: kept && splitting_off,
     }
 }
 
@@ -751,6 +839,7 @@ mod tests {
             pass: 3,
             pixel_estimate: Some(2.0),
             plain,
+            split: false,
         };
         // Only the technique's samples are recorded (wanted).
         sink.begin_pixel(&ctx(0, false));
@@ -770,7 +859,8 @@ mod tests {
         assert!(sink.wants_current());
         sink.flush_pixel();
         assert_eq!(sink.kept_samples, 2);
-        let [t, p] = sink.trial;
+        let [t, p, n] = sink.trial;
+        assert_eq!((n.pixels, n.samples), (0, 0));
         assert!((t.relative_variance - 2.0 / 4.01).abs() < 1e-9, "{t:?}");
         assert_eq!((t.pixels, t.samples), (1, 2));
         assert_eq!((p.relative_variance, p.pixels, p.samples), (0.0, 1, 4));
@@ -873,6 +963,121 @@ mod tests {
         assert!(l.sample_buffers.lock().unwrap().is_empty());
     }
 
+    /// The verdict: the plain tracer must beat the better of the technique's arms to switch
+    /// it off, and splitting comes on only where its arm beat roulette alone (and the
+    /// technique stays).
+    #[test]
+    fn the_trial_decides_technique_and_splitting() {
+        let d = |t, p, s| decide_trial(4, t, p, s);
+        // Without a splitting arm: as before.
+        let v = d(Some(2.0), Some(1.0), None);
+        assert!(!v.kept && !v.splitting_off);
+        let v = d(Some(1.0), Some(2.0), None);
+        assert!(v.kept && !v.splitting_off);
+        // Splitting pays: kept, splitting on.
+        let v = d(Some(2.0), Some(3.0), Some(1.0));
+        assert!(v.kept && !v.splitting_off, "{v:?}");
+        // Roulette alone is best: kept, splitting off.
+        let v = d(Some(1.0), Some(3.0), Some(2.0));
+        assert!(v.kept && v.splitting_off, "{v:?}");
+        // Roulette alone loses to plain, splitting beats it: kept, with splitting.
+        let v = d(Some(4.0), Some(3.0), Some(2.0));
+        assert!(v.kept && !v.splitting_off, "{v:?}");
+        // Splitting loses to plain, roulette alone beats it: kept without splitting.
+        let v = d(Some(2.0), Some(3.0), Some(4.0));
+        assert!(v.kept && v.splitting_off, "{v:?}");
+        // Both arms lose to plain: off.
+        let v = d(Some(4.0), Some(1.0), Some(2.0));
+        assert!(!v.kept && !v.splitting_off, "{v:?}");
+        // An arm too small to judge: the other decides, splitting as configured.
+        let v = d(None, Some(1.0), Some(2.0));
+        assert!(!v.kept && !v.splitting_off, "{v:?}");
+        let v = d(Some(2.0), Some(3.0), None);
+        assert!(v.kept && !v.splitting_off, "{v:?}");
+        assert_eq!(d(Some(1.0), Some(2.0), Some(3.0)).with_splitting, Some(3.0));
+    }
+
+    /// With splitting on and a trial to come, the technique trains with roulette only; the
+    /// trial pass renders three eighths of the pixels with splitting (through the tracer's
+    /// `split_termination`), and its verdict configures every later pass's tracer. Without
+    /// a trial (a sample budget) splitting runs from the start.
+    #[test]
+    fn the_trial_arms_and_the_splitting_verdict_configure_the_tracer() {
+        let config = |extra: &[&str]| {
+            let mut b = crate::config::ConfigBuilder::new();
+            let file = concat!(
+                "scene.file=\"",
+                env!("CARGO_MANIFEST_DIR"),
+                "/scenes/cornell.gltf\""
+            );
+            for s in [
+                file,
+                "render.width=8",
+                "render.height=8",
+                "guiding.enabled=true",
+            ]
+            .iter()
+            .chain(&["integrator.rr=\"efficiency\""])
+            .chain(extra)
+            {
+                b.set(s).unwrap();
+            }
+            b.build().unwrap()
+        };
+        let timed = ["render.spp=0", "render.time=10"];
+        let plain = config(&timed);
+        let splitting = config(&[&timed[..], &["integrator.splitting=true"]].concat());
+        let sample_budget = config(&["render.spp=16", "integrator.splitting=true"]);
+        let prepared = crate::render::prepare(&splitting).unwrap();
+        let bounds = prepared.scene.mesh.bounds();
+        let configured = |l: &GuidingLearner, config: &Config| {
+            let mut tracer = prepared.tracer(config);
+            l.configure(&mut tracer);
+            (
+                tracer.termination.splits(),
+                tracer.split_termination.map(|t| t.splits()),
+            )
+        };
+        // A sample budget: no trial, splitting from the first pass.
+        let l = GuidingLearner::new(&sample_budget, bounds);
+        assert_eq!(configured(&l, &sample_budget), (true, None));
+        for (config, splits) in [(&plain, false), (&splitting, true)] {
+            let mut l = GuidingLearner::new(config, bounds);
+            // Training before the trial: roulette only.
+            assert_eq!(configured(&l, config), (false, None));
+            l.passes = TRIAL_MIN_PASSES;
+            l.training_samples = STOP_MIN_REGIONS * l.split_threshold as u64;
+            assert!(l.trial_due());
+            let (mut p, mut n) = (0, 0);
+            for pixel in 0..65536 {
+                let (is_plain, split) = (l.pixel_plain(pixel), l.pixel_split(pixel));
+                assert!(!(is_plain && split));
+                p += is_plain as u32;
+                n += split as u32;
+            }
+            assert!((f64::from(p) / 65536.0 - 0.125).abs() < 0.01, "{p}");
+            if splits {
+                assert!((f64::from(n) / 65536.0 - 0.375).abs() < 0.01, "{n}");
+            } else {
+                assert_eq!(n, 0);
+            }
+            // The trial pass: the split arm splits, the rest does not.
+            assert_eq!(configured(&l, config), (false, splits.then_some(true)));
+            // A verdict against splitting: later passes do not split, and have no arms.
+            l.trial = Some(decide_trial(4, Some(1.0), Some(3.0), splits.then_some(2.0)));
+            assert_eq!(l.splitting_off(), splits);
+            assert!(!l.trial_due() && !l.pixel_split(1));
+            assert_eq!(configured(&l, config), (false, None));
+            // A verdict for splitting: later passes split.
+            l.trial = Some(decide_trial(4, Some(2.0), Some(3.0), splits.then_some(1.0)));
+            assert_eq!(configured(&l, config), (splits, None));
+        }
+        // Training that ends before a trial could run splits as configured.
+        let mut l = GuidingLearner::new(&splitting, bounds);
+        l.stopped_after = Some(2);
+        assert_eq!(configured(&l, &splitting), (true, None));
+    }
+
     #[test]
     fn trial_pass_renders_an_eighth_of_the_pixels_plain() {
         let mut config = Config::default();
@@ -897,6 +1102,8 @@ mod tests {
                 technique: Some(2.0),
                 plain: Some(1.0),
                 kept: false,
+                with_splitting: None,
+                splitting_off: false,
             });
             assert!(!l.trial_due() && !l.pixel_plain(1) && l.plain_won());
         }

@@ -43,6 +43,14 @@ pub struct TrialOutcome {
     pub plain: Option<f64>,
     /// Did the technique stay on? (Off: the plain path tracer renders the rest.)
     pub kept: bool,
+    /// For a technique that splits (held back until the trial): relative variance × cost per
+    /// camera sample of a part of the technique's pixels rendered with splitting (None: no
+    /// such part, or too few pixels); `technique` is then the technique with roulette only.
+    #[serde(default)]
+    pub with_splitting: Option<f64>,
+    /// Does splitting stay off after the trial (roulette alone was the more efficient)?
+    #[serde(default)]
+    pub splitting_off: bool,
 }
 
 /// A technique that learns between passes.
@@ -67,6 +75,12 @@ pub trait Learner: Sync {
     /// Does `pixel` render with the plain path tracer in the coming pass (a trial of the
     /// learned technique against it)?
     fn pixel_plain(&self, _pixel: u32) -> bool {
+        false
+    }
+
+    /// Does `pixel` render with the technique's splitting in the coming pass (the trial's
+    /// judge of splitting, which the other pixels hold back until then)?
+    fn pixel_split(&self, _pixel: u32) -> bool {
         false
     }
 
@@ -136,6 +150,10 @@ impl<L: Learner> Learner for Frozen<'_, L> {
     fn pixel_plain(&self, pixel: u32) -> bool {
         self.0.pixel_plain(pixel)
     }
+    #[inline]
+    fn pixel_split(&self, pixel: u32) -> bool {
+        self.0.pixel_split(pixel)
+    }
     fn after_pass(&mut self, _film: &Film, _recorders: Vec<NoRecorder>, _spp: u32) {}
     fn is_learning(&self) -> bool {
         false
@@ -160,6 +178,9 @@ mod tests {
         fn pixel_plain(&self, pixel: u32) -> bool {
             pixel.is_multiple_of(2)
         }
+        fn pixel_split(&self, pixel: u32) -> bool {
+            pixel % 4 == 1
+        }
         fn after_pass(&mut self, _film: &Film, _recorders: Vec<NoRecorder>, _spp: u32) {}
         fn is_learning(&self) -> bool {
             false
@@ -173,6 +194,7 @@ mod tests {
         for pixel in 0..64 {
             assert_eq!(frozen.pixel_estimate(pixel), inner.pixel_estimate(pixel));
             assert_eq!(frozen.pixel_plain(pixel), inner.pixel_plain(pixel));
+            assert_eq!(frozen.pixel_split(pixel), inner.pixel_split(pixel));
         }
         assert!(!frozen.is_learning());
         const { assert!(!<Frozen<'_, Context> as Learner>::Recorder::ENABLED) };

@@ -825,6 +825,7 @@ pub fn trace_pixel_with<L: Learner, R: crate::integrator::PathRecorder>(
         pass: 0,
         pixel_estimate: learner.pixel_estimate(pixel),
         plain: learner.pixel_plain(pixel),
+        split: learner.pixel_split(pixel),
     };
     let mut counts = RayCounts::default();
     pass::trace_sample(&input, size, (x, y), index, &ctx, &mut counts, recorder).radiance

@@ -156,6 +156,7 @@ fn render_row<L: Learner>(
             pass: input.pass,
             pixel_estimate: job.learner.pixel_estimate(pixel),
             plain: job.learner.pixel_plain(pixel),
+            split: job.learner.pixel_split(pixel),
         };
         recorder.begin_pixel(&ctx);
         for _ in 0..job.plan.samples_of(start + x) {
