@@ -705,10 +705,13 @@ fn run_render(args: &RenderArgs) -> Result<(), CliError> {
         );
         match (l.trial, l.stopped_after) {
             (Some(t), _) if !t.kept => eprintln!(
-                "{}: switched off after the trial in pass {}: the plain path tracer was more efficient (relative variance × seconds per sample {} vs {}); the plain tracer rendered the rest",
+                "{}: switched off after the trial in pass {}: the plain path tracer was more efficient (relative variance × seconds per sample {}{} vs {}); the plain tracer rendered the rest",
                 l.name,
                 t.pass,
                 trial_figure(t.technique),
+                t.with_splitting
+                    .map(|v| format!(", with splitting {}", trial_figure(Some(v))))
+                    .unwrap_or_default(),
                 trial_figure(t.plain)
             ),
             (trial, stopped) => {
