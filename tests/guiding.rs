@@ -434,25 +434,23 @@ fn the_trial_judges_splitting_under_a_time_budget() {
         "render.spp=0",
         "render.time=3",
     ];
+    let trial_of = |s: &lodestar::render::RenderStats| {
+        s.learner
+            .as_ref()
+            .and_then(|l| l.trial)
+            .expect("a learner ran a trial")
+    };
     let mut split = base.to_vec();
     split.push("integrator.splitting=true");
     let (_, s) = render(&shared("indirect_room", &split));
-    let t = s
-        .learner
-        .expect("a learner ran")
-        .trial
-        .expect("a trial ran");
+    let t = trial_of(&s);
     let (without, with) = (t.technique.unwrap(), t.with_splitting.unwrap());
     assert!(with > 0.0 && without > 0.0, "{t:?}");
     assert_eq!(t.splitting_off, t.kept && without <= with, "{t:?}");
     // The trial pass split in its arm.
     assert!(s.rays.splits > 0, "{:?}", s.rays);
     let (_, s) = render(&shared("indirect_room", &base));
-    let t = s
-        .learner
-        .expect("a learner ran")
-        .trial
-        .expect("a trial ran");
+    let t = trial_of(&s);
     assert_eq!((t.with_splitting, t.splitting_off), (None, false));
     assert_eq!(s.rays.splits, 0);
 }

@@ -318,24 +318,18 @@ impl<'a> PathTracer<'a> {
         counts: &mut RayCounts,
         recorder: &mut R,
     ) -> SampleResult {
-        if ctx.plain
-            && let Some(termination) = self.plain_termination
-        {
-            let plain = PathTracer {
-                termination,
-                adjoint: None,
-                guide: None,
-                plain_termination: None,
-                split_termination: None,
-                ..self.clone()
-            };
-            return plain.li(ray, ctx, stream, counts, recorder);
-        }
-        if ctx.split
-            && let Some(termination) = self.split_termination
-        {
+        // A learner's trial: the plain tracer's pixels (no guide, no adjoint) and those of
+        // the technique with its splitting run on a tracer with that termination.
+        let arm = match (ctx.plain, ctx.split) {
+            (true, _) => self.plain_termination.map(|t| (t, true)),
+            (false, true) => self.split_termination.map(|t| (t, false)),
+            (false, false) => None,
+        };
+        if let Some((termination, plain)) = arm {
             let tracer = PathTracer {
                 termination,
+                adjoint: self.adjoint.filter(|_| !plain),
+                guide: self.guide.filter(|_| !plain),
                 plain_termination: None,
                 split_termination: None,
                 ..self.clone()

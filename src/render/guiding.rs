@@ -486,7 +486,7 @@ impl Learner for GuidingLearner {
     fn pixel_split(&self, pixel: u32) -> bool {
         // Three eighths: the arm that judges splitting is the technique's own (recorded, so
         // the field also learns from split paths before it decides).
-        self.trial_due() && self.splits && self.trial_arm(pixel) == ARM_SPLIT
+        self.trial_due() && self.trial_arm(pixel) == ARM_SPLIT
     }
 
     fn pixel_estimate(&self, pixel: u32) -> Option<f32> {
