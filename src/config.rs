@@ -441,6 +441,9 @@ pub struct IntegratorConfig {
     /// `uniform`, `power`, `bvh`, or `auto` (the lowest cost × second moment in a
     /// deterministic pilot: [`crate::light::sampler::choice`]).
     pub light_sampler: LightSamplerKind,
+    /// `independent` or `sobol` (Owen-scrambled Sobol' points for the camera and the first
+    /// bounces: [`crate::sampling::sobol`]).
+    pub sampler: crate::sampling::sobol::SamplerKind,
 }
 
 #[derive(Clone, Debug, PartialEq, Deserialize, Serialize)]
@@ -507,6 +510,7 @@ impl Default for IntegratorConfig {
             splitting: false,
             rr_window: 5.0,
             light_sampler: LightSamplerKind::Auto,
+            sampler: crate::sampling::sobol::SamplerKind::Sobol,
         }
     }
 }

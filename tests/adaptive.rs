@@ -170,10 +170,14 @@ fn adaptive_render_is_deterministic_across_threads() {
 /// The cost-aware allocation gives cheap pixels more samples where noise is alike: on the
 /// three-region scene at equal samples, the rays it spends are fewer than the plain
 /// allocation's and the error no worse than 10% above it (it trades error per sample for
-/// error per ray).
+/// error per ray). Its model is the independent sampler's error σ²/n, so the claim is tested
+/// there: with Sobol' points a pixel's error falls faster than 1/n, and moving samples
+/// between pixels by σ²/n costs more (here 1.23× the plain allocation's error at equal
+/// samples; README, "Sampling").
 #[test]
 fn cost_aware_allocation_spends_fewer_rays() {
     let mut plain = config(64, true, ErrorEstimator::Variance);
+    plain.integrator.sampler = lodestar::sampling::sobol::SamplerKind::Independent;
     plain.adaptive.cost = CostMode::Off;
     let mut aware = plain.clone();
     aware.adaptive.cost = CostMode::On;

@@ -48,6 +48,7 @@ fn run(
         tracer: &tracer,
         camera: &prepared.camera,
         seed: 7,
+        qmc_dimensions: 0,
         pass,
         shard: lodestar::shard::Shard::WHOLE,
     };

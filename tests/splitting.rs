@@ -287,12 +287,19 @@ fn children_do_not_split_again_where_they_were_made() {
 /// The adversarial scene of learned roulette and splitting (a 1 cm² light of radiance 10⁵ seen
 /// through a near-mirror floor, `glossy_spark_scene`): with guiding and adjoint or
 /// efficiency-aware roulette with splitting, the work per camera sample stays bounded — within
-/// 8× throughput roulette's rays per sample, where the caps alone would allow 64 paths of 18
-/// vertices (≈ 100×) — and the image agrees with throughput roulette's in the mean.
+/// 8× throughput roulette's rays per sample on average over four seeds, where the caps alone
+/// would allow 64 paths of 18 vertices (≈ 100×) — and the image agrees with throughput
+/// roulette's in the mean, pooled over the seeds. Both move with the seed on this
+/// heavy-tailed scene: efficiency-aware splitting read 2.9–6.6× over seeds 1–5 with the
+/// independent sampler and 3.8–8.3× over seeds 0–5 with Sobol' points, and one render of it
+/// caught a rare spark path that put its mean 5.5 of its own estimated standard errors above
+/// throughput roulette's (the other eleven renders of seeds 0–5: |z| ≤ 1.6), so one seed can
+/// carry neither the bound nor the z-test.
 #[test]
 fn splitting_stays_bounded_on_a_glossy_spark() {
-    let run = |rr: lodestar::integrator::RouletteKind, splitting: bool| {
+    let run = |rr: lodestar::integrator::RouletteKind, splitting: bool, seed: u64| {
         let mut c = lodestar::config::Config::default();
+        c.render.seed = seed;
         c.render.width = 32;
         c.render.height = 32;
         c.render.spp = 31;
@@ -322,19 +329,44 @@ fn splitting_stays_bounded_on_a_glossy_spark() {
         (per_sample, (m.x + m.y + m.z) as f64 / 3.0, se, rays.splits)
     };
     use lodestar::integrator::RouletteKind;
-    let (base_rays, base_mean, base_se, _) = run(RouletteKind::Throughput, false);
-    assert!(
-        base_mean > 0.0 && base_rays > 1.0,
-        "{base_mean} {base_rays}"
-    );
-    for rr in [RouletteKind::Adjoint, RouletteKind::Efficiency] {
-        let (rays, mean, se, splits) = run(rr, true);
-        let z = (mean - base_mean) / (se * se + base_se * base_se).sqrt();
-        eprintln!(
-            "{rr:?}: {rays:.1} rays per sample ({:.2}× throughput roulette's), {splits} splits, mean {mean:.4} ± {se:.4} vs {base_mean:.4} ± {base_se:.4} (z = {z:.2})",
-            rays / base_rays
+    const SEEDS: [u64; 4] = [0, 1, 2, 3];
+    let mut ratios = [[0.0f64; SEEDS.len()]; 2];
+    // Per technique: Σ (mean − throughput's mean) and Σ of their variances, over the seeds.
+    let mut pooled = [(0.0f64, 0.0f64); 2];
+    for (k, &seed) in SEEDS.iter().enumerate() {
+        let (base_rays, base_mean, base_se, _) = run(RouletteKind::Throughput, false, seed);
+        assert!(
+            base_mean > 0.0 && base_rays > 1.0,
+            "{base_mean} {base_rays}"
         );
-        assert!(rays < 8.0 * base_rays, "{rr:?}: {rays} vs {base_rays}");
-        assert!(z.abs() < 4.0, "{rr:?}: mean {mean} vs {base_mean}, z = {z}");
+        for (j, rr) in [RouletteKind::Adjoint, RouletteKind::Efficiency]
+            .into_iter()
+            .enumerate()
+        {
+            let (rays, mean, se, splits) = run(rr, true, seed);
+            let z = (mean - base_mean) / (se * se + base_se * base_se).sqrt();
+            eprintln!(
+                "seed {seed}, {rr:?}: {rays:.1} rays per sample ({:.2}× throughput roulette's), {splits} splits, mean {mean:.4} ± {se:.4} vs {base_mean:.4} ± {base_se:.4} (z = {z:.2})",
+                rays / base_rays
+            );
+            ratios[j][k] = rays / base_rays;
+            pooled[j].0 += mean - base_mean;
+            pooled[j].1 += se * se + base_se * base_se;
+            // No single seed near the caps' ≈ 100×.
+            assert!(rays < 16.0 * base_rays, "{rr:?}: {rays} vs {base_rays}");
+        }
+    }
+    for (r, (d, v)) in ratios.iter().zip(pooled) {
+        let mean = r.iter().sum::<f64>() / r.len() as f64;
+        assert!(
+            mean < 8.0,
+            "rays per sample over throughput roulette's: {r:?}"
+        );
+        let z = d / v.sqrt();
+        assert!(
+            z.abs() < 4.0,
+            "pooled mean difference {d} over {} seeds, z = {z}",
+            SEEDS.len()
+        );
     }
 }

@@ -96,6 +96,20 @@ pub const CAMERA_DIMENSIONS: u32 = 2;
 /// split keeps the layout on its own branched stream.
 pub const BOUNCE_DIMENSIONS: u32 = 7;
 
+/// Bounces whose dimensions come from Sobol' points with `integrator.sampler = "sobol"` (the
+/// camera's come from them too): stratification pays most in the first bounces (the direct
+/// light and the first indirect bounce of every pixel) and costs a few integer operations per
+/// draw, so deeper bounces keep the cheaper independent numbers.
+pub const SOBOL_BOUNCES: u32 = 1;
+
+/// The leading dimensions of a camera sample that come from Sobol' points.
+pub fn qmc_dimensions(sampler: crate::sampling::sobol::SamplerKind) -> u32 {
+    match sampler {
+        crate::sampling::sobol::SamplerKind::Independent => 0,
+        crate::sampling::sobol::SamplerKind::Sobol => bounce_dimension(SOBOL_BOUNCES),
+    }
+}
+
 /// First dimension of the block of the bounce at `depth`.
 #[inline]
 pub fn bounce_dimension(depth: u32) -> u32 {

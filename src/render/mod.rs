@@ -354,6 +354,7 @@ pub fn render_with<L: Learner>(
             tracer: &tracer,
             camera: &prepared.camera,
             seed: config.render.seed,
+            qmc_dimensions: crate::integrator::path::qmc_dimensions(config.integrator.sampler),
             pass: passes,
             shard: run.shard,
         };
@@ -816,6 +817,7 @@ pub fn trace_pixel_with<L: Learner, R: crate::integrator::PathRecorder>(
         tracer: &tracer,
         camera: &prepared.camera,
         seed: config.render.seed,
+        qmc_dimensions: crate::integrator::path::qmc_dimensions(config.integrator.sampler),
         pass: 0,
         shard: Shard::WHOLE,
     };

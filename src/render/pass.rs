@@ -86,6 +86,8 @@ pub struct PassInput<'a> {
     pub tracer: &'a PathTracer<'a>,
     pub camera: &'a Camera,
     pub seed: u64,
+    /// Leading dimensions of a camera sample drawn from Sobol' points (0: none).
+    pub qmc_dimensions: u32,
     pub pass: u32,
     /// The render's shard: a pixel's k-th sample here is sample `shard.sample_index(k)`.
     pub shard: crate::shard::Shard,
@@ -423,7 +425,7 @@ pub fn trace_sample<R: PathRecorder>(
     counts: &mut RayCounts,
     recorder: &mut R,
 ) -> SampleResult {
-    let mut stream = SampleStream::new(input.seed, y * w + x, index);
+    let mut stream = SampleStream::with_qmc(input.seed, y * w + x, index, input.qmc_dimensions);
     let jitter = stream.next_2d();
     let (o, d) =
         input

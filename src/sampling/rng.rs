@@ -40,17 +40,57 @@ pub fn hash_to_unit(words: &[u32]) -> f32 {
 pub struct SampleStream {
     key: u64,
     dimension: u32,
+    /// Dimensions below this come from Owen-scrambled Sobol' points
+    /// ([`crate::sampling::sobol`]) at the sample's index; 0: every dimension is independent.
+    qmc_dimensions: u32,
+    /// The sample index, bit-reversed (what the Sobol' draws take).
+    reversed_index: u32,
+    /// The pixel's key under the seed (the Sobol' draws' scrambles are per pixel and
+    /// dimension, the same for every sample of the pixel).
+    pixel_key: u64,
 }
 
 impl SampleStream {
-    /// The stream for sample `sample_index` of pixel `pixel` under `seed`.
+    /// The stream for sample `sample_index` of pixel `pixel` under `seed`, every dimension
+    /// independent.
     #[inline]
     pub fn new(seed: u64, pixel: u32, sample_index: u32) -> Self {
+        Self::with_qmc(seed, pixel, sample_index, 0)
+    }
+
+    /// [`Self::new`] whose first `qmc_dimensions` dimensions are Owen-scrambled Sobol'
+    /// points: a pixel's samples are then stratified against each other in every draw of
+    /// those dimensions (a 2D draw's first 2^m samples form a (0, m, 2)-net), each sample
+    /// still uniform on its own. The later dimensions are those of [`Self::new`].
+    #[inline]
+    pub fn with_qmc(seed: u64, pixel: u32, sample_index: u32, qmc_dimensions: u32) -> Self {
+        let seed_key = mix64(seed ^ 0x9e37_79b9_7f4a_7c15);
         let key = mix64(
-            mix64(seed ^ 0x9e37_79b9_7f4a_7c15)
+            seed_key
                 ^ ((pixel as u64) << 32 | sample_index as u64).wrapping_mul(0xd6e8_feb8_6659_fd93),
         );
-        Self { key, dimension: 0 }
+        let pixel_key = if qmc_dimensions > 0 {
+            mix64(seed_key ^ (pixel as u64).wrapping_mul(0xa076_1d64_78bd_642f))
+        } else {
+            0
+        };
+        Self {
+            key,
+            dimension: 0,
+            qmc_dimensions,
+            reversed_index: sample_index.reverse_bits(),
+            pixel_key,
+        }
+    }
+
+    /// The Sobol' draws' seeds for the draw at dimension `d` (index shuffle and first
+    /// scramble; second scramble).
+    #[inline(always)]
+    fn qmc_seeds(&self, d: u32) -> (u64, u32) {
+        let s = mix64(self.pixel_key ^ u64::from(d).wrapping_mul(0x9e37_79b9_7f4a_7c15));
+        // The third seed from the same 64 bits by one odd multiply (a bijection whose top
+        // half depends on every bit): the scramble hashes it further.
+        (s, (s.wrapping_mul(0xe703_7ed1_a0b4_28db) >> 32) as u32)
     }
 
     /// Jumps to a given dimension (so the integrator can give each bounce a fixed block).
@@ -72,23 +112,41 @@ impl SampleStream {
     #[inline]
     pub fn branch(&self, k: u32) -> Self {
         let salt = ((k as u64) << 32 | self.dimension as u64) ^ 0x632b_e59b_d9b4_e019;
+        // A child continues on independent numbers: the Sobol' points stratify the samples
+        // of a pixel, not the children of one vertex.
         Self {
             key: mix64(self.key ^ mix64(salt)),
             dimension: self.dimension,
+            qmc_dimensions: 0,
+            reversed_index: 0,
+            pixel_key: 0,
         }
     }
 
     /// Next uniform value in [0, 1).
     #[inline(always)]
     pub fn next_1d(&mut self) -> f32 {
-        let d = self.dimension as u64;
+        let d = self.dimension;
         self.dimension = self.dimension.wrapping_add(1);
-        to_unit_f32(mix64(self.key ^ d.wrapping_mul(0x9e37_79b9_7f4a_7c15)))
+        if d < self.qmc_dimensions {
+            let (s, _) = self.qmc_seeds(d);
+            return crate::sampling::sobol::sample_1d(self.reversed_index, s);
+        }
+        to_unit_f32(mix64(
+            self.key ^ u64::from(d).wrapping_mul(0x9e37_79b9_7f4a_7c15),
+        ))
     }
 
     /// Next uniform point in [0, 1)².
     #[inline(always)]
     pub fn next_2d(&mut self) -> glam::Vec2 {
+        let d = self.dimension;
+        if d.wrapping_add(1) < self.qmc_dimensions {
+            self.dimension = d + 2;
+            let (s, s_y) = self.qmc_seeds(d);
+            let (x, y) = crate::sampling::sobol::sample_2d(self.reversed_index, s, s_y);
+            return glam::Vec2::new(x, y);
+        }
         let x = self.next_1d();
         glam::Vec2::new(x, self.next_1d())
     }
