@@ -6,7 +6,9 @@
 //! Hand-written rather than taken from `rand`: `rand`'s generators are sequential streams, while
 //! the renderer needs random access by (pixel, sample, dimension). The mixing function is the
 //! 64-bit finaliser of SplitMix64 / MurmurHash3 (Steele et al. 2014), which passes BigCrush when
-//! used as a counter-based generator.
+//! used as a counter-based generator. A stream made by [`SampleStream::with_qmc`] draws its
+//! first dimensions from Owen-scrambled Sobol' points instead ([`crate::sampling::sobol`]),
+//! still a pure function of the same four values.
 
 /// Mixes 64 bits into 64 well-distributed bits (SplitMix64 finaliser).
 #[inline(always)]

@@ -9,9 +9,9 @@
 //! then Owen-scrambles the point with seeds of its own. Every point is uniformly distributed
 //! on its own (the estimator stays unbiased), and the first 2^m samples of a pixel form a
 //! (0, m, 2)-net in every 2D draw: stratified in every dyadic grid of 2^m cells. Hand-written
-//! because no maintained crate offers Owen-scrambled Sobol' with index shuffles as a few
-//! inline integer operations per draw (`sobol_burley` pulls in a 21 201-dimension table for
-//! what needs two).
+//! (two dimensions need only the 32 direction numbers below) because the crate that offers
+//! this, `sobol_burley` 0.5, caps a sequence at 2^16 samples, which a long render, a
+//! reference or a farm's merged shards pass; here the index is any `u32`.
 
 /// The sampler of a render's camera samples (`integrator.sampler`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Deserialize, serde::Serialize)]
