@@ -510,7 +510,7 @@ impl Default for IntegratorConfig {
             splitting: false,
             rr_window: 5.0,
             light_sampler: LightSamplerKind::Auto,
-            sampler: crate::sampling::sobol::SamplerKind::Sobol,
+            sampler: crate::sampling::sobol::SamplerKind::Independent,
         }
     }
 }
