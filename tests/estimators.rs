@@ -168,19 +168,27 @@ fn same_seed_same_image_on_1_and_2_threads() {
         "render.spp=9",
         "render.seed=42",
     ];
-    let mut one: Vec<&str> = base.to_vec();
-    one.push("render.threads=1");
-    let mut two: Vec<&str> = base.to_vec();
-    two.push("render.threads=2");
-    let a = render_config(&config_for(&gltf, &one));
-    let b = render_config(&config_for(&gltf, &two));
-    for (p, q) in a.pixels.iter().zip(&b.pixels) {
-        assert_eq!(
-            p.sum().to_array().map(f64::to_bits),
-            q.sum().to_array().map(f64::to_bits)
-        );
-        assert_eq!(p.count, q.count);
-    }
+    let same = |extra: &[&str]| {
+        let mut one: Vec<&str> = base.to_vec();
+        one.extend_from_slice(extra);
+        let mut two = one.clone();
+        one.push("render.threads=1");
+        two.push("render.threads=2");
+        let a = render_config(&config_for(&gltf, &one));
+        let b = render_config(&config_for(&gltf, &two));
+        for (p, q) in a.pixels.iter().zip(&b.pixels) {
+            assert_eq!(
+                p.sum().to_array().map(f64::to_bits),
+                q.sum().to_array().map(f64::to_bits)
+            );
+            assert_eq!(p.count, q.count);
+        }
+        a
+    };
+    let a = same(&[]);
+    // The Sobol' sampler too, and it draws other numbers than the independent one.
+    let s = same(&["integrator.sampler=\"sobol\""]);
+    assert!(a.pixels.iter().zip(&s.pixels).any(|(p, q)| p.sum != q.sum));
     // A different seed gives a different image.
     let mut other: Vec<&str> = base.to_vec();
     other[3] = "render.seed=43";

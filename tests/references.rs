@@ -15,17 +15,21 @@ use lodestar::compare::metrics;
 const FAST_SPP: u32 = 64;
 
 fn check(scene: &str, spp: u32) {
+    check_with(scene, spp, &[]);
+}
+
+/// [`check`] with more settings (the same limits).
+fn check_with(scene: &str, spp: u32, extra: &[&str]) {
     let dir = shared_scenes().join(scene);
     let spp_set = format!("render.spp={spp}");
-    let config = config_for(
-        &dir.join(format!("{scene}.gltf")),
-        &[
-            "render.width=256",
-            "render.height=256",
-            &spp_set,
-            "integrator.max_depth=18",
-        ],
-    );
+    let mut sets = vec![
+        "render.width=256",
+        "render.height=256",
+        &spp_set,
+        "integrator.max_depth=18",
+    ];
+    sets.extend_from_slice(extra);
+    let config = config_for(&dir.join(format!("{scene}.gltf")), &sets);
     let film = render_config(&config);
     let (w, h, reference) =
         lodestar::film::output::read_exr_rgb(&dir.join("reference.exr")).unwrap();
@@ -52,6 +56,19 @@ fn check(scene: &str, spp: u32) {
 #[test]
 fn cornell() {
     check("cornell", FAST_SPP);
+}
+
+/// The Sobol' sampler (`integrator.sampler = "sobol"`) against the same references and
+/// limits: its image means must agree as the independent sampler's do (it is unbiased), on
+/// the scenes where it stratifies most (direct light; a light choice among 1024).
+#[test]
+fn cornell_sobol() {
+    check_with("cornell", FAST_SPP, &["integrator.sampler=\"sobol\""]);
+}
+
+#[test]
+fn many_lights_sobol() {
+    check_with("many_lights", FAST_SPP, &["integrator.sampler=\"sobol\""]);
 }
 
 #[test]
@@ -118,14 +135,21 @@ fn furnace_closed_analytic() {
             "integrator.max_depth=18",
         ],
     );
-    let film = render_config(&config);
-    let m = film.mean();
     let expect = 0.2 * (1.0 - 0.8f32.powi(18)) / 0.2;
-    for c in 0..3 {
-        assert!(
-            (m[c] - expect).abs() < 0.005 * expect,
-            "mean {m} vs {expect}"
-        );
+    // Both samplers: the Sobol' points must leave the estimator unbiased.
+    for sampler in ["independent", "sobol"] {
+        let mut c = config.clone();
+        c.integrator.sampler = match sampler {
+            "sobol" => lodestar::sampling::sobol::SamplerKind::Sobol,
+            _ => lodestar::sampling::sobol::SamplerKind::Independent,
+        };
+        let m = render_config(&c).mean();
+        for c in 0..3 {
+            assert!(
+                (m[c] - expect).abs() < 0.005 * expect,
+                "{sampler}: mean {m} vs {expect}"
+            );
+        }
     }
     // Infinite depth converges to Le / (1 − ρ) = 1.
     let config = config_for(
